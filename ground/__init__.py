@@ -1,0 +1,1 @@
+"""Ground-robot adapter for tnr-air (differential drive, wheel odometry)."""
