@@ -1,0 +1,263 @@
+"""Platform configuration: one YAML file per platform, validated on load.
+
+Every section is a dataclass; `load_config` maps the YAML onto them and rejects an unknown key, a missing
+required key, a wrong type or a value out of range with a `ConfigError` that names the key
+(e.g. ``features.max_keypoints``). Angles are degrees in the file (``*_deg``) and radians in code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or invalid; the message names the key."""
+
+
+def _check(cond: bool, key: str, msg: str) -> None:
+    if not cond:
+        raise ConfigError(f"{key}: {msg}")
+
+
+@dataclass(frozen=True)
+class PlatformConfig:
+    name: str = "sim"
+    kind: Literal["uav", "ground"] = "uav"
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Pinhole intrinsics of the camera at its native resolution (pixels)."""
+
+    width: int = 960
+    height: int = 720
+    hfov_deg: float = 82.6  # Tello's horizontal field of view
+    fx: Optional[float] = None  # derived from hfov_deg when not given
+    fy: Optional[float] = None
+    cx: Optional[float] = None
+    cy: Optional[float] = None
+
+    def validate(self, key: str) -> None:
+        _check(self.width > 0, f"{key}.width", "must be positive")
+        _check(self.height > 0, f"{key}.height", "must be positive")
+        _check(0 < self.hfov_deg < 180, f"{key}.hfov_deg", "must be in (0, 180)")
+        for name in ("fx", "fy"):
+            v = getattr(self, name)
+            _check(v is None or v > 0, f"{key}.{name}", "must be positive")
+
+    @property
+    def focal_x(self) -> float:
+        return self.fx if self.fx is not None else self.width / 2 / math.tan(math.radians(self.hfov_deg) / 2)
+
+    @property
+    def focal_y(self) -> float:
+        return self.fy if self.fy is not None else self.focal_x
+
+    @property
+    def principal(self) -> tuple[float, float]:
+        return (self.cx if self.cx is not None else (self.width - 1) / 2,
+                self.cy if self.cy is not None else (self.height - 1) / 2)
+
+
+EXTRACTORS = ("xfeat", "aliked", "d2net", "sift", "orb")
+
+
+@dataclass(frozen=True)
+class FeaturesConfig:
+    """Local-feature extraction. `working_width`/`working_height` is the resolution the network sees."""
+
+    extractor: Literal["xfeat", "aliked", "d2net", "sift", "orb"] = "xfeat"
+    max_keypoints: int = 1024
+    working_width: int = 336
+    working_height: int = 336
+    keep_aspect: bool = False  # True: scale the long side to working_width and keep the aspect ratio
+    variant: Optional[str] = None  # aliked: t16 | n16 | n16rot | n32
+    weights: Optional[str] = None  # d2net: path to d2_tf.pth
+    multiscale: bool = False  # d2net: scales 0.5, 1, 2
+    detection_threshold: float = 0.0  # xfeat/aliked; 0 keeps the max_keypoints strongest
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int = 2
+
+    def validate(self, key: str) -> None:
+        _check(self.max_keypoints >= 8, f"{key}.max_keypoints", "must be at least 8")
+        _check(32 <= self.working_width <= 4096, f"{key}.working_width", "must be in [32, 4096]")
+        _check(32 <= self.working_height <= 4096, f"{key}.working_height", "must be in [32, 4096]")
+        _check(self.threads >= 1, f"{key}.threads", "must be at least 1")
+        _check(self.detection_threshold >= 0, f"{key}.detection_threshold", "must be >= 0")
+        if self.variant is not None:
+            _check(self.extractor == "aliked", f"{key}.variant", "only the aliked extractor has variants")
+            _check(self.variant in ("t16", "n16", "n16rot", "n32"), f"{key}.variant",
+                   f"unknown ALIKED variant {self.variant!r}; choose t16, n16, n16rot or n32")
+
+
+@dataclass(frozen=True)
+class HosConfig:
+    """Histogram of shifts, in pixels of the working resolution."""
+
+    bin_px: float = 4.0
+    sigma_px: float = 6.0
+    max_shift_x_px: float = 168.0
+    max_shift_y_px: float = 84.0
+    min_matches: int = 5
+    min_similarity: float = 0.6  # descriptor cosine below which a mutual match is ignored
+    refine_radius_px: float = 8.0
+
+    def validate(self, key: str) -> None:
+        _check(self.bin_px > 0, f"{key}.bin_px", "must be positive")
+        _check(self.sigma_px >= 0, f"{key}.sigma_px", "must be >= 0")
+        _check(self.max_shift_x_px > self.bin_px, f"{key}.max_shift_x_px", "must exceed bin_px")
+        _check(self.max_shift_y_px > self.bin_px, f"{key}.max_shift_y_px", "must exceed bin_px")
+        _check(self.min_matches >= 1, f"{key}.min_matches", "must be at least 1")
+        _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
+        _check(self.refine_radius_px > 0, f"{key}.refine_radius_px", "must be positive")
+
+
+@dataclass(frozen=True)
+class VprConfig:
+    """Two-stage place recognition."""
+
+    top_k: int = 10
+    global_descriptor: Literal["pooled"] = "pooled"
+    exact_search_max: int = 20000  # above this many nodes, stage 1 uses an approximate (HNSW) index
+    stage1_weight: float = 0.5  # weight of the stage-1 rank in the final ranking (0 = HoS only)
+
+    def validate(self, key: str) -> None:
+        _check(self.top_k >= 1, f"{key}.top_k", "must be at least 1")
+        _check(self.exact_search_max >= 1, f"{key}.exact_search_max", "must be at least 1")
+        _check(0 <= self.stage1_weight <= 1, f"{key}.stage1_weight", "must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class Config:
+    platform: PlatformConfig = field(default_factory=PlatformConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    features: FeaturesConfig = field(default_factory=FeaturesConfig)
+    hos: HosConfig = field(default_factory=HosConfig)
+    vpr: VprConfig = field(default_factory=VprConfig)
+
+
+# --- generic mapping of plain data onto the dataclasses -------------------------------------------------------
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(value: Any, tp: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin is typing.Union or origin is types.UnionType:
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        _check(len(inner) == 1, key, "unsupported union type")
+        return _convert(value, inner[0], key)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        _check(value in choices, key, f"{value!r} is not one of {', '.join(map(repr, choices))}")
+        return value
+    if origin in (tuple, list):
+        _check(isinstance(value, (list, tuple)), key, f"expected a list, got {type(value).__name__}")
+        args = typing.get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            _check(len(value) == len(args), key, f"expected {len(args)} values, got {len(value)}")
+            return tuple(_convert(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        elem = args[0] if args else Any
+        out = [_convert(v, elem, f"{key}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, key)
+    if tp is Any:
+        return value
+    if tp is bool:
+        _check(isinstance(value, bool), key, f"expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), key, f"expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool), key,
+               f"expected a number, got {value!r}")
+        _check(math.isfinite(value), key, f"expected a finite number, got {value!r}")
+        return float(value)
+    if tp is str:
+        _check(isinstance(value, str), key, f"expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported type {_type_name(tp)}")
+
+
+def from_dict(cls: type, data: Any, key: str = "") -> Any:
+    """Build dataclass `cls` from a mapping, naming the offending key on any error."""
+    where = key or "config"
+    if data is None:
+        data = {}
+    _check(isinstance(data, dict), where, f"expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        prefix = f"{key}." if key else ""
+        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        sub = f"{key}.{f.name}" if key else f.name
+        if f.name in data:
+            kwargs[f.name] = _convert(data[f.name], hints[f.name], sub)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"{sub}: required key is missing")
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if validate is not None:
+        validate(key or cls.__name__.lower())
+    return obj
+
+
+def to_dict(obj: Any) -> dict:
+    return dataclasses.asdict(obj)
+
+
+def load_config(path: str | Path | None = None, overrides: dict | None = None) -> Config:
+    """Load and validate a platform config; None gives the built-in defaults. `overrides` is a nested dict."""
+    data: dict = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"{p}: config file not found")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+        if not isinstance(data, dict):
+            raise ConfigError(f"{p}: expected a mapping at the top level")
+    if overrides:
+        data = _merge(data, overrides)
+    try:
+        return from_dict(Config, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}" if path else str(exc)) from None
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def replace(obj: Any, **changes: Any) -> Any:
+    """dataclasses.replace that re-validates the result."""
+    new = dataclasses.replace(obj, **changes)
+    validate = getattr(new, "validate", None)
+    if validate is not None:
+        validate(type(new).__name__.lower())
+    return new
