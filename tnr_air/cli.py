@@ -1,0 +1,62 @@
+"""The `tnr-air` command. Each subcommand lives in its own module under tnr_air/commands and registers itself."""
+
+from __future__ import annotations
+
+import os
+
+# torch's OpenMP threads busy-wait by default and stall a busy 2-core machine; this must precede `import torch`.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+
+from tnr_air import __version__  # noqa: E402
+
+# module names under tnr_air.commands; each has `register(subparsers)` that sets `func` on its parser
+COMMANDS = ["eval", "bench_cmd"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tnr-air",
+        description="Visual teach-and-repeat for drones: teach a route once, fly it again from what the camera sees.",
+    )
+    parser.add_argument("--version", action="version", version=f"tnr-air {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"tnr_air.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith("tnr_air.commands"):
+                continue
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    from tnr_air.config import ConfigError
+    from tnr_air.features import FeatureError
+
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, FeatureError, FileNotFoundError) as exc:
+        print(f"tnr-air: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tnr-air: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

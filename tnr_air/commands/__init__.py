@@ -1,0 +1,1 @@
+"""Subcommands of the `tnr-air` CLI, one module each."""
