@@ -136,12 +136,159 @@ class VprConfig:
 
 
 @dataclass(frozen=True)
+class CaptureConfig:
+    """When teaching captures a node: spacing shrinks from max to min as the route turns (SSM-Nav2)."""
+
+    min_spacing_m: float = 0.5  # spacing in the sharpest turns
+    max_spacing_m: float = 2.0  # spacing on straights
+    turn_window_m: float = 2.0  # heading change is measured over the last this many metres
+    turn_heading_change_for_min_deg: float = 30.0  # heading change over the window that gives min spacing
+    turn_rate_for_min_deg_s: Optional[float] = 30.0  # yaw rate that gives min spacing; None: ignore yaw rate
+    yaw_rate_window_s: float = 0.5  # yaw rate is averaged over this long
+    max_heading_change_deg: Optional[float] = 20.0  # capture after this much turning, even on the spot
+    max_image_shift_px: Optional[float] = None  # capture when the view moved this far from the last node
+
+    def validate(self, key: str) -> None:
+        _check(self.min_spacing_m > 0, f"{key}.min_spacing_m", "must be positive")
+        _check(self.max_spacing_m >= self.min_spacing_m, f"{key}.max_spacing_m", "must be >= min_spacing_m")
+        _check(self.turn_window_m > 0, f"{key}.turn_window_m", "must be positive")
+        _check(self.turn_heading_change_for_min_deg > 0, f"{key}.turn_heading_change_for_min_deg",
+               "must be positive")
+        _check(self.turn_rate_for_min_deg_s is None or self.turn_rate_for_min_deg_s > 0,
+               f"{key}.turn_rate_for_min_deg_s", "must be positive (or null to ignore yaw rate)")
+        _check(self.yaw_rate_window_s > 0, f"{key}.yaw_rate_window_s", "must be positive")
+        _check(self.max_heading_change_deg is None or self.max_heading_change_deg > 0,
+               f"{key}.max_heading_change_deg", "must be positive (or null)")
+        _check(self.max_image_shift_px is None or self.max_image_shift_px > 0, f"{key}.max_image_shift_px",
+               "must be positive (or null)")
+
+
+@dataclass(frozen=True)
+class RouteStorageConfig:
+    """How nodes are stored in the route file (see docs/route.md for the bytes per node)."""
+
+    descriptor_encoding: Literal["int4", "int8", "float16"] = "int4"
+    max_keypoints: Optional[int] = None  # keep the strongest this many per node; None: all
+    jpeg_quality: int = 85
+    min_jpeg_quality: int = 50  # quality is lowered down to this to keep a node within max_bytes_per_node
+    max_bytes_per_node: Optional[int] = 65536  # None: no limit
+
+    def validate(self, key: str) -> None:
+        _check(self.max_keypoints is None or self.max_keypoints >= 1, f"{key}.max_keypoints",
+               "must be at least 1 (or null for all)")
+        _check(1 <= self.jpeg_quality <= 100, f"{key}.jpeg_quality", "must be in [1, 100]")
+        _check(1 <= self.min_jpeg_quality <= self.jpeg_quality, f"{key}.min_jpeg_quality",
+               "must be in [1, jpeg_quality]")
+        _check(self.max_bytes_per_node is None or self.max_bytes_per_node >= 4096, f"{key}.max_bytes_per_node",
+               "must be at least 4096 (or null)")
+
+
+@dataclass(frozen=True)
+class RouteConfig:
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
+    storage: RouteStorageConfig = field(default_factory=RouteStorageConfig)
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Where distance and pose come from. auto: vehicle telemetry when it reports motion, else dead reckoning."""
+
+    source: Literal["auto", "telemetry", "dead_reckoning", "wheel"] = "auto"
+    time_constant_s: float = 0.4  # first-order response of the vehicle to a velocity command
+    speed_scale: float = 1.0  # achieved / commanded speed, calibrated per platform
+    position_deadband_m: float = 0.05  # telemetry positions only: ignore moves smaller than this (noise)
+
+    def validate(self, key: str) -> None:
+        _check(self.time_constant_s >= 0, f"{key}.time_constant_s", "must be >= 0")
+        _check(self.speed_scale > 0, f"{key}.speed_scale", "must be positive")
+        _check(self.position_deadband_m >= 0, f"{key}.position_deadband_m", "must be >= 0")
+
+
+@dataclass(frozen=True)
 class Config:
     platform: PlatformConfig = field(default_factory=PlatformConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     features: FeaturesConfig = field(default_factory=FeaturesConfig)
     hos: HosConfig = field(default_factory=HosConfig)
     vpr: VprConfig = field(default_factory=VprConfig)
+    route: RouteConfig = field(default_factory=RouteConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    tello: "TelloConfig" = field(default_factory=lambda: TelloConfig())
+    mavlink: "MavlinkConfig" = field(default_factory=lambda: MavlinkConfig())
+
+
+# --- vehicle backends (tnr_air/vehicles/tello.py, tnr_air/vehicles/mavlink.py) ---------------------------------
+
+@dataclass(frozen=True)
+class TelloConfig:
+    """DJI Tello over its UDP SDK. Ports are the Tello's defaults; change them for a stand-in or a relay."""
+
+    host: str = "192.168.10.1"
+    command_port: int = 8889  # the Tello's command port (we send 'command', 'rc ...' there)
+    local_command_port: int = 8889  # the port djitellopy binds on this side for replies (0: any free port)
+    state_port: int = 8890  # the port on this side where the Tello sends its state packets
+    video_ip: str = "0.0.0.0"  # the address on this side where the H.264 stream arrives
+    video_port: int = 11111
+    video: bool = True
+    response_timeout_s: float = 7.0
+    takeoff_timeout_s: float = 20.0
+    retry_count: int = 3
+    keepalive_hz: float = 20.0  # rc re-send rate; the Tello lands by itself after 15 s without a command
+    command_timeout_s: float = 0.5  # no send_velocity for this long: the keep-alive sends zero (hover)
+    link_timeout_s: float = 2.0  # no state packet for this long: link lost, land
+    low_battery_pct: float = 15.0  # at or below: land
+    takeoff_height_m: float = 1.0  # the Tello's own takeoff height is about 0.8-1 m; climb to reach this
+    # rc units (-100..100) per unit of command; calibrate with `tnr-air vehicle check --fly`
+    rc_per_m_s_forward: float = 100.0
+    rc_per_m_s_right: float = 100.0
+    rc_per_m_s_up: float = 100.0
+    rc_per_deg_s_yaw: float = 1.0
+
+    def validate(self, key: str) -> None:
+        _check(bool(self.host), f"{key}.host", "must not be empty")
+        for name in ("command_port", "state_port", "video_port"):
+            _check(0 < getattr(self, name) < 65536, f"{key}.{name}", "must be a port in 1..65535")
+        _check(0 <= self.local_command_port < 65536, f"{key}.local_command_port", "must be a port in 0..65535")
+        for name in ("response_timeout_s", "takeoff_timeout_s", "keepalive_hz", "command_timeout_s",
+                     "link_timeout_s", "rc_per_m_s_forward", "rc_per_m_s_right", "rc_per_m_s_up",
+                     "rc_per_deg_s_yaw"):
+            _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
+        _check(self.retry_count >= 1, f"{key}.retry_count", "must be at least 1")
+        _check(0 <= self.low_battery_pct < 100, f"{key}.low_battery_pct", "must be in [0, 100)")
+        _check(0.3 <= self.takeoff_height_m <= 10, f"{key}.takeoff_height_m", "must be in [0.3, 10]")
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """PX4 or ArduPilot over MAVLink (pymavlink). `connect` is a pymavlink/MAVProxy connection string."""
+
+    connect: str = "udpin:0.0.0.0:14550"
+    baud: int = 57600  # serial only, when `connect` gives no ",BAUD"
+    source_system: int = 1  # the companion shares the vehicle's system id ...
+    source_component: int = 191  # ... as MAV_COMP_ID_ONBOARD_COMPUTER
+    heartbeat_timeout_s: float = 10.0  # waiting for the autopilot's first heartbeat
+    link_timeout_s: float = 3.0  # no heartbeat for this long: link lost, stop commanding
+    command_timeout_s: float = 0.5  # no send_velocity for this long: the keep-alive sends zero velocity
+    setpoint_hz: float = 20.0  # keep-alive re-send rate of the current setpoint (PX4 needs > 2 Hz)
+    telemetry_hz: float = 10.0  # rate requested for position, attitude and battery messages
+    arm_timeout_s: float = 30.0  # retry arming this long while the autopilot refuses (e.g. no position yet)
+    ack_timeout_s: float = 3.0
+    takeoff_height_m: float = 2.0
+    takeoff_timeout_s: float = 30.0
+    velocity_frame: Literal["auto", "body_ned", "body_offset_ned"] = "auto"
+    signing_key_file: Optional[str] = None  # MAVLink 2 signing: 32 raw bytes or 64 hex digits
+    camera: str = ""  # "" none, "sim", a device index ("0"), a file, or an RTSP/GStreamer URL
+
+    def validate(self, key: str) -> None:
+        _check(bool(self.connect), f"{key}.connect", "must not be empty")
+        _check(self.baud > 0, f"{key}.baud", "must be positive")
+        _check(1 <= self.source_system <= 255, f"{key}.source_system", "must be in 1..255")
+        _check(1 <= self.source_component <= 255, f"{key}.source_component", "must be in 1..255")
+        for name in ("heartbeat_timeout_s", "link_timeout_s", "command_timeout_s", "telemetry_hz",
+                     "arm_timeout_s", "ack_timeout_s", "takeoff_timeout_s"):
+            _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
+        _check(self.setpoint_hz > 2, f"{key}.setpoint_hz", "must exceed 2 Hz (PX4 leaves OFFBOARD below that)")
+        _check(0.5 <= self.takeoff_height_m <= 100, f"{key}.takeoff_height_m", "must be in [0.5, 100]")
 
 
 # --- generic mapping of plain data onto the dataclasses -------------------------------------------------------
