@@ -1,0 +1,77 @@
+"""Odometry from the vehicle's own telemetry (PX4/ArduPilot local position, a simulator's state).
+
+Distance integrates the reported NED velocity (trapezoid between samples), since differencing noisy positions
+adds their noise to the path length; with positions only, a move counts once it exceeds a deadband. The pose
+is the reported position and yaw where they exist, else the integrated velocity and the last known yaw.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate, Pose
+from tnr_air.vehicles.base import Telemetry, VelocityCommand
+
+
+def reports_motion(telemetry: Optional[Telemetry]) -> bool:
+    return telemetry is not None and (telemetry.velocity_ned_m_s is not None or telemetry.position_ned_m is not None)
+
+
+class TelemetryOdometry(Odometry):
+    name = "telemetry"
+
+    def __init__(self, position_deadband_m: float = 0.05):
+        self.position_deadband_m = position_deadband_m
+        self._stamp_s: Optional[float] = None
+        self._velocity: Optional[np.ndarray] = None
+        self._integrated = np.zeros(3)
+        self._position: Optional[np.ndarray] = None  # last reported position
+        self._anchor: Optional[np.ndarray] = None  # position where the distance was last advanced
+        self._yaw_rad = 0.0
+        self._distance_m = 0.0
+
+    def update(self, stamp_s: float, command: Optional[VelocityCommand] = None,
+               telemetry: Optional[Telemetry] = None) -> OdometryEstimate:
+        dt = self._check_time(self._stamp_s, stamp_s, self.name)
+        self._stamp_s = stamp_s
+        if telemetry is None:
+            return self.estimate()
+        if not reports_motion(telemetry):
+            raise OdometryError(f"{self.name}: the vehicle reports neither velocity_ned_m_s nor position_ned_m; "
+                                "use odometry.source: dead_reckoning")
+        if telemetry.yaw_rad is not None and math.isfinite(telemetry.yaw_rad):
+            self._yaw_rad = float(telemetry.yaw_rad)
+        position = self._finite(telemetry.position_ned_m, "position_ned_m")
+        velocity = self._finite(telemetry.velocity_ned_m_s, "velocity_ned_m_s")
+        if velocity is not None:
+            previous = self._velocity if self._velocity is not None else velocity
+            step = 0.5 * (previous + velocity) * dt
+            self._integrated += step
+            self._distance_m += float(np.linalg.norm(step))
+            self._velocity = velocity
+        elif position is not None:
+            if self._anchor is None:
+                self._anchor = position
+            moved = float(np.linalg.norm(position - self._anchor))
+            if moved > self.position_deadband_m:
+                self._distance_m += moved
+                self._anchor = position
+        if position is not None:
+            self._position = position
+        return self.estimate()
+
+    def _finite(self, value, name: str) -> Optional[np.ndarray]:
+        if value is None:
+            return None
+        arr = np.asarray(value, float).reshape(3)
+        if not np.isfinite(arr).all():
+            raise OdometryError(f"{self.name}: telemetry {name} {tuple(value)} has a non-finite value")
+        return arr
+
+    def estimate(self) -> OdometryEstimate:
+        xyz = self._position if self._position is not None else self._integrated
+        return OdometryEstimate(self._stamp_s if self._stamp_s is not None else 0.0, self._distance_m,
+                                Pose(float(xyz[0]), float(xyz[1]), float(xyz[2]), self._yaw_rad))

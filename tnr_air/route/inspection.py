@@ -1,0 +1,110 @@
+"""Summaries and integrity checks of route files (what `tnr-air route info` and `route verify` print)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tnr_air.route.errors import RouteError
+from tnr_air.route.store import RouteMap
+
+
+def summarize(route: RouteMap) -> dict:
+    """Counts, length, spacing and sizes of an open route, as plain values."""
+    d = route.distances
+    spacing = np.diff(d) if d.size > 1 else np.zeros(0)
+    m = route.metadata
+    size = route.size_bytes()
+    times = route.times()
+    storage = route.info.get("storage", {})
+    return {
+        "path": str(route.path),
+        "nodes": len(route),
+        "complete": route.complete,
+        "length_m": float(d[-1] - d[0]) if d.size else 0.0,
+        "duration_s": float(times[-1] - times[0]) if times.size else 0.0,
+        "spacing_min_m": float(spacing.min()) if spacing.size else None,
+        "spacing_mean_m": float(spacing.mean()) if spacing.size else None,
+        "spacing_max_m": float(spacing.max()) if spacing.size else None,
+        "commands": len(route.commands()),
+        "platform": f"{m.platform} ({m.platform_kind})",
+        "camera": f"{m.camera.width}x{m.camera.height} fx={m.camera.fx:.1f} fy={m.camera.fy:.1f}",
+        "working_resolution": f"{m.working_width}x{m.working_height}",
+        "extractor": f"{m.extractor} {m.extractor_version} (weights {m.weights_hash}, {m.descriptor_dim}-D)",
+        "descriptor_encoding": storage.get("descriptor_encoding", "?"),
+        "global_descriptor": m.global_descriptor,
+        "created_utc": m.created_utc,
+        "schema_version": m.schema_version,
+        "size_bytes": size,
+        "bytes_per_node": size / len(route) if len(route) else None,
+    }
+
+
+@dataclass
+class VerifyReport:
+    path: str
+    problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    nodes_checked: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
+    """Check a route file end to end: SQLite integrity, every node decodes with consistent shapes and finite
+    values, distances never decrease, commands are finite and in time order."""
+    report = VerifyReport(str(path))
+    try:
+        route = RouteMap.open(Path(path))
+    except RouteError as exc:
+        report.problems.append(str(exc))
+        return report
+    with route:
+        try:
+            report.problems += [f"sqlite: {p}" for p in route.integrity_check()[:max_problems]]
+        except RouteError as exc:
+            report.problems.append(str(exc))
+        if not route.complete:
+            report.notes.append("teaching stopped without closing the route (the nodes it holds are intact)")
+        m = route.metadata
+        previous = -np.inf
+        global_dim = None
+        for i in range(len(route)):
+            if len(report.problems) >= max_problems:
+                report.notes.append("stopped after too many problems")
+                break
+            try:
+                node = route.node(i)
+                if node.index != i:
+                    report.problems.append(f"node {i}: stored with index {node.index}")
+                if node.distance_m < previous:
+                    report.problems.append(f"node {i}: distance {node.distance_m:.3f} m is before the previous "
+                                           f"node's {previous:.3f} m")
+                previous = node.distance_m
+                f = route.features(i)
+                if f.dim != m.descriptor_dim:
+                    report.problems.append(f"node {i}: {f.dim}-D descriptors, the route says {m.descriptor_dim}")
+                image = route.image(i)
+                if image.shape[:2] != (m.working_height, m.working_width):
+                    report.problems.append(f"node {i}: image is {image.shape[1]}x{image.shape[0]}")
+                g = route.global_descriptor(i)
+                if global_dim is not None and g.size != global_dim:
+                    report.problems.append(f"node {i}: global descriptor has {g.size} values, node 0 {global_dim}")
+                global_dim = global_dim or g.size
+            except RouteError as exc:
+                report.problems.append(str(exc))
+            report.nodes_checked += 1
+        try:
+            c = route.commands()
+            if not (np.isfinite(c.time_s).all() and np.isfinite(c.distance_m).all() and np.isfinite(c.velocity).all()):
+                report.problems.append("commands hold non-finite values")
+            if np.any(np.diff(c.time_s) < 0):
+                report.problems.append("commands are not in time order")
+        except RouteError as exc:
+            report.problems.append(str(exc))
+    return report

@@ -1,0 +1,602 @@
+"""The route store: one SQLite file per route, written node by node while teaching, read lazily for repeat.
+
+Crash safety: the file is in WAL mode with synchronous=FULL, and each node (with the commands recorded since
+the previous one) is one transaction, so a killed process or a power cut loses at most the node being
+written and the file opens cleanly afterwards. `close()` checkpoints the WAL and switches the file back to a
+rollback journal, so a finished route is a single self-contained file. Every blob carries a CRC-32, so damage
+inside a node is reported as such rather than decoded into wrong data. The schema is in docs/route.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import sqlite3
+import struct
+import zlib
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Optional
+
+import cv2
+import numpy as np
+
+from tnr_air.config import RouteStorageConfig
+from tnr_air.features.base import Features
+from tnr_air.odometry.base import Pose
+from tnr_air.route import codec
+from tnr_air.route.errors import RouteError
+from tnr_air.route.metadata import SCHEMA_VERSION, RouteMetadata, utc_now
+from tnr_air.vehicles.base import VelocityCommand
+
+log = logging.getLogger(__name__)
+
+APPLICATION_ID = 0x544E5241  # "TNRA" in the SQLite header: marks the file as a tnr-air route
+SQLITE_MAGIC = b"SQLite format 3\x00"
+COMMAND_BATCH = 256  # commands buffered before they are written without waiting for the next node
+ROW_OVERHEAD_BYTES = 200  # SQLite record and b-tree overhead of one node's four rows, for the size budget
+
+SCHEMA = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE nodes (
+    idx INTEGER PRIMARY KEY, distance_m REAL NOT NULL, time_s REAL NOT NULL,
+    x_m REAL NOT NULL, y_m REAL NOT NULL, z_m REAL NOT NULL, yaw_rad REAL NOT NULL,
+    cmd_forward_m_s REAL NOT NULL, cmd_right_m_s REAL NOT NULL, cmd_down_m_s REAL NOT NULL,
+    cmd_yaw_rate_rad_s REAL NOT NULL,
+    shift_dx_px REAL, shift_dy_px REAL, shift_similarity REAL);
+CREATE TABLE node_features (
+    idx INTEGER PRIMARY KEY, count INTEGER NOT NULL, dim INTEGER NOT NULL, encoding TEXT NOT NULL,
+    image_width INTEGER NOT NULL, image_height INTEGER NOT NULL, scale_x REAL NOT NULL, scale_y REAL NOT NULL,
+    keypoints BLOB NOT NULL, descriptors BLOB NOT NULL, scores BLOB NOT NULL, crc32 INTEGER NOT NULL);
+CREATE TABLE node_global (idx INTEGER PRIMARY KEY, dim INTEGER NOT NULL, vector BLOB NOT NULL,
+    crc32 INTEGER NOT NULL);
+CREATE TABLE node_images (idx INTEGER PRIMARY KEY, width INTEGER NOT NULL, height INTEGER NOT NULL,
+    quality INTEGER NOT NULL, jpeg BLOB NOT NULL, crc32 INTEGER NOT NULL);
+CREATE TABLE commands (id INTEGER PRIMARY KEY, time_s REAL NOT NULL, distance_m REAL NOT NULL,
+    forward_m_s REAL NOT NULL, right_m_s REAL NOT NULL, down_m_s REAL NOT NULL, yaw_rate_rad_s REAL NOT NULL);
+"""
+TABLES = ("meta", "nodes", "node_features", "node_global", "node_images", "commands")
+
+
+@dataclass(frozen=True)
+class NodeShift:
+    """Image shift of the next node against this one (px of the feature keypoints) and its HoS similarity."""
+
+    dx_px: float
+    dy_px: float
+    similarity: float
+
+
+@dataclass(frozen=True)
+class RouteNode:
+    index: int
+    distance_m: float
+    time_s: float
+    pose: Pose
+    command: VelocityCommand
+    shift_to_next: Optional[NodeShift] = None
+
+
+@dataclass(frozen=True)
+class CommandLog:
+    """Every command sent while teaching: time_s (M,), distance_m (M,), velocity (M, 4) as forward, right,
+    down (m/s, body FRD) and yaw rate (rad/s)."""
+
+    time_s: np.ndarray
+    distance_m: np.ndarray
+    velocity: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.time_s.shape[0])
+
+
+def _crc(*blobs: bytes) -> int:
+    crc = 0
+    for b in blobs:
+        crc = zlib.crc32(b, crc)
+    return crc
+
+
+def _finite(where: str, **values: float) -> None:
+    for name, v in values.items():
+        if not math.isfinite(v):
+            raise RouteError(f"{where}: {name} is {v!r}, not a finite number")
+
+
+# --- writing ---------------------------------------------------------------------------------------------------
+
+class RouteWriter:
+    """Writes a route while teaching. Use `RouteWriter.create(path, metadata)` as a context manager."""
+
+    def __init__(self, path: Path, conn: sqlite3.Connection, metadata: RouteMetadata,
+                 storage: RouteStorageConfig):
+        self.path = path
+        self.metadata = metadata
+        self.storage = storage
+        self._conn: Optional[sqlite3.Connection] = conn
+        self._count = 0
+        self._last_distance_m = -math.inf
+        self._global_dim: Optional[int] = None
+        self._pending: list[tuple] = []
+
+    @classmethod
+    def create(cls, path: str | os.PathLike, metadata: RouteMetadata,
+               storage: Optional[RouteStorageConfig] = None) -> "RouteWriter":
+        """Create a new route file. An existing file is never overwritten: recorded routes are kept."""
+        path = Path(path)
+        storage = storage or RouteStorageConfig()
+        if path.exists():
+            raise RouteError(f"{path}: already exists; a route is never overwritten (choose another name)")
+        if not path.parent.is_dir():
+            raise RouteError(f"{path}: directory {path.parent} does not exist")
+        try:
+            conn = sqlite3.connect(str(path), isolation_level=None)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("BEGIN IMMEDIATE")
+            conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
+            conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            # statement by statement: executescript would commit the open transaction
+            for statement in SCHEMA.split(";"):
+                if statement.strip():
+                    conn.execute(statement)
+            rows = metadata.to_rows()
+            rows.update(format="tnr-air route", storage=_storage_dict(storage), complete=False)
+            conn.executemany("INSERT INTO meta (key, value) VALUES (?, ?)",
+                             [(k, json.dumps(v)) for k, v in rows.items()])
+            conn.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise RouteError(f"{path}: cannot create the route file: {exc}") from exc
+        log.info("route %s: created (%s, %dx%d)", path, metadata.extractor, metadata.working_width,
+                 metadata.working_height)
+        return cls(path, conn, metadata, storage)
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __enter__(self) -> "RouteWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+    def add_command(self, time_s: float, distance_m: float, command: VelocityCommand) -> None:
+        """Record one command sent to the vehicle; written with the next node, or in batches."""
+        self._require_open()
+        _finite(f"{self.path}: command", time_s=time_s, distance_m=distance_m)
+        row = (float(time_s), float(distance_m), *map(float, command.as_array()))
+        _finite(f"{self.path}: command", **dict(zip(("forward_m_s", "right_m_s", "down_m_s", "yaw_rate_rad_s"),
+                                                     row[2:])))
+        self._pending.append(row)
+        if len(self._pending) >= COMMAND_BATCH:
+            self._transaction(self._write_pending)
+
+    def add_node(self, *, distance_m: float, time_s: float, pose: Pose, command: VelocityCommand,
+                 image: np.ndarray, features: Features, global_descriptor: np.ndarray,
+                 shift_from_previous: Optional[NodeShift] = None) -> int:
+        """Store the next node and commit it (with the commands recorded since the last node) in one
+        transaction. `image` is RGB uint8 (resized to the working resolution here); `shift_from_previous`
+        is this node's shift against the previous one, stored as the previous node's shift to the next.
+        Returns the node's index."""
+        self._require_open()
+        where = f"{self.path}: node {self._count}"
+        _finite(where, distance_m=distance_m, time_s=time_s, x_m=pose.x_m, y_m=pose.y_m, z_m=pose.z_m,
+                yaw_rad=pose.yaw_rad)
+        if distance_m < self._last_distance_m:
+            raise RouteError(f"{where}: distance {distance_m:.3f} m is before the previous node's "
+                             f"{self._last_distance_m:.3f} m; distances along a route never decrease")
+        cmd = command.as_array()
+        if not np.isfinite(cmd).all():
+            raise RouteError(f"{where}: command {command} has a non-finite value")
+        if shift_from_previous is not None:
+            if self._count == 0:
+                raise RouteError(f"{where}: the first node has no previous node to shift from")
+            _finite(where, dx_px=shift_from_previous.dx_px, dy_px=shift_from_previous.dy_px,
+                    similarity=shift_from_previous.similarity)
+        feature_row = self._encode_features(features, where)
+        global_row = self._encode_global(global_descriptor, where)
+        image_row = self._encode_image(image, where, len(feature_row[7]) + len(feature_row[8])
+                                       + len(feature_row[9]) + len(global_row[1]))
+        index = self._count
+
+        def write() -> None:
+            conn = self._conn
+            conn.execute("INSERT INTO nodes VALUES (?,?,?,?,?,?,?,?,?,?,?,NULL,NULL,NULL)",
+                         (index, float(distance_m), float(time_s), *map(float, pose.as_tuple()),
+                          *map(float, cmd)))
+            conn.execute("INSERT INTO node_features VALUES (?,?,?,?,?,?,?,?,?,?,?,?)", (index, *feature_row))
+            conn.execute("INSERT INTO node_global VALUES (?,?,?,?)", (index, *global_row))
+            conn.execute("INSERT INTO node_images VALUES (?,?,?,?,?,?)", (index, *image_row))
+            if shift_from_previous is not None:
+                s = shift_from_previous
+                conn.execute("UPDATE nodes SET shift_dx_px=?, shift_dy_px=?, shift_similarity=? WHERE idx=?",
+                             (float(s.dx_px), float(s.dy_px), float(s.similarity), index - 1))
+            self._write_pending()
+
+        self._transaction(write)
+        self._count += 1
+        self._last_distance_m = float(distance_m)
+        return index
+
+    def set_shift(self, index: int, shift: NodeShift) -> None:
+        """Store node `index`'s shift to the next node afterwards (committed at once)."""
+        self._require_open()
+        if not 0 <= index < self._count:
+            raise RouteError(f"{self.path}: no node {index} to set a shift on (route has {self._count})")
+        _finite(f"{self.path}: node {index}", dx_px=shift.dx_px, dy_px=shift.dy_px, similarity=shift.similarity)
+        self._transaction(lambda: self._conn.execute(
+            "UPDATE nodes SET shift_dx_px=?, shift_dy_px=?, shift_similarity=? WHERE idx=?",
+            (float(shift.dx_px), float(shift.dy_px), float(shift.similarity), index)))
+
+    def close(self) -> None:
+        """Write the remaining commands, mark the route complete and fold the WAL into the one file."""
+        if self._conn is None:
+            return
+        conn, self._conn = self._conn, None
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+            self._write_pending(conn)
+            for key, value in (("complete", True), ("closed_utc", utc_now()), ("node_count", self._count)):
+                conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, json.dumps(value)))
+            conn.execute("COMMIT")
+            conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            conn.execute("PRAGMA journal_mode=DELETE")
+        except sqlite3.Error as exc:
+            raise RouteError(f"{self.path}: closing the route failed ({exc}); the nodes written so far are "
+                             "kept in the file and its -wal file, keep both") from exc
+        finally:
+            conn.close()
+        log.info("route %s: closed with %d nodes", self.path, self._count)
+
+    # -- internals ---------------------------------------------------------------------------------------------
+    def _require_open(self) -> None:
+        if self._conn is None:
+            raise RouteError(f"{self.path}: the route writer is closed")
+
+    def _transaction(self, body) -> None:
+        conn = self._conn
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+            body()
+            conn.execute("COMMIT")
+        except BaseException as exc:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            if isinstance(exc, sqlite3.Error):
+                raise RouteError(f"{self.path}: writing failed: {exc}") from exc
+            raise
+
+    def _write_pending(self, conn: Optional[sqlite3.Connection] = None) -> None:
+        if self._pending:
+            (conn or self._conn).executemany(
+                "INSERT INTO commands (time_s, distance_m, forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s) "
+                "VALUES (?,?,?,?,?,?)", self._pending)
+            self._pending = []
+
+    def _encode_features(self, f: Features, where: str) -> tuple:
+        kp, desc, scores = f.keypoints, f.descriptors, f.scores
+        n = kp.shape[0]
+        if kp.shape != (n, 2) or desc.ndim != 2 or desc.shape[0] != n or scores.shape != (n,):
+            raise RouteError(f"{where}: features have inconsistent shapes: keypoints {kp.shape}, descriptors "
+                             f"{desc.shape}, scores {scores.shape}")
+        if desc.shape[1] != self.metadata.descriptor_dim:
+            raise RouteError(f"{where}: descriptors are {desc.shape[1]}-D, the route's extractor gives "
+                             f"{self.metadata.descriptor_dim}-D")
+        if not (np.isfinite(kp).all() and np.isfinite(desc).all() and np.isfinite(scores).all()):
+            raise RouteError(f"{where}: features hold non-finite values")
+        limit = self.storage.max_keypoints
+        if limit is not None and n > limit:
+            keep = np.sort(np.argsort(-scores, kind="stable")[:limit])
+            kp, desc, scores, n = kp[keep], desc[keep], scores[keep], limit
+        encoding = self.storage.descriptor_encoding
+        try:
+            kp_blob = codec.encode_keypoints(kp)
+        except ValueError as exc:
+            raise RouteError(f"{where}: {exc}") from None
+        d_blob = codec.encode_descriptors(desc, encoding)
+        s_blob = codec.encode_float16(scores)
+        return (n, desc.shape[1], encoding, int(f.image_size[0]), int(f.image_size[1]), float(f.scale[0]),
+                float(f.scale[1]), kp_blob, d_blob, s_blob, _crc(kp_blob, d_blob, s_blob))
+
+    def _encode_global(self, vector: np.ndarray, where: str) -> tuple:
+        v = np.asarray(vector, np.float32).reshape(-1)
+        if v.size == 0 or not np.isfinite(v).all():
+            raise RouteError(f"{where}: the global descriptor is empty or not finite")
+        if self._global_dim is None:
+            self._global_dim = v.size
+        elif v.size != self._global_dim:
+            raise RouteError(f"{where}: global descriptor has {v.size} values, earlier nodes {self._global_dim}")
+        blob = codec.encode_float16(v)
+        return (v.size, blob, _crc(blob))
+
+    def _encode_image(self, image: np.ndarray, where: str, other_bytes: int) -> tuple:
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            shape = getattr(image, "shape", None)
+            raise RouteError(f"{where}: image must be an (H, W, 3) uint8 RGB array, got {shape}")
+        w, h = self.metadata.working_width, self.metadata.working_height
+        if image.shape[:2] != (h, w):
+            interp = cv2.INTER_AREA if image.shape[1] > w else cv2.INTER_LINEAR
+            image = cv2.resize(image, (w, h), interpolation=interp)
+        st = self.storage
+        quality = st.jpeg_quality
+        blob = codec.encode_jpeg(image, quality)
+        if st.max_bytes_per_node is not None:
+            # the image is the one part that can shrink: lower its quality until the node fits its budget
+            budget = st.max_bytes_per_node - other_bytes - ROW_OVERHEAD_BYTES
+            while len(blob) > budget and quality > st.min_jpeg_quality:
+                quality = max(st.min_jpeg_quality, quality - 5)
+                blob = codec.encode_jpeg(image, quality)
+            if len(blob) > budget:
+                log.warning("%s: node takes %d bytes, over the %d-byte budget even at JPEG quality %d", where,
+                            len(blob) + other_bytes + ROW_OVERHEAD_BYTES, st.max_bytes_per_node, quality)
+        return (w, h, quality, blob, _crc(blob))
+
+
+def _storage_dict(storage: RouteStorageConfig) -> dict:
+    return dataclasses.asdict(storage)
+
+
+# --- reading ---------------------------------------------------------------------------------------------------
+
+def _check_header(path: Path) -> None:
+    """Tell a non-SQLite or truncated file apart before SQLite gives its terse 'file is not a database'."""
+    size = path.stat().st_size
+    if size == 0:
+        raise RouteError(f"{path}: not a route file: the file is empty")
+    with path.open("rb") as fh:
+        header = fh.read(100)
+    if not header.startswith(SQLITE_MAGIC):
+        raise RouteError(f"{path}: not a route file: no SQLite header (another kind of file, or its header "
+                         "is damaged)")
+    if len(header) < 100:
+        raise RouteError(f"{path}: truncated: only {size} bytes, shorter than an SQLite header")
+    page_size = struct.unpack(">H", header[16:18])[0]
+    page_size = 65536 if page_size == 1 else page_size
+    if page_size < 512 or page_size & (page_size - 1):
+        raise RouteError(f"{path}: damaged: the SQLite header gives an invalid page size {page_size}")
+    change_counter, pages, valid_for = (struct.unpack(">I", header[o:o + 4])[0] for o in (24, 28, 92))
+    if size % page_size:
+        raise RouteError(f"{path}: truncated or damaged: {size} bytes is not a whole number of "
+                         f"{page_size}-byte pages")
+    if change_counter == valid_for and pages * page_size > size:
+        raise RouteError(f"{path}: truncated: {size} bytes, its header says {pages * page_size}")
+
+
+class RouteMap:
+    """A route opened for reading. Opening reads only the metadata and the node count; node rows, features,
+    images and descriptors are read when asked for, and decoded features are kept in a small cache."""
+
+    def __init__(self, path: Path, conn: sqlite3.Connection, metadata: RouteMetadata, info: dict,
+                 cache_nodes: int = 256):
+        self.path = path
+        self.metadata = metadata
+        self.info = info  # the meta rows that are not RouteMetadata: format, storage, complete, closed_utc, ...
+        self._conn = conn
+        self._count = int(self._query("SELECT COUNT(*) FROM nodes", "counting nodes")[0][0])
+        self._cache: OrderedDict[int, Features] = OrderedDict()
+        self._cache_nodes = cache_nodes
+        self._distances: Optional[np.ndarray] = None
+        self._global: Optional[np.ndarray] = None
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, expect: Optional[RouteMetadata] = None) -> "RouteMap":
+        """Open a route read-only; with `expect`, refuse one taught with another extractor or camera."""
+        path = Path(path)
+        if not path.is_file():
+            raise RouteError(f"{path}: no such route file")
+        _check_header(path)
+        try:
+            conn = sqlite3.connect(path.resolve().as_uri() + "?mode=ro", uri=True, isolation_level=None)
+        except sqlite3.Error as exc:
+            raise RouteError(f"{path}: cannot open: {exc}") from exc
+        try:
+            route = cls._from_connection(path, conn)
+        except BaseException:
+            conn.close()
+            raise
+        if expect is not None:
+            route.check_compatible(expect)
+        return route
+
+    @classmethod
+    def _from_connection(cls, path: Path, conn: sqlite3.Connection) -> "RouteMap":
+        try:
+            app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        except sqlite3.DatabaseError as exc:
+            raise RouteError(f"{path}: not a route file or damaged: {exc}") from exc
+        if app_id != APPLICATION_ID:
+            kind = f"an SQLite database with tables {', '.join(sorted(tables))}" if tables else "an empty SQLite db"
+            raise RouteError(f"{path}: not a route file: {kind}, without the tnr-air route mark")
+        if version > SCHEMA_VERSION:
+            raise RouteError(f"{path}: route schema version {version} is newer than this tnr-air reads "
+                             f"({SCHEMA_VERSION}); upgrade tnr-air to open it")
+        if version < 1:
+            raise RouteError(f"{path}: damaged: route schema version {version} is invalid")
+        missing = [t for t in TABLES if t not in tables]
+        if missing:
+            raise RouteError(f"{path}: damaged: missing table(s) {', '.join(missing)}")
+        try:
+            raw = dict(conn.execute("SELECT key, value FROM meta"))
+            rows = {k: json.loads(v) for k, v in raw.items()}
+        except (sqlite3.DatabaseError, ValueError) as exc:
+            raise RouteError(f"{path}: damaged: cannot read the route metadata: {exc}") from exc
+        metadata = RouteMetadata.from_rows(rows, str(path))
+        names = set(metadata.to_rows())
+        info = {k: v for k, v in rows.items() if k not in names}
+        return cls(path, conn, metadata, info)
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> "RouteMap":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+    def __len__(self) -> int:
+        return self._count
+
+    @property
+    def complete(self) -> bool:
+        """False when teaching stopped without closing the route (a crash): the nodes it has are sound."""
+        return bool(self.info.get("complete", False))
+
+    def check_compatible(self, expected: RouteMetadata) -> None:
+        """Raise RouteError when this route cannot be repeated with the `expected` setup."""
+        problems = self.metadata.differences(expected)
+        if problems:
+            raise RouteError(f"{self.path}: taught with another setup than the one configured: "
+                             + "; ".join(problems))
+        if self.metadata.extractor_version != expected.extractor_version:
+            log.warning("%s: taught with %s %s, running %s", self.path, self.metadata.extractor,
+                        self.metadata.extractor_version, expected.extractor_version)
+
+    # -- per node ----------------------------------------------------------------------------------------------
+    def node(self, index: int) -> RouteNode:
+        i = self._index(index)
+        r = self._query("SELECT * FROM nodes WHERE idx=?", f"reading node {i}", (i,))
+        if not r:
+            raise RouteError(f"{self.path}: damaged: node {i} is missing")
+        return self._node_from_row(r[0])
+
+    def nodes(self) -> Iterator[RouteNode]:
+        for row in self._query("SELECT * FROM nodes ORDER BY idx", "reading nodes"):
+            yield self._node_from_row(row)
+
+    def features(self, index: int) -> Features:
+        i = self._index(index)
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        r = self._query("SELECT count, dim, encoding, image_width, image_height, scale_x, scale_y, keypoints, "
+                        "descriptors, scores, crc32 FROM node_features WHERE idx=?", f"reading node {i}", (i,))
+        if not r:
+            raise RouteError(f"{self.path}: damaged: the features of node {i} are missing")
+        n, dim, enc, w, h, sx, sy, kp_b, d_b, s_b, crc = r[0]
+        self._check_crc(i, "features", crc, kp_b, d_b, s_b)
+        try:
+            feats = Features(codec.decode_keypoints(kp_b, n), codec.decode_descriptors(d_b, n, dim, enc),
+                             codec.decode_float16(s_b, n, "scores"), (int(w), int(h)), (float(sx), float(sy)))
+        except (ValueError, TypeError) as exc:
+            raise RouteError(f"{self.path}: damaged: node {i} features: {exc}") from None
+        self._cache[i] = feats
+        if len(self._cache) > self._cache_nodes:
+            self._cache.popitem(last=False)
+        return feats
+
+    def image(self, index: int) -> np.ndarray:
+        """The node's image, RGB uint8 at the working resolution."""
+        w, h, jpeg = self._image_row(index)
+        try:
+            return codec.decode_jpeg(jpeg, w, h)
+        except ValueError as exc:
+            raise RouteError(f"{self.path}: damaged: node {self._index(index)} image: {exc}") from None
+
+    def image_jpeg(self, index: int) -> bytes:
+        """The node's image as stored (JPEG bytes), for exporting without re-encoding."""
+        return self._image_row(index)[2]
+
+    def global_descriptor(self, index: int) -> np.ndarray:
+        i = self._index(index)
+        r = self._query("SELECT dim, vector, crc32 FROM node_global WHERE idx=?", f"reading node {i}", (i,))
+        if not r:
+            raise RouteError(f"{self.path}: damaged: the global descriptor of node {i} is missing")
+        dim, blob, crc = r[0]
+        self._check_crc(i, "global descriptor", crc, blob)
+        try:
+            return codec.decode_float16(blob, dim, "global descriptor values")
+        except ValueError as exc:
+            raise RouteError(f"{self.path}: damaged: node {i}: {exc}") from None
+
+    # -- whole route -------------------------------------------------------------------------------------------
+    @property
+    def distances(self) -> np.ndarray:
+        """(N,) float64 distance of each node along the route, metres."""
+        if self._distances is None:
+            rows = self._query("SELECT distance_m FROM nodes ORDER BY idx", "reading distances")
+            self._distances = np.array([r[0] for r in rows], float).reshape(-1)
+        return self._distances
+
+    def poses(self) -> np.ndarray:
+        """(N, 4) float64: x, y, z (m) and yaw (rad) of each node."""
+        rows = self._query("SELECT x_m, y_m, z_m, yaw_rad FROM nodes ORDER BY idx", "reading poses")
+        return np.array(rows, float).reshape(-1, 4)
+
+    def times(self) -> np.ndarray:
+        rows = self._query("SELECT time_s FROM nodes ORDER BY idx", "reading times")
+        return np.array([r[0] for r in rows], float).reshape(-1)
+
+    def global_descriptors(self) -> np.ndarray:
+        """(N, G) float32, one global descriptor per node (read once, then kept)."""
+        if self._global is None:
+            out = None
+            for i, (dim, blob, crc) in enumerate(self._query(
+                    "SELECT dim, vector, crc32 FROM node_global ORDER BY idx", "reading global descriptors")):
+                self._check_crc(i, "global descriptor", crc, blob)
+                if out is None:
+                    out = np.empty((self._count, dim), np.float32)
+                try:
+                    out[i] = codec.decode_float16(blob, dim, "global descriptor values")
+                except ValueError as exc:
+                    raise RouteError(f"{self.path}: damaged: node {i}: {exc}") from None
+            self._global = out if out is not None else np.zeros((0, 0), np.float32)
+        return self._global
+
+    def commands(self) -> CommandLog:
+        rows = self._query("SELECT time_s, distance_m, forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s "
+                           "FROM commands ORDER BY id", "reading commands")
+        a = np.array(rows, float).reshape(-1, 6)
+        return CommandLog(a[:, 0].copy(), a[:, 1].copy(), a[:, 2:].copy())
+
+    def size_bytes(self) -> int:
+        """Bytes on disk, including a -wal file left by an interrupted teach."""
+        wal = Path(str(self.path) + "-wal")
+        return self.path.stat().st_size + (wal.stat().st_size if wal.exists() else 0)
+
+    def integrity_check(self) -> list[str]:
+        """SQLite's own check of the whole file; an empty list when it is sound."""
+        rows = self._query("PRAGMA integrity_check", "checking integrity")
+        return [r[0] for r in rows if r[0] != "ok"]
+
+    # -- internals ---------------------------------------------------------------------------------------------
+    def _index(self, index: int) -> int:
+        i = int(index)
+        if i < 0:
+            i += self._count
+        if not 0 <= i < self._count:
+            raise IndexError(f"{self.path}: node {index} out of range (route has {self._count} nodes)")
+        return i
+
+    def _query(self, sql: str, doing: str, params: tuple = ()) -> list:
+        try:
+            return self._conn.execute(sql, params).fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise RouteError(f"{self.path}: damaged or truncated ({exc}) while {doing}") from exc
+
+    def _check_crc(self, i: int, what: str, crc: int, *blobs: bytes) -> None:
+        if _crc(*blobs) != crc:
+            raise RouteError(f"{self.path}: damaged: node {i} {what} fail their checksum")
+
+    def _image_row(self, index: int) -> tuple[int, int, bytes]:
+        i = self._index(index)
+        r = self._query("SELECT width, height, jpeg, crc32 FROM node_images WHERE idx=?", f"reading node {i}", (i,))
+        if not r:
+            raise RouteError(f"{self.path}: damaged: the image of node {i} is missing")
+        w, h, jpeg, crc = r[0]
+        self._check_crc(i, "image", crc, jpeg)
+        return int(w), int(h), jpeg
+
+    def _node_from_row(self, r) -> RouteNode:
+        idx, dist, t, x, y, z, yaw, cf, cr, cd, cy, sdx, sdy, ssim = r
+        values = (dist, t, x, y, z, yaw, cf, cr, cd, cy)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            raise RouteError(f"{self.path}: damaged: node {idx} holds a non-numeric or non-finite value")
+        shift = NodeShift(sdx, sdy, ssim) if sdx is not None else None
+        return RouteNode(int(idx), float(dist), float(t), Pose(x, y, z, yaw), VelocityCommand(cf, cr, cd, cy), shift)
