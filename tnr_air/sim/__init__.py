@@ -1,0 +1,1 @@
+"""The simulator: textured 3-D worlds, a pinhole renderer, simulated vehicles and scenarios."""
