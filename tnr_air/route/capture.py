@@ -68,7 +68,7 @@ class CapturePolicy:
         if sample.distance_m - node_distance >= spacing - 1e-9:
             return CaptureDecision(True, "spacing", spacing, turn)
         if cfg.max_heading_change_deg is not None and \
-                abs(self._yaw_unwrapped - node_yaw) >= math.radians(cfg.max_heading_change_deg):
+                abs(self._yaw_unwrapped - node_yaw) >= math.radians(cfg.max_heading_change_deg) - 1e-9:
             return CaptureDecision(True, "heading", spacing, turn)
         if cfg.max_image_shift_px is not None and sample.image_shift_px is not None and \
                 abs(sample.image_shift_px) >= cfg.max_image_shift_px:

@@ -66,7 +66,7 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
         return report
     with route:
         try:
-            report.problems += [f"sqlite: {p}" for p in route.integrity_check()[:max_problems]]
+            report.problems += [f"sqlite integrity check: {p}" for p in route.integrity_check()[:max_problems]]
         except RouteError as exc:
             report.problems.append(str(exc))
         if not route.complete:

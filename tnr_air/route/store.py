@@ -582,7 +582,7 @@ class RouteMap:
 
     def _check_crc(self, i: int, what: str, crc: int, *blobs: bytes) -> None:
         if _crc(*blobs) != crc:
-            raise RouteError(f"{self.path}: damaged: node {i} {what} fail their checksum")
+            raise RouteError(f"{self.path}: damaged: node {i} {what}: checksum mismatch")
 
     def _image_row(self, index: int) -> tuple[int, int, bytes]:
         i = self._index(index)

@@ -1,0 +1,76 @@
+"""Kill a real teaching process with SIGKILL mid-write: the route opens cleanly and keeps every committed node."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from tnr_air.route import RouteMap
+from tnr_air.route.inspection import verify
+
+WRITER = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from tnr_air.odometry import Pose
+    from tnr_air.route import RouteWriter
+    from tnr_air.route.synthetic import synthetic_features, synthetic_image, synthetic_metadata
+    from tnr_air.vehicles.base import VelocityCommand
+
+    rng = np.random.default_rng(0)
+    writer = RouteWriter.create(sys.argv[1], synthetic_metadata())
+    i = 0
+    while True:  # teach forever; the test kills us
+        for k in range(5):
+            writer.add_command(i + 0.2 * k, 0.5 * i, VelocityCommand(1.0, 0, 0, 0))
+        writer.add_node(distance_m=0.5 * i, time_s=float(i), pose=Pose(0.5 * i, 0, -1, 0),
+                        command=VelocityCommand(1.0, 0, 0, 0), image=synthetic_image(rng),
+                        features=synthetic_features(rng, 1024), global_descriptor=np.ones(64, np.float32))
+        print(i, flush=True)  # node i is committed
+        i += 1
+""")
+
+
+@pytest.mark.parametrize("kill_after_nodes", [3, 25])
+def test_sigkill_mid_teach_loses_at_most_the_node_being_written(tmp_path, kill_after_nodes):
+    path = tmp_path / "route.db"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]), OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True, env=env)
+    committed = -1
+    try:
+        deadline = time.monotonic() + 60
+        while committed < kill_after_nodes - 1:
+            line = proc.stdout.readline()
+            assert line, f"writer died early with status {proc.poll()}"
+            committed = int(line)
+            assert time.monotonic() < deadline, "writer too slow"
+        time.sleep(0.013)  # land somewhere inside a later node's write
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        for line in proc.stdout:  # nodes reported after we read, before the kill landed
+            committed = int(line)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
+    assert proc.returncode == -signal.SIGKILL
+
+    report = verify(path)
+    assert report.ok, report.problems
+    assert any("without closing" in n for n in report.notes)
+    with RouteMap.open(path) as route:
+        n = len(route)
+        # every reported node is there; at most the one being written when killed is not (or is, complete)
+        assert committed + 1 <= n <= committed + 2
+        assert not route.complete
+        for i in range(n):
+            assert len(route.features(i)) == 1024
+            assert route.image(i).shape == (336, 336, 3)
+            assert route.node(i).distance_m == 0.5 * i
+        assert len(route.commands()) == 5 * n  # each node's commands were committed with it
