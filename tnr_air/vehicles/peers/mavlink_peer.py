@@ -1,0 +1,485 @@
+"""A stand-in MAVLink autopilot on loopback, as ArduPilot (ArduCopter) or as PX4 behave in what tnr-air uses.
+
+Both flavours:
+- HEARTBEAT at 1 Hz with the flavour's autopilot/type/base_mode/custom_mode encoding;
+- COMMAND_LONG answered with COMMAND_ACK; refusals also explained in STATUSTEXT, in the autopilot's words;
+- arming refused until a position estimate exists (`position_estimate_after_s` after start);
+- MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, MAV_CMD_DO_SET_MODE and SET_MODE, SET_MESSAGE_INTERVAL,
+  MAV_CMD_REQUEST_MESSAGE (AUTOPILOT_VERSION), PARAM_SET/PARAM_REQUEST_READ for a few parameters;
+- SET_POSITION_TARGET_LOCAL_NED velocity + yaw-rate setpoints (LOCAL_NED, BODY_NED, BODY_OFFSET_NED) fly a
+  first-order simulated UAV;
+- auto-disarm on the ground 10 s after arming without a takeoff, and after landing.
+
+ArduPilot: custom_mode is the ArduCopter mode number (STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6,
+LAND 9, POSHOLD 16, BRAKE 17); it sends nothing but HEARTBEAT (and replies) until streams are requested with
+REQUEST_DATA_STREAM or SET_MESSAGE_INTERVAL; mode changes are unchecked while disarmed (the arming checks
+catch it, as in ArduCopter); setpoints act only in GUIDED; a velocity setpoint older than 3 s stops the
+vehicle.
+
+PX4: custom_mode = main_mode << 16 | sub_mode << 24 (MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 with sub modes
+READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6; OFFBOARD 6); it streams by default; OFFBOARD is
+refused unless setpoints are already streaming, and it leaves OFFBOARD for Hold (AUTO.LOITER) when they stop
+for more than `offboard_timeout_s`; NAV_TAKEOFF climbs to MIS_TAKEOFF_ALT in AUTO.TAKEOFF, then holds.
+
+Test hooks: `pilot_set_mode(name)` (the pilot's mode switch), `go_silent()` (link loss: nothing goes out),
+`inject_raw(bytes)` (noise on the link). Every loop is bounded by `stop()` and `max_lifetime_s`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from typing import Optional
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+from tnr_air.vehicles.peers.flight import FirstOrderUav  # noqa: E402
+
+log = logging.getLogger(__name__)
+M = mavutil.mavlink
+
+ARDUCOPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
+                    "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "POSHOLD": 16, "BRAKE": 17,
+                    "SMART_RTL": 21}
+ARDUCOPTER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "CIRCLE", "DRIFT", "POSHOLD", "BRAKE", "SMART_RTL"}
+PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
+PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
+
+# ArduPilot stream groups (REQUEST_DATA_STREAM ids) and the messages of each that this peer knows
+ARDUPILOT_STREAM_GROUPS = {
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS,),
+}
+PX4_DEFAULT_STREAMS_HZ = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+                          M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+                          M.MAVLINK_MSG_ID_ATTITUDE: 20.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}
+
+VELOCITY_IGNORED = M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE | \
+    M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+HOME_LAT_E7, HOME_LON_E7, HOME_AMSL_M = 501020000, 143930000, 380.0
+
+
+class MavlinkPeer:
+    def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
+                 offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
+                 battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
+                 uav: Optional[FirstOrderUav] = None):
+        if flavour not in ("ardupilot", "px4"):
+            raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
+        self.flavour = flavour
+        self.uav = uav or FirstOrderUav()
+        self.position_estimate_after_s = position_estimate_after_s
+        self.offboard_timeout_s = offboard_timeout_s
+        self.climb_m_s = climb_m_s
+        self.land_m_s = land_m_s
+        self.battery_pct = battery_pct
+        self.max_lifetime_s = max_lifetime_s
+        self.conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=1)
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.params = {"MIS_TAKEOFF_ALT": 2.5} if flavour == "px4" else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0}
+        self.mode = "STABILIZE" if flavour == "ardupilot" else "POSCTL"
+        self.armed = False
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._silent = threading.Event()
+        self._boot_t = time.monotonic()
+        self._armed_t = 0.0
+        self._landed_t: Optional[float] = None
+        self._target_alt_m: Optional[float] = None  # takeoff/land in progress
+        self._setpoint = (0.0, 0.0, 0.0, 0.0)  # body forward, right, down, yaw rate
+        self._setpoint_t = -1e9
+        self._intervals_s: dict[int, float] = {}  # message id -> period, as requested (or PX4's defaults)
+        self._next_send_t: dict[int, float] = {}
+        if flavour == "px4":
+            self._intervals_s = {k: 1.0 / hz for k, hz in PX4_DEFAULT_STREAMS_HZ.items()}
+        # what happened, for the tests
+        self.received_setpoints = 0
+        self.setpoint_frames: set[int] = set()
+        self.setpoint_masks: set[int] = set()
+        self.stream_requests: list[tuple[str, int, float]] = []  # ("interval"|"data_stream", id, rate_hz)
+        self.statustexts: list[str] = []
+        self.acks: list[tuple[int, int]] = []  # (command, result)
+        self.mode_history: list[str] = [self.mode]
+        self.gcs_heartbeats = 0
+        self.companion_types: set[int] = set()
+        self._threads = [threading.Thread(target=f, name=f"mavlink-peer-{f.__name__}", daemon=True)
+                         for f in (self._rx_loop, self._tx_loop)]
+
+    # --- control from the test -----------------------------------------------------------------------------
+
+    def start(self) -> "MavlinkPeer":
+        self._boot_t = time.monotonic()
+        for t in self._threads:
+            t.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            if t.is_alive():
+                t.join(timeout=2.0)
+        self.conn.close()
+
+    def __enter__(self) -> "MavlinkPeer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def pilot_set_mode(self, name: str) -> None:
+        """The pilot flips the mode switch (RC): no checks, as the pilot always wins."""
+        self._set_mode(name, reason="RC")
+
+    def go_silent(self) -> None:
+        self._silent.set()
+
+    def resume(self) -> None:
+        self._silent.clear()
+
+    def inject_raw(self, data: bytes) -> None:
+        with self._send_lock:
+            self.conn.write(data)
+
+    @property
+    def position_ok(self) -> bool:
+        return time.monotonic() - self._boot_t >= self.position_estimate_after_s
+
+    @property
+    def in_command_mode(self) -> bool:
+        return self.mode == ("GUIDED" if self.flavour == "ardupilot" else "OFFBOARD")
+
+    # --- encodings -----------------------------------------------------------------------------------------
+
+    def custom_mode(self) -> int:
+        if self.flavour == "ardupilot":
+            return ARDUCOPTER_MODES[self.mode]
+        main, _, sub = self.mode.partition(".")
+        return PX4_MAIN[main] << 16 | (PX4_AUTO_SUB[sub] << 24 if sub else 0)
+
+    def mode_from_numbers(self, main: int, sub: int = 0) -> Optional[str]:
+        if self.flavour == "ardupilot":
+            return next((n for n, v in ARDUCOPTER_MODES.items() if v == main), None)
+        name = next((n for n, v in PX4_MAIN.items() if v == main), None)
+        if name == "AUTO":
+            sub_name = next((n for n, v in PX4_AUTO_SUB.items() if v == sub), None)
+            return f"AUTO.{sub_name}" if sub_name else None
+        return name
+
+    def base_mode(self) -> int:
+        flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode in ("GUIDED", "AUTO", "RTL", "LAND", "OFFBOARD") or self.mode.startswith("AUTO."):
+            flags |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
+        else:
+            flags |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.armed:
+            flags |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return flags
+
+    # --- sending -------------------------------------------------------------------------------------------
+
+    def _send(self, fn_name: str, *args) -> None:
+        if self._silent.is_set():
+            return
+        with self._send_lock:
+            try:
+                getattr(self.conn.mav, fn_name)(*args)
+            except OSError:
+                pass  # nobody listening yet (udpout) or the link is gone
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self.statustexts.append(text)
+        self._send("statustext_send", severity, text.encode()[:50])
+
+    def _ack(self, command: int, result: int) -> None:
+        self.acks.append((command, result))
+        self._send("command_ack_send", command, result)
+
+    def _time_boot_ms(self) -> int:
+        return int((time.monotonic() - self._boot_t) * 1000) & 0xFFFFFFFF
+
+    def _send_heartbeat(self) -> None:
+        status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+        autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavour == "ardupilot" else M.MAV_AUTOPILOT_PX4
+        self._send("heartbeat_send", M.MAV_TYPE_QUADROTOR, autopilot, self.base_mode(), self.custom_mode(), status)
+
+    def _send_stream(self, msg_id: int) -> None:
+        p = self.uav.pose()
+        vn, ve, vd = self.uav.velocity_ned()
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if self.position_ok:  # no local position without an estimate, as both autopilots
+                self._send("local_position_ned_send", self._time_boot_ms(), p.x_m, p.y_m, p.z_m, vn, ve, vd)
+        elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            if self.position_ok:
+                lat = HOME_LAT_E7 + int(p.x_m / 111_320 * 1e7)
+                lon = HOME_LON_E7 + int(p.y_m / (111_320 * math.cos(math.radians(HOME_LAT_E7 / 1e7))) * 1e7)
+                self._send("global_position_int_send", self._time_boot_ms(), lat, lon,
+                           int((HOME_AMSL_M + p.altitude_m) * 1000), int(p.altitude_m * 1000),
+                           int(vn * 100), int(ve * 100), int(vd * 100),
+                           int(math.degrees(p.yaw_rad) % 360 * 100))
+        elif msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            self._send("attitude_send", self._time_boot_ms(), p.roll_rad, p.pitch_rad, p.yaw_rad, 0.0, 0.0,
+                       self.uav.yaw_rate())
+        elif msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            self._send("sys_status_send", sensors, sensors, sensors, 300, 12400, -1, int(self.battery_pct),
+                       0, 0, 0, 0, 0, 0)
+        elif msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            self._send("battery_status_send", 0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500,
+                       [4133, 4133, 4133] + [65535] * 7, -1, -1, -1, int(self.battery_pct))
+        elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            self._send("extended_sys_state_send", M.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+
+    def landed_state(self) -> int:
+        if self._target_alt_m is not None:
+            return M.MAV_LANDED_STATE_TAKEOFF if self._target_alt_m > 0 else M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR if self.uav.is_airborne() else M.MAV_LANDED_STATE_ON_GROUND
+
+    # --- loops ---------------------------------------------------------------------------------------------
+
+    def _alive(self) -> bool:
+        return not self._stop.is_set() and time.monotonic() - self._boot_t < self.max_lifetime_s
+
+    def _rx_loop(self) -> None:
+        while self._alive():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    break
+                continue
+            if msg is None:
+                continue
+            try:
+                self._handle(msg)
+            except Exception:  # a peer bug must show, not hang the test silently
+                log.exception("mavlink peer: handling %s failed", msg.get_type())
+
+    def _tx_loop(self) -> None:
+        dt = 0.02
+        next_hb = time.monotonic()
+        while self._alive():
+            t0 = time.monotonic()
+            self._physics(dt, t0)
+            if t0 >= next_hb:
+                next_hb = t0 + 1.0
+                self._send_heartbeat()
+            for msg_id, period in list(self._intervals_s.items()):
+                if period > 0 and t0 >= self._next_send_t.get(msg_id, 0.0):
+                    self._next_send_t[msg_id] = t0 + period
+                    self._send_stream(msg_id)
+            time.sleep(max(0.0, dt - (time.monotonic() - t0)))
+
+    def _physics(self, dt: float, now: float) -> None:
+        if self._target_alt_m is not None:
+            err = self._target_alt_m - self.uav.altitude_m
+            rate = self.climb_m_s if err > 0 else self.land_m_s
+            self.uav.command(0.0, 0.0, -math.copysign(min(rate, 2 * abs(err) + 0.2), err), 0.0)
+            if self._target_alt_m > 0 and abs(err) < 0.1:
+                self._target_alt_m = None
+                self.uav.command(0.0, 0.0, 0.0, 0.0)
+                if self.flavour == "px4":
+                    self._set_mode("AUTO.LOITER", reason="takeoff done")
+            elif self._target_alt_m <= 0 and self.uav.altitude_m <= 0.0:
+                self._target_alt_m = None
+                self._landed_t = now
+        elif self.in_command_mode and self.armed:
+            age = now - self._setpoint_t
+            if self.flavour == "px4" and age > self.offboard_timeout_s:
+                self._statustext(M.MAV_SEVERITY_WARNING, "Failsafe: offboard control signal lost, holding")
+                self.uav.command(0.0, 0.0, 0.0, 0.0)
+                self._set_mode("AUTO.LOITER", reason="offboard loss")
+            elif self.flavour == "ardupilot" and age > 3.0:
+                self.uav.command(0.0, 0.0, 0.0, 0.0)  # ArduCopter's guided velocity timeout
+            else:
+                self.uav.command(*self._setpoint)
+        else:
+            self.uav.command(0.0, 0.0, 0.0, 0.0)  # the peer's "pilot" holds position
+        self.uav.step(dt)
+        # auto-disarm: after landing, or 10 s armed on the ground without a takeoff
+        if self.armed and not self.uav.is_airborne() and self._target_alt_m is None:
+            if (self._landed_t is not None and now - self._landed_t > 0.5) or now - self._armed_t > 10.0:
+                self._disarm("auto disarm")
+
+    # --- handling ------------------------------------------------------------------------------------------
+
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self.gcs_heartbeats += 1
+            self.companion_types.add(msg.type)
+        elif kind == "COMMAND_LONG":
+            self._command(msg)
+        elif kind == "SET_MODE":
+            main, sub = (msg.custom_mode, 0) if self.flavour == "ardupilot" else \
+                ((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+            self._request_mode(self.mode_from_numbers(main, sub))
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._setpoint_msg(msg)
+        elif kind == "REQUEST_DATA_STREAM":
+            for msg_id in ARDUPILOT_STREAM_GROUPS.get(msg.req_stream_id, ()) if msg.req_stream_id else \
+                    [m for group in ARDUPILOT_STREAM_GROUPS.values() for m in group]:
+                self._intervals_s[msg_id] = 1.0 / msg.req_message_rate if msg.start_stop and msg.req_message_rate else 0
+            self.stream_requests.append(("data_stream", msg.req_stream_id, float(msg.req_message_rate)))
+        elif kind == "PARAM_SET":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            if name in self.params:
+                self.params[name] = float(msg.param_value)
+            self._param_value(name)
+        elif kind == "PARAM_REQUEST_READ":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            self._param_value(name)
+
+    def _param_value(self, name: str) -> None:
+        if name in self.params:
+            names = sorted(self.params)
+            self._send("param_value_send", name.encode(), self.params[name], M.MAV_PARAM_TYPE_REAL32, len(names),
+                       names.index(name))
+
+    def _command(self, msg) -> None:
+        c = msg.command
+        if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 == 1:
+                self._ack(c, self._arm())
+            else:
+                forced = int(msg.param2) == 21196
+                if self.uav.is_airborne() and not forced:
+                    self._ack(c, M.MAV_RESULT_FAILED)
+                else:
+                    self._disarm("commanded")
+                    self.uav.motors_on = False
+                    self._ack(c, M.MAV_RESULT_ACCEPTED)
+        elif c == M.MAV_CMD_DO_SET_MODE:
+            if not int(msg.param1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._ack(c, M.MAV_RESULT_UNSUPPORTED)
+                return
+            self._ack(c, self._request_mode(self.mode_from_numbers(int(msg.param2), int(msg.param3))))
+        elif c == M.MAV_CMD_NAV_TAKEOFF:
+            self._ack(c, self._takeoff(msg.param7))
+        elif c == M.MAV_CMD_NAV_LAND:
+            if not self.armed:
+                self._ack(c, M.MAV_RESULT_FAILED)
+                return
+            self._set_mode("LAND" if self.flavour == "ardupilot" else "AUTO.LAND", reason="command")
+            self._target_alt_m = 0.0
+            self._ack(c, M.MAV_RESULT_ACCEPTED)
+        elif c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(msg.param1), msg.param2
+            if interval_us < 0:
+                self._intervals_s[msg_id] = 0.0
+            elif interval_us == 0:
+                self._intervals_s[msg_id] = 1.0 / PX4_DEFAULT_STREAMS_HZ.get(msg_id, 1.0)
+            else:
+                self._intervals_s[msg_id] = interval_us / 1e6
+            self.stream_requests.append(("interval", msg_id, 1e6 / interval_us if interval_us > 0 else 0.0))
+            self._ack(c, M.MAV_RESULT_ACCEPTED)
+        elif c in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            if c == M.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) != M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                if int(msg.param1) in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
+                                       M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE):
+                    self._ack(c, M.MAV_RESULT_ACCEPTED)
+                    self._send_stream(int(msg.param1))
+                else:
+                    self._ack(c, M.MAV_RESULT_UNSUPPORTED)
+                return
+            self._ack(c, M.MAV_RESULT_ACCEPTED)
+            version = (4 << 24 | 5 << 16 | 7 << 8 | 255) if self.flavour == "ardupilot" else \
+                (1 << 24 | 15 << 16 | 2 << 8 | 255)
+            caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | \
+                M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            self._send("autopilot_version_send", caps, version, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8,
+                       0x1209, 0x5740, 0, b"\0" * 18)
+        else:
+            self._ack(c, M.MAV_RESULT_UNSUPPORTED)
+
+    def _arm(self) -> int:
+        if self.armed:
+            return M.MAV_RESULT_ACCEPTED
+        if not self.position_ok:
+            if self.flavour == "ardupilot":
+                self._statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
+                return M.MAV_RESULT_FAILED
+            self._statustext(M.MAV_SEVERITY_CRITICAL, "Arming denied: no valid position estimate")
+            return M.MAV_RESULT_DENIED
+        if self.flavour == "px4" and self.mode == "OFFBOARD" and time.monotonic() - self._setpoint_t > 0.5:
+            self._statustext(M.MAV_SEVERITY_CRITICAL, "Arming denied: offboard signal lost")
+            return M.MAV_RESULT_DENIED
+        self.armed = True
+        self.uav.motors_on = True
+        self._armed_t = time.monotonic()
+        self._landed_t = None
+        self._statustext(M.MAV_SEVERITY_INFO, "Arming motors" if self.flavour == "ardupilot" else "Armed by external command")
+        return M.MAV_RESULT_ACCEPTED
+
+    def _disarm(self, why: str) -> None:
+        if self.armed:
+            self.armed = False
+            self.uav.motors_on = False
+            self._landed_t = None
+            self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors" if self.flavour == "ardupilot" else f"Disarmed ({why})")
+
+    def _takeoff(self, param7: float) -> int:
+        if not self.armed:
+            if self.flavour == "px4":
+                self._statustext(M.MAV_SEVERITY_CRITICAL, "Takeoff denied! Please arm first")
+                return M.MAV_RESULT_DENIED
+            return M.MAV_RESULT_FAILED
+        if self.flavour == "ardupilot":
+            if self.mode != "GUIDED" or not math.isfinite(param7) or param7 <= 0:
+                return M.MAV_RESULT_FAILED  # ArduCopter's do_user_takeoff refuses
+            self._target_alt_m = float(param7)  # relative to home
+        else:
+            # PX4: param7 is AMSL; NaN takes MIS_TAKEOFF_ALT above home
+            self._target_alt_m = (param7 - HOME_AMSL_M) if math.isfinite(param7) else self.params["MIS_TAKEOFF_ALT"]
+            self._set_mode("AUTO.TAKEOFF", reason="command")
+        self._landed_t = None
+        return M.MAV_RESULT_ACCEPTED
+
+    def _request_mode(self, name: Optional[str]) -> int:
+        """A mode change asked over MAVLink, with the autopilot's checks."""
+        if name is None:
+            return M.MAV_RESULT_DENIED if self.flavour == "px4" else M.MAV_RESULT_FAILED
+        if self.flavour == "ardupilot":
+            if self.armed and name in ARDUCOPTER_NEEDS_POSITION and not self.position_ok:
+                self._statustext(M.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: requires position")
+                return M.MAV_RESULT_FAILED
+        elif name == "OFFBOARD" and time.monotonic() - self._setpoint_t > self.offboard_timeout_s:
+            self._statustext(M.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
+        self._set_mode(name, reason="MAVLink")
+        return M.MAV_RESULT_ACCEPTED
+
+    def _set_mode(self, name: str, reason: str) -> None:
+        if name != self.mode:
+            log.info("%s peer: mode %s -> %s (%s)", self.flavour, self.mode, name, reason)
+            self.mode = name
+            self.mode_history.append(name)
+            if name in ("LAND", "AUTO.LAND") and self.uav.is_airborne():
+                self._target_alt_m = 0.0
+            elif self._target_alt_m is not None and name not in ("AUTO.TAKEOFF", "GUIDED"):
+                self._target_alt_m = None  # the pilot interrupted a takeoff or landing
+
+    def _setpoint_msg(self, msg) -> None:
+        self.received_setpoints += 1
+        self.setpoint_frames.add(msg.coordinate_frame)
+        self.setpoint_masks.add(msg.type_mask)
+        if msg.type_mask & VELOCITY_IGNORED == VELOCITY_IGNORED:
+            return  # this peer flies velocity setpoints only
+        vx, vy, vz = msg.vx, msg.vy, msg.vz
+        yaw_rate = 0.0 if msg.type_mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
+        if msg.coordinate_frame in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED):
+            yaw = self.uav.pose().yaw_rad  # NED -> body for the flight model
+            vx, vy = math.cos(yaw) * vx + math.sin(yaw) * vy, -math.sin(yaw) * vx + math.cos(yaw) * vy
+        elif msg.coordinate_frame not in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
+            return
+        if self.flavour == "ardupilot" and self.mode != "GUIDED":
+            return  # ArduCopter ignores guided setpoints in other modes
+        self._setpoint = (vx, vy, vz, yaw_rate)
+        self._setpoint_t = time.monotonic()
