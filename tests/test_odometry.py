@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tnr_air.config import OdometryConfig
-from tnr_air.odometry import (AutoOdometry, DeadReckoning, OdometryError, TelemetryOdometry, WheelOdometry,
+from tnr_air.odometry import (AutoOdometry, DeadReckoning, OdometryError, Pose, TelemetryOdometry, WheelOdometry,
                               WHEEL_SPEED_KEY, WHEEL_YAW_RATE_KEY, create_odometry, first_order_distance_m)
 from tnr_air.vehicles.base import Telemetry, VelocityCommand
 
@@ -134,3 +134,34 @@ def test_factory_and_auto_choice():
     px4 = create_odometry(OdometryConfig())
     px4.update(0.0, VelocityCommand(1.0), Telemetry(velocity_ned_m_s=(0.0, 0.0, 0.0)))
     assert isinstance(px4.source, TelemetryOdometry)
+
+
+def test_dead_reckoning_matches_the_simulated_vehicle():
+    """Against the simulator's ground truth: with the vehicle's own time constants and no disturbance dead
+    reckoning is exact; wind it cannot see moves the vehicle away from it."""
+    sim_vehicle = pytest.importorskip("tnr_air.sim.vehicle")
+    from tnr_air.sim.geometry import Pose as SimPose
+
+    def fly(wind):
+        dyn = sim_vehicle.preset("tello")
+        sim = sim_vehicle.VehicleModel(dyn, SimPose(0.0, 0.0, -1.5, 0.0), wind=wind)
+        odo = DeadReckoning(dyn.time_constant_s, vertical_time_constant_s=dyn.vertical_time_constant_s,
+                            yaw_time_constant_s=dyn.yaw_time_constant_s, start=Pose(0.0, 0.0, -1.5, 0.0))
+        length, last, t = 0.0, np.array([0.0, 0.0, -1.5]), 0.0
+        plan = [VelocityCommand(1.0)] * 200 + [VelocityCommand(0.6, 0.0, -0.2, 0.4)] * 100 + [VelocityCommand()] * 40
+        for cmd in plan:
+            odo.update(t, VelocityCommand(*sim.clamp(cmd)))
+            sim.step(cmd, 0.05)
+            t += 0.05
+            now = np.array([sim.state.x_m, sim.state.y_m, sim.state.z_m])
+            length += float(np.linalg.norm(now - last))
+            last = now
+        est = odo.update(t)
+        return length, est, now, sim.state.yaw_rad
+
+    length, est, true_xyz, true_yaw = fly(None)
+    assert est.distance_m == pytest.approx(length, rel=1e-3)
+    assert math.dist(est.pose.as_tuple()[:3], true_xyz) < 0.01
+    assert est.pose.yaw_rad == pytest.approx(true_yaw, abs=1e-6)
+    _, est, true_xyz, _ = fly(sim_vehicle.WindConfig(east_m_s=2.0, rejection=0.85))
+    assert math.dist(est.pose.as_tuple()[:3], true_xyz) > 1.0  # drift with the unrejected wind

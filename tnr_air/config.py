@@ -195,11 +195,15 @@ class OdometryConfig:
 
     source: Literal["auto", "telemetry", "dead_reckoning", "wheel"] = "auto"
     time_constant_s: float = 0.4  # first-order response of the vehicle to a velocity command
+    vertical_time_constant_s: Optional[float] = None  # None: time_constant_s
+    yaw_time_constant_s: Optional[float] = None  # None: time_constant_s
     speed_scale: float = 1.0  # achieved / commanded speed, calibrated per platform
     position_deadband_m: float = 0.05  # telemetry positions only: ignore moves smaller than this (noise)
 
     def validate(self, key: str) -> None:
         _check(self.time_constant_s >= 0, f"{key}.time_constant_s", "must be >= 0")
+        for name in ("vertical_time_constant_s", "yaw_time_constant_s"):
+            _check(getattr(self, name) is None or getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
         _check(self.speed_scale > 0, f"{key}.speed_scale", "must be positive")
         _check(self.position_deadband_m >= 0, f"{key}.position_deadband_m", "must be >= 0")
 

@@ -35,7 +35,7 @@ class AutoOdometry(Odometry):
             if reports_motion(telemetry):
                 self.source = TelemetryOdometry(self.cfg.position_deadband_m)
             else:
-                self.source = DeadReckoning(self.cfg.time_constant_s, self.cfg.speed_scale)
+                self.source = dead_reckoning(self.cfg)
             log.info("odometry: using %s", self.source.name)
         return self.source.update(stamp_s, command, telemetry)
 
@@ -43,9 +43,14 @@ class AutoOdometry(Odometry):
         return self.source.estimate() if self.source is not None else OdometryEstimate(0.0, 0.0, Pose())
 
 
+def dead_reckoning(cfg: OdometryConfig) -> DeadReckoning:
+    return DeadReckoning(cfg.time_constant_s, cfg.speed_scale, vertical_time_constant_s=cfg.vertical_time_constant_s,
+                         yaw_time_constant_s=cfg.yaw_time_constant_s)
+
+
 def create_odometry(cfg: OdometryConfig) -> Odometry:
     if cfg.source == "dead_reckoning":
-        return DeadReckoning(cfg.time_constant_s, cfg.speed_scale)
+        return dead_reckoning(cfg)
     if cfg.source == "telemetry":
         return TelemetryOdometry(cfg.position_deadband_m)
     if cfg.source == "wheel":

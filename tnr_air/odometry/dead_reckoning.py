@@ -1,9 +1,10 @@
 """Dead reckoning of commanded body velocities through a first-order response (vehicles with no odometry).
 
 Each body axis (forward, right, down, yaw rate) follows its command as dv/dt = (k * v_cmd - v) / tau, with
-tau the platform's time constant and k its speed scale (achieved / commanded). The response is integrated in
-closed form per sub-step with the command held constant, so a constant command gives the exact analytic
-distance d(t) = k v (t - tau (1 - exp(-t / tau))) from rest.
+tau the platform's time constant (horizontal; optionally separate ones for vertical and yaw) and k its speed
+scale (achieved / commanded). The response is integrated in closed form per sub-step with the command held
+constant, so a constant command gives the exact analytic distance d(t) = k v (t - tau (1 - exp(-t / tau)))
+from rest. Feed it the command actually sent, after any clamping to the platform's limits.
 """
 
 from __future__ import annotations
@@ -21,12 +22,17 @@ class DeadReckoning(Odometry):
     name = "dead_reckoning"
 
     def __init__(self, time_constant_s: float, speed_scale: float = 1.0, max_step_s: float = 0.02,
-                 start: Pose = Pose()):
-        if time_constant_s < 0 or not math.isfinite(time_constant_s):
-            raise OdometryError(f"dead reckoning: time_constant_s must be >= 0, got {time_constant_s!r}")
+                 start: Pose = Pose(), vertical_time_constant_s: Optional[float] = None,
+                 yaw_time_constant_s: Optional[float] = None):
+        taus = [time_constant_s, time_constant_s,
+                time_constant_s if vertical_time_constant_s is None else vertical_time_constant_s,
+                time_constant_s if yaw_time_constant_s is None else yaw_time_constant_s]
+        for tau in taus:
+            if not (math.isfinite(tau) and tau >= 0):
+                raise OdometryError(f"dead reckoning: time constants must be >= 0, got {tau!r}")
         if speed_scale <= 0:
             raise OdometryError(f"dead reckoning: speed_scale must be positive, got {speed_scale!r}")
-        self.time_constant_s = float(time_constant_s)
+        self.time_constants_s = np.array(taus, float)  # forward, right, down, yaw rate
         self.speed_scale = float(speed_scale)
         # sub-steps bound the error of rotating body motion into the local frame during turns
         self.max_step_s = max_step_s
@@ -59,10 +65,11 @@ class DeadReckoning(Odometry):
     def _advance(self, dt: float) -> None:
         steps = max(1, math.ceil(dt / self.max_step_s))
         h = dt / steps
-        tau = self.time_constant_s
-        decay = math.exp(-h / tau) if tau > 0 else 0.0
+        tau = self.time_constants_s
+        lagged = tau > 0
+        decay = np.where(lagged, np.exp(-h / np.where(lagged, tau, 1.0)), 0.0)
         # integral of (v - v_cmd) * exp(-t / tau) over the step, per unit of (v - v_cmd)
-        gain = tau * (1.0 - decay) if tau > 0 else 0.0
+        gain = np.where(lagged, tau * (1.0 - decay), 0.0)
         for _ in range(steps):
             v0 = self._velocity
             moved = self._command * h + (v0 - self._command) * gain  # body displacement and yaw change
@@ -71,7 +78,7 @@ class DeadReckoning(Odometry):
             c, s = math.cos(yaw_mid), math.sin(yaw_mid)
             self._position += (c * moved[0] - s * moved[1], s * moved[0] + c * moved[1], moved[2])
             self._yaw_rad = wrap_angle(self._yaw_rad + moved[3])
-            # the chord is exact while the velocity keeps its direction (every axis shares tau)
+            # the chord is exact while the velocity keeps its direction (e.g. one axis, or a shared tau)
             self._distance_m += math.sqrt(moved[0] ** 2 + moved[1] ** 2 + moved[2] ** 2)
 
     def estimate(self) -> OdometryEstimate:

@@ -11,8 +11,12 @@ from typing import Any
 from tnr_air.route.errors import RouteError
 
 SCHEMA_VERSION = 1
-UNITS = {"distance": "m", "time": "s", "angle": "rad", "position": "m, local NED-like (x ahead/north, y right/east, "
-         "z down)", "velocity": "m/s body FRD, yaw rate rad/s", "image_shift": "px of the feature keypoints (camera image)"}
+UNITS = {
+    "distance": "m", "time": "s", "angle": "rad",
+    "position": "m, local NED-like (x ahead/north, y right/east, z down)",
+    "velocity": "m/s body FRD, yaw rate rad/s",
+    "image_shift": "px of the feature keypoints (camera image)",
+}
 
 
 @dataclass(frozen=True)

@@ -371,12 +371,14 @@ class RouteMap:
     images and descriptors are read when asked for, and decoded features are kept in a small cache."""
 
     def __init__(self, path: Path, conn: sqlite3.Connection, metadata: RouteMetadata, info: dict,
-                 cache_nodes: int = 256):
+                 cache_nodes: int = 64):
         self.path = path
         self.metadata = metadata
         self.info = info  # the meta rows that are not RouteMetadata: format, storage, complete, closed_utc, ...
         self._conn = conn
-        self._count = int(self._query("SELECT COUNT(*) FROM nodes", "counting nodes")[0][0])
+        # indices run 0..N-1 (the writer guarantees it, verify checks it): MAX is a b-tree lookup, COUNT a scan
+        last = self._query("SELECT MAX(idx) FROM nodes", "counting nodes")[0][0]
+        self._count = 0 if last is None else int(last) + 1
         self._cache: OrderedDict[int, Features] = OrderedDict()
         self._cache_nodes = cache_nodes
         self._distances: Optional[np.ndarray] = None
@@ -536,17 +538,20 @@ class RouteMap:
     def global_descriptors(self) -> np.ndarray:
         """(N, G) float32, one global descriptor per node (read once, then kept)."""
         if self._global is None:
-            out = None
-            for i, (dim, blob, crc) in enumerate(self._query(
-                    "SELECT dim, vector, crc32 FROM node_global ORDER BY idx", "reading global descriptors")):
+            rows = self._query("SELECT idx, dim, vector, crc32 FROM node_global ORDER BY idx",
+                               "reading global descriptors")
+            if len(rows) != self._count:
+                raise RouteError(f"{self.path}: damaged: {len(rows)} global descriptors for {self._count} nodes")
+            dim = rows[0][1] if rows else 0
+            for i, d, blob, crc in rows:
                 self._check_crc(i, "global descriptor", crc, blob)
-                if out is None:
-                    out = np.empty((self._count, dim), np.float32)
-                try:
-                    out[i] = codec.decode_float16(blob, dim, "global descriptor values")
-                except ValueError as exc:
-                    raise RouteError(f"{self.path}: damaged: node {i}: {exc}") from None
-            self._global = out if out is not None else np.zeros((0, 0), np.float32)
+                if d != dim or len(blob) != 2 * dim:
+                    raise RouteError(f"{self.path}: damaged: node {i} global descriptor has {d} values, node 0 {dim}")
+            matrix = np.frombuffer(b"".join(r[2] for r in rows), "<f2").reshape(len(rows), dim).astype(np.float32)
+            if not np.isfinite(matrix).all():
+                bad = int(np.where(~np.isfinite(matrix).all(axis=1))[0][0])
+                raise RouteError(f"{self.path}: damaged: node {bad} global descriptor holds non-finite values")
+            self._global = matrix
         return self._global
 
     def commands(self) -> CommandLog:
