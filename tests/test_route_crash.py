@@ -74,3 +74,28 @@ def test_sigkill_mid_teach_loses_at_most_the_node_being_written(tmp_path, kill_a
             assert route.image(i).shape == (336, 336, 3)
             assert route.node(i).distance_m == 0.5 * i
         assert len(route.commands()) == 5 * n  # each node's commands were committed with it
+
+
+def test_resume_after_interruption(tmp_path):
+    from tnr_air.route import RouteWriter
+    from tnr_air.route.synthetic import write_synthetic_route
+
+    path = tmp_path / "route.db"
+    abandoned = write_synthetic_route(path, nodes=4, close=False)
+    abandoned._conn.close()  # drop the connection without RouteWriter.close(), as a crash does
+    w = RouteWriter.resume(path)
+    assert len(w) == 4 and w.last_distance_m == 3.0
+    import numpy as np
+
+    from tnr_air.odometry import Pose
+    from tnr_air.route.synthetic import synthetic_features, synthetic_image
+    from tnr_air.vehicles.base import VelocityCommand
+
+    rng = np.random.default_rng(5)
+    assert w.add_node(distance_m=w.last_distance_m + 1.0, time_s=10.0, pose=Pose(), command=VelocityCommand(),
+                      image=synthetic_image(rng), features=synthetic_features(rng, 256),
+                      global_descriptor=np.ones(64, np.float32)) == 4
+    w.close()
+    assert verify(path).ok
+    with RouteMap.open(path) as route:
+        assert len(route) == 5 and route.complete and route.distances[-1] == 4.0

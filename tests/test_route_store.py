@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sqlite3
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -167,3 +168,35 @@ def test_set_shift_afterwards(tmp_path):
     w.close()
     with RouteMap.open(path) as route:
         assert route.node(1).shift_to_next == NodeShift(1.5, 2.5, 0.9)
+
+
+def test_real_extractor_round_trip_and_setup_check(tmp_path):
+    """Real features of a real photograph through the store, checked against the setup that made them."""
+    import dataclasses
+
+    import cv2
+    import skimage
+
+    from tnr_air.config import load_config
+    from tnr_air.features import create_extractor
+    from tnr_air.route import RouteMetadata
+
+    cfg = load_config(overrides={"features": {"extractor": "sift", "max_keypoints": 500}})
+    extractor = create_extractor(cfg.features)
+    bgr = cv2.imread(str(Path(skimage.__file__).parent / "data" / "astronaut.png"))
+    image = cv2.cvtColor(cv2.resize(bgr, (960, 720)), cv2.COLOR_BGR2RGB)
+    feats = extractor.extract(image)
+    meta = RouteMetadata.from_setup(cfg, extractor, odometry_source="dead_reckoning")
+    path = tmp_path / "r.db"
+    with RouteWriter.create(path, meta, cfg.route.storage) as w:
+        w.add_node(distance_m=0.0, time_s=0.0, pose=Pose(), command=VelocityCommand(), image=image, features=feats,
+                   global_descriptor=feats.descriptors.mean(0))
+    with RouteMap.open(path, expect=RouteMetadata.from_setup(cfg, extractor)) as route:
+        got = route.features(0)
+        assert route.metadata.extractor == "sift" and route.metadata.descriptor_dim == 128
+        assert len(got) == len(feats) and got.image_size == (960, 720)
+        assert np.abs(got.keypoints - feats.keypoints).max() <= 1 / 16 + 1e-4
+        assert (got.descriptors * feats.descriptors).sum(1).mean() > 0.97
+    other = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, hfov_deg=70.0))
+    with pytest.raises(RouteError, match="camera fx"):
+        RouteMap.open(path, expect=RouteMetadata.from_setup(other, extractor))

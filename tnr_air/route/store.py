@@ -25,7 +25,7 @@ from typing import Iterator, Optional
 import cv2
 import numpy as np
 
-from tnr_air.config import RouteStorageConfig
+from tnr_air.config import ConfigError, RouteStorageConfig, from_dict
 from tnr_air.features.base import Features
 from tnr_air.odometry.base import Pose
 from tnr_air.route import codec
@@ -155,6 +155,36 @@ class RouteWriter:
                  metadata.working_height)
         return cls(path, conn, metadata, storage)
 
+    @classmethod
+    def resume(cls, path: str | os.PathLike) -> "RouteWriter":
+        """Reopen a route to add nodes after its last one: teaching interrupted by a crash or a battery swap.
+        The route keeps its metadata and storage settings; distances go on from `last_distance_m`."""
+        path = Path(path)
+        with RouteMap.open(path) as route:
+            metadata, info, count = route.metadata, route.info, len(route)
+            last_distance = route.node(-1).distance_m if count else -math.inf
+            global_dim = route.global_descriptor(-1).size if count else None
+        try:
+            storage = from_dict(RouteStorageConfig, info.get("storage", {}), "storage")
+        except ConfigError as exc:
+            raise RouteError(f"{path}: damaged: stored storage settings: {exc}") from None
+        try:
+            conn = sqlite3.connect(str(path), isolation_level=None)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('complete', 'false')")
+        except sqlite3.Error as exc:
+            raise RouteError(f"{path}: cannot reopen the route for writing: {exc}") from exc
+        writer = cls(path, conn, metadata, storage)
+        writer._count, writer._last_distance_m, writer._global_dim = count, last_distance, global_dim
+        log.info("route %s: resumed after node %d at %.2f m", path, count - 1, last_distance)
+        return writer
+
+    @property
+    def last_distance_m(self) -> float:
+        """Distance of the last node written (-inf before the first): a resumed teach continues from it."""
+        return self._last_distance_m
+
     def __len__(self) -> int:
         return self._count
 
@@ -243,11 +273,17 @@ class RouteWriter:
             for key, value in (("complete", True), ("closed_utc", utc_now()), ("node_count", self._count)):
                 conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, json.dumps(value)))
             conn.execute("COMMIT")
-            conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-            conn.execute("PRAGMA journal_mode=DELETE")
         except sqlite3.Error as exc:
+            conn.close()
             raise RouteError(f"{self.path}: closing the route failed ({exc}); the nodes written so far are "
                              "kept in the file and its -wal file, keep both") from exc
+        try:
+            conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            conn.execute("PRAGMA journal_mode=DELETE")
+        except sqlite3.OperationalError as exc:
+            # another process is reading the route: it stays in WAL mode, complete and sound
+            log.warning("%s: left in WAL mode (%s); keep the -wal file with it until it is opened again",
+                        self.path, exc)
         finally:
             conn.close()
         log.info("route %s: closed with %d nodes", self.path, self._count)
@@ -410,6 +446,11 @@ class RouteMap:
             app_id = conn.execute("PRAGMA application_id").fetchone()[0]
             version = conn.execute("PRAGMA user_version").fetchone()[0]
             tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        except sqlite3.OperationalError as exc:
+            if Path(str(path) + "-wal").exists():
+                raise RouteError(f"{path}: cannot read the -wal file left by an interrupted teach ({exc}); "
+                                 "copy the route with its -wal file to a writable place") from exc
+            raise RouteError(f"{path}: cannot read: {exc}") from exc
         except sqlite3.DatabaseError as exc:
             raise RouteError(f"{path}: not a route file or damaged: {exc}") from exc
         if app_id != APPLICATION_ID:
