@@ -63,7 +63,7 @@ def test_sigkill_mid_teach_loses_at_most_the_node_being_written(tmp_path, kill_a
 
     report = verify(path)
     assert report.ok, report.problems
-    assert any("without closing" in n for n in report.notes)
+    assert any("interrupted" in n for n in report.notes)
     with RouteMap.open(path) as route:
         n = len(route)
         # every reported node is there; at most the one being written when killed is not (or is, complete)

@@ -200,3 +200,18 @@ def test_real_extractor_round_trip_and_setup_check(tmp_path):
     other = dataclasses.replace(cfg, camera=dataclasses.replace(cfg.camera, hfov_deg=70.0))
     with pytest.raises(RouteError, match="camera fx"):
         RouteMap.open(path, expect=RouteMetadata.from_setup(other, extractor))
+
+
+def test_leaving_on_an_exception_keeps_the_nodes_and_marks_the_route_interrupted(tmp_path):
+    path = tmp_path / "r.db"
+    rng = np.random.default_rng(0)
+    with pytest.raises(ZeroDivisionError):
+        with RouteWriter.create(path, synthetic_metadata()) as w:
+            w.add_node(distance_m=0, time_s=0, pose=Pose(), command=VelocityCommand(), image=synthetic_image(rng),
+                       features=synthetic_features(rng, 20), global_descriptor=np.ones(8, np.float32))
+            w.add_command(0.5, 0.1, VelocityCommand(1.0))
+            1 / 0
+    with RouteMap.open(path) as route:
+        assert len(route) == 1 and not route.complete
+        assert len(route.commands()) == 1  # the command after the last node was written on close
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.db"]

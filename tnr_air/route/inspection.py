@@ -70,7 +70,7 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
         except RouteError as exc:
             report.problems.append(str(exc))
         if not route.complete:
-            report.notes.append("teaching stopped without closing the route (the nodes it holds are intact)")
+            report.notes.append("teaching was interrupted (a crash or an error); the nodes it holds are intact")
         m = route.metadata
         previous = -np.inf
         global_dim = None

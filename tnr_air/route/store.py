@@ -129,10 +129,17 @@ class RouteWriter:
         """Create a new route file. An existing file is never overwritten: recorded routes are kept."""
         path = Path(path)
         storage = storage or RouteStorageConfig()
-        if path.exists():
-            raise RouteError(f"{path}: already exists; a route is never overwritten (choose another name)")
         if not path.parent.is_dir():
             raise RouteError(f"{path}: directory {path.parent} does not exist")
+        try:
+            # exclusive creation: of two writers racing for one name, one gets an error, neither overwrites
+            with open(path, "xb"):
+                pass
+        except FileExistsError:
+            raise RouteError(f"{path}: already exists; a route is never overwritten (choose another name)") from None
+        except OSError as exc:
+            raise RouteError(f"{path}: cannot create the route file: {exc}") from exc
+        conn = None
         try:
             conn = sqlite3.connect(str(path), isolation_level=None)
             conn.execute("PRAGMA journal_mode=WAL")
@@ -150,6 +157,10 @@ class RouteWriter:
                              [(k, json.dumps(v)) for k, v in rows.items()])
             conn.execute("COMMIT")
         except sqlite3.Error as exc:
+            if conn is not None:
+                conn.close()
+            for leftover in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):  # holds no node yet
+                leftover.unlink(missing_ok=True)
             raise RouteError(f"{path}: cannot create the route file: {exc}") from exc
         log.info("route %s: created (%s, %dx%d)", path, metadata.extractor, metadata.working_width,
                  metadata.working_height)
@@ -192,7 +203,8 @@ class RouteWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self.close()
+        # leaving on an exception keeps every node written, marked as an interrupted teach
+        self.close(complete=exc_type is None)
 
     def add_command(self, time_s: float, distance_m: float, command: VelocityCommand) -> None:
         """Record one command sent to the vehicle; written with the next node, or in batches."""
@@ -203,7 +215,7 @@ class RouteWriter:
                                                      row[2:])))
         self._pending.append(row)
         if len(self._pending) >= COMMAND_BATCH:
-            self._transaction(self._write_pending)
+            self._transaction(lambda: None)
 
     def add_node(self, *, distance_m: float, time_s: float, pose: Pose, command: VelocityCommand,
                  image: np.ndarray, features: Features, global_descriptor: np.ndarray,
@@ -245,7 +257,6 @@ class RouteWriter:
                 s = shift_from_previous
                 conn.execute("UPDATE nodes SET shift_dx_px=?, shift_dy_px=?, shift_similarity=? WHERE idx=?",
                              (float(s.dx_px), float(s.dy_px), float(s.similarity), index - 1))
-            self._write_pending()
 
         self._transaction(write)
         self._count += 1
@@ -262,21 +273,23 @@ class RouteWriter:
             "UPDATE nodes SET shift_dx_px=?, shift_dy_px=?, shift_similarity=? WHERE idx=?",
             (float(shift.dx_px), float(shift.dy_px), float(shift.similarity), index)))
 
-    def close(self) -> None:
-        """Write the remaining commands, mark the route complete and fold the WAL into the one file."""
+    def close(self, complete: bool = True) -> None:
+        """Write the remaining commands, record whether teaching ended normally (`complete`) and fold the WAL
+        into the one file."""
         if self._conn is None:
             return
-        conn, self._conn = self._conn, None
+        conn = self._conn
         try:
-            conn.execute("BEGIN IMMEDIATE")
-            self._write_pending(conn)
-            for key, value in (("complete", True), ("closed_utc", utc_now()), ("node_count", self._count)):
-                conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, json.dumps(value)))
-            conn.execute("COMMIT")
-        except sqlite3.Error as exc:
+            self._transaction(lambda: conn.executemany(
+                "INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
+                [(k, json.dumps(v)) for k, v in (("complete", bool(complete)), ("closed_utc", utc_now()),
+                                                 ("node_count", self._count))]))
+        except RouteError as exc:
+            self._conn = None
             conn.close()
-            raise RouteError(f"{self.path}: closing the route failed ({exc}); the nodes written so far are "
-                             "kept in the file and its -wal file, keep both") from exc
+            raise RouteError(f"{exc}; closing failed, the nodes written so far are kept in the file and its "
+                             "-wal file: keep both") from exc
+        self._conn = None
         try:
             conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
             conn.execute("PRAGMA journal_mode=DELETE")
@@ -286,7 +299,7 @@ class RouteWriter:
                         self.path, exc)
         finally:
             conn.close()
-        log.info("route %s: closed with %d nodes", self.path, self._count)
+        log.info("route %s: closed with %d nodes%s", self.path, self._count, "" if complete else " (interrupted)")
 
     # -- internals ---------------------------------------------------------------------------------------------
     def _require_open(self) -> None:
@@ -294,24 +307,28 @@ class RouteWriter:
             raise RouteError(f"{self.path}: the route writer is closed")
 
     def _transaction(self, body) -> None:
+        """Run `body` and write the buffered commands in one transaction; the buffer is emptied only once
+        the commit has succeeded, so a failed write loses nothing that is still in memory."""
         conn = self._conn
+        pending = len(self._pending)
         try:
             conn.execute("BEGIN IMMEDIATE")
             body()
+            if pending:
+                conn.executemany(
+                    "INSERT INTO commands (time_s, distance_m, forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s) "
+                    "VALUES (?,?,?,?,?,?)", self._pending[:pending])
             conn.execute("COMMIT")
+            del self._pending[:pending]
         except BaseException as exc:
             if conn.in_transaction:
-                conn.execute("ROLLBACK")
+                try:
+                    conn.execute("ROLLBACK")
+                except sqlite3.Error:  # the original error says more
+                    log.exception("%s: rollback failed", self.path)
             if isinstance(exc, sqlite3.Error):
                 raise RouteError(f"{self.path}: writing failed: {exc}") from exc
             raise
-
-    def _write_pending(self, conn: Optional[sqlite3.Connection] = None) -> None:
-        if self._pending:
-            (conn or self._conn).executemany(
-                "INSERT INTO commands (time_s, distance_m, forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s) "
-                "VALUES (?,?,?,?,?,?)", self._pending)
-            self._pending = []
 
     def _encode_features(self, f: Features, where: str) -> tuple:
         kp, desc, scores = f.keypoints, f.descriptors, f.scores
@@ -488,7 +505,7 @@ class RouteMap:
 
     @property
     def complete(self) -> bool:
-        """False when teaching stopped without closing the route (a crash): the nodes it has are sound."""
+        """False when teaching did not end normally (a crash, an error): the nodes the route holds are sound."""
         return bool(self.info.get("complete", False))
 
     def check_compatible(self, expected: RouteMetadata) -> None:
