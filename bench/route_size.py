@@ -110,8 +110,12 @@ def route_size(images, feats, storage: RouteStorageConfig, repeats: int = 2) -> 
         max_jpeg = conn.execute("SELECT MAX(LENGTH(jpeg)) FROM node_images").fetchone()[0]
         feat = conn.execute("SELECT AVG(LENGTH(keypoints) + LENGTH(descriptors) + LENGTH(scores)) "
                             "FROM node_features").fetchone()[0]
+        biggest = conn.execute(
+            "SELECT MAX(LENGTH(i.jpeg) + LENGTH(f.keypoints) + LENGTH(f.descriptors) + LENGTH(f.scores) "
+            "+ LENGTH(g.vector)) FROM node_images i JOIN node_features f USING (idx) JOIN node_global g USING (idx)"
+        ).fetchone()[0]
         conn.close()
-    return dict(per_node=per_node, jpeg=jpeg, max_jpeg=max_jpeg, quality=quality, features=feat)
+    return dict(per_node=per_node, jpeg=jpeg, max_jpeg=max_jpeg, quality=quality, features=feat, biggest=biggest)
 
 
 def main() -> None:
@@ -121,16 +125,17 @@ def main() -> None:
     right = feats[IMAGES.index("motorcycle_right.png")] if kind == "xfeat" else feats[1]
     print(f"{len(images)} images at 336x336, {kind} features, {np.mean([len(f) for f in feats]):.0f} keypoints "
           f"of 64-D; global descriptor 256 x float16; 10 commands per node\n")
-    header = (f"{'setting':<42} {'KiB/node':>8} {'features':>8} {'JPEG avg':>8} {'JPEG max':>8} {'quality':>7} "
+    header = (f"{'setting':<42} {'KiB/node':>8} {'max node':>8} {'features':>8} {'JPEG avg':>8} {'JPEG max':>8} {'quality':>7} "
               f"{'matches':>7} {'kept':>6}")
     print(header)
     print("-" * len(header))
     for label, storage in SETTINGS:
         s = route_size(images, feats, storage)
         n, kept = matches_kept(left, right, storage)
-        print(f"{label:<42} {s['per_node'] / 1024:8.1f} {s['features'] / 1024:8.1f} {s['jpeg'] / 1024:8.1f} "
+        print(f"{label:<42} {s['per_node'] / 1024:8.1f} {s['biggest'] / 1024:8.1f} {s['features'] / 1024:8.1f} {s['jpeg'] / 1024:8.1f} "
               f"{s['max_jpeg'] / 1024:8.1f} {s['quality']:7.1f} {n:7d} {kept:6.1%}")
-    print("\nKiB/node: file size / nodes (1 KiB = 1024 bytes); features: keypoints + descriptors + scores;"
+    print("\nKiB/node: file size / nodes (1 KiB = 1024 bytes); max node: the largest node's blobs (image, features,"
+          "\nglobal descriptor) without SQLite's overhead; features: keypoints + descriptors + scores;"
           "\nmatches: mutual nearest neighbours (cosine > 0.6) of the stereo pair; kept: share of the float32,"
           "\nall-keypoint matches that survive the encoding.")
 

@@ -215,3 +215,29 @@ def test_leaving_on_an_exception_keeps_the_nodes_and_marks_the_route_interrupted
         assert len(route) == 1 and not route.complete
         assert len(route.commands()) == 1  # the command after the last node was written on close
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.db"]
+
+
+@pytest.mark.parametrize("encoding", ["int4", "int8", "float16"])
+@pytest.mark.parametrize("dim", [1, 7, 64, 128])
+def test_descriptor_codec_round_trip(encoding, dim):
+    from tnr_air.route import codec
+
+    rng = np.random.default_rng(dim)
+    d = rng.standard_normal((50, dim)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    blob = codec.encode_descriptors(d, encoding)
+    assert len(blob) == codec.descriptor_bytes(50, dim, encoding)
+    back = codec.decode_descriptors(blob, 50, dim, encoding)
+    assert back.shape == (50, dim) and back.dtype == np.float32
+    assert (back * d).sum(1).min() > (0.95 if encoding == "int4" else 0.999)
+    with pytest.raises(ValueError, match="expected"):
+        codec.decode_descriptors(blob[:-1], 50, dim, encoding)
+
+
+def test_keypoint_codec_range():
+    from tnr_air.route import codec
+
+    kp = np.array([[-1.0, 0.0], [8190.875, 123.456]], np.float32)
+    assert np.abs(codec.decode_keypoints(codec.encode_keypoints(kp), 2) - kp).max() <= 1 / 16
+    with pytest.raises(ValueError, match="outside the stored range"):
+        codec.encode_keypoints(np.array([[9000.0, 1.0]]))
