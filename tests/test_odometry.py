@@ -165,3 +165,11 @@ def test_dead_reckoning_matches_the_simulated_vehicle():
     assert est.pose.yaw_rad == pytest.approx(true_yaw, abs=1e-6)
     _, est, true_xyz, _ = fly(sim_vehicle.WindConfig(east_m_s=2.0, rejection=0.85))
     assert math.dist(est.pose.as_tuple()[:3], true_xyz) > 1.0  # drift with the unrejected wind
+
+
+def test_telemetry_gaps_are_integrated():
+    odo = TelemetryOdometry()
+    odo.update(0.0, telemetry=Telemetry(velocity_ned_m_s=(2.0, 0.0, 0.0)))
+    odo.update(0.5)  # a cycle without telemetry
+    est = odo.update(1.0, telemetry=Telemetry(velocity_ned_m_s=(2.0, 0.0, 0.0)))
+    assert est.distance_m == pytest.approx(2.0)

@@ -26,6 +26,7 @@ class TelemetryOdometry(Odometry):
     def __init__(self, position_deadband_m: float = 0.05):
         self.position_deadband_m = position_deadband_m
         self._stamp_s: Optional[float] = None
+        self._sample_s: Optional[float] = None  # time of the last telemetry sample used
         self._velocity: Optional[np.ndarray] = None
         self._integrated = np.zeros(3)
         self._position: Optional[np.ndarray] = None  # last reported position
@@ -35,10 +36,13 @@ class TelemetryOdometry(Odometry):
 
     def update(self, stamp_s: float, command: Optional[VelocityCommand] = None,
                telemetry: Optional[Telemetry] = None) -> OdometryEstimate:
-        dt = self._check_time(self._stamp_s, stamp_s, self.name)
+        self._check_time(self._stamp_s, stamp_s, self.name)
         self._stamp_s = stamp_s
         if telemetry is None:
             return self.estimate()
+        # integrate from the previous telemetry sample, not the previous call: calls may come without telemetry
+        dt = 0.0 if self._sample_s is None else stamp_s - self._sample_s
+        self._sample_s = stamp_s
         if not reports_motion(telemetry):
             raise OdometryError(f"{self.name}: the vehicle reports neither velocity_ned_m_s nor position_ned_m; "
                                 "use odometry.source: dead_reckoning")
