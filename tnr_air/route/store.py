@@ -421,7 +421,9 @@ def _check_header(path: Path) -> None:
 
 class RouteMap:
     """A route opened for reading. Opening reads only the metadata and the node count; node rows, features,
-    images and descriptors are read when asked for, and decoded features are kept in a small cache."""
+    images and descriptors are read when asked for, and decoded features are kept in a small cache (the
+    cached Features are shared: do not modify them in place). The node count is taken at opening, so a route
+    still being taught can be read; reopen it to see newer nodes."""
 
     def __init__(self, path: Path, conn: sqlite3.Connection, metadata: RouteMetadata, info: dict,
                  cache_nodes: int = 64):
