@@ -82,24 +82,13 @@ def test_connect_takeoff_rc_video_land(state_port):
             later = tello.latest_frame()
             assert later.seq > first.seq and later.stamp > first.stamp
             assert not (later.image == first.image).all()  # the camera turned with the vehicle
+            time.sleep(cfg.command_timeout_s + 0.2)  # the caller goes quiet: the keep-alive sends zero
+            assert peer.rc_history[-1] == (0, 0, 0, 0)
         assert not peer.flying  # leaving the block landed
         assert "land" in peer.commands and peer.commands[-1] == "streamoff"
         n = len(peer.rc_history)
         time.sleep(0.3)
         assert len(peer.rc_history) == n  # nothing flows after close
-    finally:
-        peer.stop()
-
-
-def test_keepalive_sends_zero_when_caller_stops(state_port):
-    peer, cfg = make(state_port)
-    try:
-        with TelloVehicle(cfg) as tello:
-            tello.takeoff()
-            tello.send_velocity(VelocityCommand(forward_m_s=0.4))
-            time.sleep(cfg.command_timeout_s + 0.4)
-            assert peer.rc_history[-1] == (0, 0, 0, 0)
-            assert any(rc[1] == 40 for rc in peer.rc_history)
     finally:
         peer.stop()
 

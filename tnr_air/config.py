@@ -288,9 +288,10 @@ class MavlinkConfig:
         _check(self.baud > 0, f"{key}.baud", "must be positive")
         _check(1 <= self.source_system <= 255, f"{key}.source_system", "must be in 1..255")
         _check(1 <= self.source_component <= 255, f"{key}.source_component", "must be in 1..255")
-        for name in ("heartbeat_timeout_s", "link_timeout_s", "command_timeout_s", "telemetry_hz",
-                     "arm_timeout_s", "ack_timeout_s", "takeoff_timeout_s"):
+        for name in ("heartbeat_timeout_s", "command_timeout_s", "telemetry_hz", "arm_timeout_s",
+                     "ack_timeout_s", "takeoff_timeout_s"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
+        _check(self.link_timeout_s >= 1.5, f"{key}.link_timeout_s", "must be at least 1.5 s (heartbeats come at 1 Hz)")
         _check(self.setpoint_hz > 2, f"{key}.setpoint_hz", "must exceed 2 Hz (PX4 leaves OFFBOARD below that)")
         _check(0.5 <= self.takeoff_height_m <= 100, f"{key}.takeoff_height_m", "must be in [0.5, 100]")
 

@@ -59,6 +59,9 @@ ARDUPILOT_STREAM_GROUPS = (M.MAV_DATA_STREAM_EXTENDED_STATUS, M.MAV_DATA_STREAM_
                            M.MAV_DATA_STREAM_EXTRA3)
 FLAVOURS = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
 COMMAND_MODE = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
+# after an accepted mode change, a heartbeat still showing the old mode within this time was sent before the
+# switch (UDP may reorder), not a pilot override; the next heartbeat (1 Hz) decides
+STALE_HEARTBEAT_S = 1.2
 IN_AIR_STATES = (M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_TAKEOFF, M.MAV_LANDED_STATE_LANDING)
 
 
@@ -115,6 +118,7 @@ class _Link:
     velocity_ned: Optional[tuple[float, float, float]] = None
     position_t: float = 0.0
     attitude: Optional[tuple[float, float, float]] = None  # roll, pitch, yaw (rad)
+    attitude_t: float = 0.0
     relative_alt_m: Optional[float] = None
     acks: dict = field(default_factory=dict)  # command -> (result, monotonic time)
     params: dict = field(default_factory=dict)
@@ -148,6 +152,8 @@ class MavlinkVehicle(Vehicle):
         self._override_reason = ""
         self._link_ok = False
         self._connected = False
+        self._previous_mode = ""  # the mode before our last accepted mode change, and when it was accepted:
+        self._mode_set_t = 0.0  # a heartbeat sent before the switch may still arrive (see STALE_HEARTBEAT_S)
 
     # --- connection -----------------------------------------------------------------------------------------
 
@@ -347,6 +353,7 @@ class MavlinkVehicle(Vehicle):
                 return
             elif kind == "ATTITUDE":
                 link.attitude = (msg.roll, msg.pitch, msg.yaw)
+                link.attitude_t = now
                 return
             elif kind == "SYS_STATUS":
                 if msg.battery_remaining >= 0:
@@ -375,7 +382,8 @@ class MavlinkVehicle(Vehicle):
                 log.warning("mavlink: heartbeat back; not commanding until engage()")
                 self._link_ok = True
             command_mode = COMMAND_MODE.get(FLAVOURS.get(msg.autopilot, ""), "")
-            if self._engaged and new_mode != command_mode:
+            stale = new_mode == self._previous_mode and time.monotonic() - self._mode_set_t < STALE_HEARTBEAT_S
+            if self._engaged and new_mode != command_mode and not stale:
                 self._engaged = False
                 self._streaming = False
                 self._override = True
@@ -457,7 +465,10 @@ class MavlinkVehicle(Vehicle):
                 return
             attempt_t = time.monotonic()
             result = self._command_ack(M.MAV_CMD_DO_SET_MODE, *params)
-            if result == M.MAV_RESULT_ACCEPTED and self._wait(lambda: self._link.mode == name, 1.5):
+            if result == M.MAV_RESULT_ACCEPTED:  # both autopilots acknowledge after the switch
+                with self._lock:
+                    self._previous_mode, self._link.mode = self._link.mode, name
+                    self._mode_set_t = time.monotonic()
                 return
             if time.monotonic() + 0.5 > deadline:
                 raise self._refusal(f"mode {name}", result, start)
@@ -477,6 +488,8 @@ class MavlinkVehicle(Vehicle):
             attempt_t = time.monotonic()
             result = self._command_ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
             if result == M.MAV_RESULT_ACCEPTED:  # both autopilots acknowledge once armed
+                with self._lock:
+                    self._link.armed = True  # until the next heartbeat says otherwise
                 log.info("mavlink: armed")
                 return
             if time.monotonic() + 1.0 > deadline:
@@ -642,7 +655,8 @@ class MavlinkVehicle(Vehicle):
             else:
                 flying = link.armed and (altitude or 0.0) > 0.3
             roll, pitch, yaw = link.attitude if link.attitude is not None else (None, None, None)
-            return Telemetry(stamp=max(link.heartbeat_t, link.position_t), battery_pct=link.battery_pct,
+            return Telemetry(stamp=max(link.position_t, link.attitude_t) or link.heartbeat_t,
+                             battery_pct=link.battery_pct,
                              altitude_m=altitude, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
                              velocity_ned_m_s=link.velocity_ned, position_ned_m=link.position_ned,
                              armed=link.armed, flying=flying, link_ok=self._link_ok,

@@ -70,7 +70,7 @@ class MavlinkPeer:
     def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
                  offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
-                 uav: Optional[FirstOrderUav] = None):
+                 message_interval_supported: bool = True, uav: Optional[FirstOrderUav] = None):
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
         self.flavour = flavour
@@ -81,6 +81,7 @@ class MavlinkPeer:
         self.land_m_s = land_m_s
         self.battery_pct = battery_pct
         self.max_lifetime_s = max_lifetime_s
+        self.message_interval_supported = message_interval_supported  # False: an old ArduPilot
         self.conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=1)
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
@@ -370,7 +371,7 @@ class MavlinkPeer:
             self._set_mode("LAND" if self.flavour == "ardupilot" else "AUTO.LAND", reason="command")
             self._target_alt_m = 0.0
             self._ack(c, M.MAV_RESULT_ACCEPTED)
-        elif c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+        elif c == M.MAV_CMD_SET_MESSAGE_INTERVAL and self.message_interval_supported:
             msg_id, interval_us = int(msg.param1), msg.param2
             if interval_us < 0:
                 self._intervals_s[msg_id] = 0.0

@@ -227,6 +227,7 @@ class TelloPeer:
             return False
         finally:
             self._target_alt_m = None
+            self._last_command_t = time.monotonic()  # the no-command timer runs from the end of a move
 
     # --- physics and state ---------------------------------------------------------------------------------
 

@@ -1,0 +1,322 @@
+"""The MAVLink backend through the real pymavlink stack against the ArduPilot- and PX4-flavoured peer on
+127.0.0.1."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import struct
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+pytest.importorskip("pymavlink")
+
+from tnr_air.config import MavlinkConfig  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, VelocityCommand  # noqa: E402
+from tnr_air.vehicles.mavlink import (M, VELOCITY_YAW_RATE_MASK, MavlinkVehicle, connection_args,  # noqa: E402
+                                      load_signing_key)
+from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer  # noqa: E402
+
+FLAVOURS = ("ardupilot", "px4")
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(step_s)
+    return cond()
+
+
+def pair(flavour: str, peer_kw: dict | None = None, **cfg_kw):
+    """A started peer sending to a fresh port (as PX4 SITL does to 14550) and a backend config listening there."""
+    port = free_port()
+    peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0, **(peer_kw or {})).start()
+    defaults = dict(connect=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=3.0, link_timeout_s=1.5,
+                    arm_timeout_s=5.0, takeoff_height_m=1.2, takeoff_timeout_s=10.0)
+    return peer, MavlinkConfig(**{**defaults, **cfg_kw})
+
+
+def fly(vehicle: MavlinkVehicle, cmd: VelocityCommand, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        vehicle.send_velocity(cmd)
+        time.sleep(0.05)
+
+
+def test_connection_strings_and_signing_keys(tmp_path):
+    assert connection_args("/dev/ttyACM0,57600", 115200) == ("/dev/ttyACM0", 57600)
+    assert connection_args("udpin:0.0.0.0:14550", 57600) == ("udpin:0.0.0.0:14550", 57600)
+    assert connection_args("tcp:127.0.0.1:5760", 57600) == ("tcp:127.0.0.1:5760", 57600)
+    with pytest.raises(VehicleError, match="baud"):
+        connection_args("/dev/ttyUSB0,fast", 57600)
+    key = bytes(range(32))
+    (tmp_path / "raw.key").write_bytes(key)
+    (tmp_path / "hex.key").write_text(key.hex() + "\n")
+    (tmp_path / "bad.key").write_text("short")
+    assert load_signing_key(str(tmp_path / "raw.key")) == key
+    assert load_signing_key(str(tmp_path / "hex.key")) == key
+    with pytest.raises(VehicleError, match="32 raw bytes"):
+        load_signing_key(str(tmp_path / "bad.key"))
+    with pytest.raises(VehicleError, match="not found"):
+        load_signing_key(str(tmp_path / "missing.key"))
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_connect_recognises_the_autopilot_and_gets_telemetry(flavour):
+    peer, cfg = pair(flavour)
+    try:
+        with MavlinkVehicle(cfg) as v:
+            info = v.info()
+            assert info["autopilot"] == flavour
+            assert info["firmware"] == ("4.5.7" if flavour == "ardupilot" else "1.15.2")
+            assert wait_until(lambda: v.telemetry().battery_pct == 95.0 and v.position_estimate_ok(), 2.0)
+            assert v.telemetry().mode == ("STABILIZE" if flavour == "ardupilot" else "POSCTL")
+            assert wait_until(lambda: peer.gcs_heartbeats >= 1, 1.5)
+            assert peer.companion_types == {M.MAV_TYPE_ONBOARD_CONTROLLER}
+            asked = {msg_id for kind, msg_id, _ in peer.stream_requests if kind == "interval"}
+            assert {M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
+                    M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE} <= asked
+    finally:
+        peer.stop()
+
+
+def test_ardupilot_is_silent_until_asked_and_old_firmware_gets_data_streams():
+    peer, cfg = pair("ardupilot", peer_kw=dict(message_interval_supported=False))
+    try:
+        with MavlinkVehicle(cfg) as v:
+            wanted = {M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1, M.MAV_DATA_STREAM_EXTENDED_STATUS}
+            assert wait_until(lambda: wanted <= {gid for kind, gid, _ in peer.stream_requests
+                                                 if kind == "data_stream"}, 1.0)
+            assert wait_until(lambda: v.telemetry().yaw_rad is not None and v.telemetry().battery_pct, 2.0)
+    finally:
+        peer.stop()
+    # without a request, nothing but heartbeats
+    port = free_port()
+    with MavlinkPeer("ardupilot", f"udpout:127.0.0.1:{port}") as quiet:
+        from pymavlink import mavutil
+
+        listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191)
+        try:
+            kinds = set()
+            end = time.monotonic() + 1.2
+            while time.monotonic() < end:
+                msg = listener.recv_match(blocking=True, timeout=0.1)
+                if msg is not None:
+                    kinds.add(msg.get_type())
+            assert kinds == {"HEARTBEAT"}
+        finally:
+            listener.close()
+        assert quiet.mode == "STABILIZE"
+
+
+@pytest.mark.parametrize("flavour,words", [("ardupilot", "PreArm: Need Position Estimate"),
+                                           ("px4", "Arming denied: no valid position estimate")])
+def test_arm_refusal_fails_with_the_autopilots_words(flavour, words):
+    peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=60.0), arm_timeout_s=1.0)
+    try:
+        with MavlinkVehicle(cfg) as v:
+            with pytest.raises(VehicleError) as err:
+                v.arm()
+            assert words in str(err.value) and "MAV_RESULT_" in str(err.value)
+            assert not peer.armed
+    finally:
+        peer.stop()
+
+
+@pytest.mark.parametrize("flavour", FLAVOURS)
+def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour):
+    peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=1.5))
+    try:
+        with MavlinkVehicle(cfg) as v:
+            v.takeoff()
+            t = v.telemetry()
+            assert t.flying and t.armed and t.altitude_m == pytest.approx(1.2, abs=0.3)
+            assert t.mode == ("GUIDED" if flavour == "ardupilot" else "OFFBOARD")
+            arm_results = [r for c, r in peer.acks if c == M.MAV_CMD_COMPONENT_ARM_DISARM]
+            assert arm_results[0] != M.MAV_RESULT_ACCEPTED and arm_results[-1] == M.MAV_RESULT_ACCEPTED
+            assert any("position" in s.lower() for s in peer.statustexts)
+
+            yaw0 = peer.uav.pose().yaw_rad
+            fly(v, VelocityCommand(yaw_rate_rad_s=math.radians(90)), 0.7)
+            yaw1 = peer.uav.pose().yaw_rad
+            assert yaw1 - yaw0 > math.radians(40)  # positive yaw rate turns clockwise (seen from above)
+            assert v.telemetry().yaw_rad == pytest.approx(yaw1, abs=0.2)
+
+            def course() -> float:  # direction of travel in NED, from the simulated vehicle's velocity
+                vn, ve, _ = peer.uav.velocity_ned()
+                return math.atan2(ve, vn)
+
+            fly(v, VelocityCommand(forward_m_s=1.0), 0.6)
+            yaw = peer.uav.pose().yaw_rad
+            assert math.hypot(*peer.uav.velocity_ned()[:2]) > 0.8
+            assert abs(math.remainder(course() - yaw, 2 * math.pi)) < 0.15  # forward = along the nose
+            fly(v, VelocityCommand(right_m_s=1.0), 0.6)
+            assert abs(math.remainder(course() - (yaw + math.pi / 2), 2 * math.pi)) < 0.2  # right = nose + 90 deg
+            alt = peer.uav.altitude_m
+            fly(v, VelocityCommand(down_m_s=-1.0), 0.6)
+            assert peer.uav.altitude_m - alt > 0.3  # negative down climbs
+            assert peer.setpoint_masks == {VELOCITY_YAW_RATE_MASK}
+            expected_frame = M.MAV_FRAME_BODY_OFFSET_NED if flavour == "ardupilot" else M.MAV_FRAME_BODY_NED
+            assert peer.setpoint_frames == {expected_frame}
+        assert not peer.uav.is_airborne()  # leaving the block landed
+        assert peer.mode_history[-1] in ("LAND", "AUTO.LAND")
+    finally:
+        peer.stop()
+
+
+@pytest.mark.parametrize("flavour,pilot_mode", [("ardupilot", "LOITER"), ("px4", "POSCTL")])
+def test_pilot_override_stops_commanding(flavour, pilot_mode):
+    peer, cfg = pair(flavour)
+    try:
+        with MavlinkVehicle(cfg) as v:
+            v.takeoff()
+            fly(v, VelocityCommand(forward_m_s=0.5), 0.3)
+            peer.pilot_set_mode(pilot_mode)
+            assert wait_until(lambda: v.telemetry().pilot_override, 1.6)  # the next 1 Hz heartbeat
+            n = peer.received_setpoints
+            time.sleep(0.3)
+            assert peer.received_setpoints == n
+            with pytest.raises(VehicleError, match="pilot override"):
+                v.send_velocity(VelocityCommand(forward_m_s=0.5))
+            assert "override_reason" in v.telemetry().extra and pilot_mode in v.telemetry().extra["override_reason"]
+        assert peer.mode == pilot_mode and peer.uav.is_airborne()  # leaving the block did not land
+        assert peer.received_setpoints == n
+    finally:
+        peer.stop()
+
+
+def test_link_loss_stops_commanding():  # the same code path for both flavours
+    peer, cfg = pair("ardupilot")
+    try:
+        with MavlinkVehicle(cfg) as v:
+            v.takeoff()
+            v.send_velocity(VelocityCommand(forward_m_s=0.3))
+            peer.go_silent()
+            assert wait_until(lambda: not v.telemetry().link_ok, 2.5)
+            n = peer.received_setpoints
+            time.sleep(0.3)
+            assert peer.received_setpoints == n
+            with pytest.raises(VehicleError, match="link lost"):
+                v.send_velocity(VelocityCommand(forward_m_s=0.3))
+    finally:
+        peer.stop()
+
+
+def test_px4_offboard_needs_a_prior_setpoint_stream_and_falls_back_when_it_stops():
+    peer, cfg = pair("px4", ack_timeout_s=1.0, command_timeout_s=0.3)
+    try:
+        with MavlinkVehicle(cfg) as v:
+            with pytest.raises(VehicleError, match="Offboard is currently not available"):
+                v.set_mode("OFFBOARD")
+            assert peer.mode == "POSCTL"
+            v.takeoff()  # streams first, then switches
+            assert peer.mode == "OFFBOARD"
+            # the caller goes quiet: the keep-alive holds OFFBOARD with zero velocity ...
+            v.send_velocity(VelocityCommand(forward_m_s=1.0))
+            time.sleep(1.0)
+            assert peer.mode == "OFFBOARD" and abs(peer.uav.velocity_ned()[0]) < 0.1
+            # ... and when the stream stops, PX4 leaves OFFBOARD by itself
+            v._streaming = False  # what a dead process looks like to the autopilot
+            assert wait_until(lambda: peer.mode == "AUTO.LOITER", 1.5)
+            assert wait_until(lambda: v.telemetry().pilot_override, 1.6)
+    finally:
+        peer.stop()
+
+
+def test_garbage_on_the_link_does_not_crash_the_backend():  # one parser for both flavours
+    flavour = "px4"
+    peer, cfg = pair(flavour)
+    try:
+        with MavlinkVehicle(cfg) as v:
+            v.takeoff()
+            rng = __import__("random").Random(7)
+            # (a 16-bit CRC lets about 1 in 65536 random frames through; a truncated ATTITUDE that slips
+            # through only disturbs one attitude sample)
+            att = peer.conn.mav.attitude_encode(0, 0.1, 0.1, 0.1, 0, 0, 0).pack(peer.conn.mav)
+            for i in range(200):
+                junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+                peer.inject_raw(junk)
+                peer.inject_raw(att[: rng.randrange(1, len(att))])  # truncated frames
+                peer.inject_raw(b"\xfd" + struct.pack("<B", 255) + junk[:20])  # a v2 start with a bad length
+            before = v.telemetry().position_ned_m
+            fly(v, VelocityCommand(forward_m_s=1.0), 0.8)
+            after = v.telemetry().position_ned_m
+            assert v.telemetry().link_ok and after[0] - before[0] > 0.3
+            assert v.info()["autopilot"] == flavour
+    finally:
+        peer.stop()
+
+
+def test_tcp_link_as_ardupilot_sitl_serves_it():
+    port = free_port(socket.SOCK_STREAM)
+    peer = MavlinkPeer("ardupilot", f"tcpin:127.0.0.1:{port}").start()
+    try:
+        with MavlinkVehicle(MavlinkConfig(connect=f"tcp:127.0.0.1:{port}", heartbeat_timeout_s=3.0)) as v:
+            assert v.info()["autopilot"] == "ardupilot"
+            assert wait_until(lambda: v.telemetry().battery_pct is not None, 2.0)
+    finally:
+        peer.stop()
+
+
+def test_signing_with_a_shared_key_and_refusal_of_unsigned(tmp_path):
+    key = os.urandom(32)
+    (tmp_path / "link.key").write_bytes(key)
+    port = free_port()
+    with MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", signing_key=key):
+        cfg = MavlinkConfig(connect=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=3.0,
+                            signing_key_file=str(tmp_path / "link.key"))
+        with MavlinkVehicle(cfg) as v:
+            assert v.info()["autopilot"] == "px4"
+    port = free_port()
+    with MavlinkPeer("px4", f"udpout:127.0.0.1:{port}"):  # unsigned autopilot
+        cfg = MavlinkConfig(connect=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=1.0,
+                            signing_key_file=str(tmp_path / "link.key"))
+        with pytest.raises(VehicleError, match="signing"):
+            MavlinkVehicle(cfg).connect()
+
+
+def test_killed_process_stops_setpoints_and_px4_leaves_offboard(tmp_path):
+    """Kill tnr-air mid-flight: the setpoint stream stops with it and PX4's own failsafe takes over."""
+    port = free_port()
+    peer = MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", climb_m_s=3.0).start()
+    script = tmp_path / "fly.py"
+    script.write_text(textwrap.dedent(f"""
+        import time
+        from tnr_air.config import MavlinkConfig
+        from tnr_air.vehicles.base import VelocityCommand
+        from tnr_air.vehicles.mavlink import MavlinkVehicle
+        v = MavlinkVehicle(MavlinkConfig(connect="udpin:127.0.0.1:{port}", takeoff_height_m=1.5))
+        v.connect()
+        v.takeoff()
+        print("flying", flush=True)
+        for _ in range(600):  # bounded: 30 s
+            v.send_velocity(VelocityCommand(forward_m_s=0.5))
+            time.sleep(0.05)
+    """))
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "flying"
+        assert peer.mode == "OFFBOARD"
+        proc.kill()
+        proc.wait(timeout=5)
+        n = peer.received_setpoints
+        time.sleep(0.3)
+        assert peer.received_setpoints == n
+        assert wait_until(lambda: peer.mode == "AUTO.LOITER", 1.5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        peer.stop()
