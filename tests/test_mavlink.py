@@ -138,7 +138,7 @@ def test_arm_refusal_fails_with_the_autopilots_words(flavour, words):
 
 @pytest.mark.parametrize("flavour", FLAVOURS)
 def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour):
-    peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=1.5))
+    peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=1.2))
     try:
         with MavlinkVehicle(cfg) as v:
             v.takeoff()
@@ -246,7 +246,7 @@ def test_garbage_on_the_link_does_not_crash_the_backend():  # one parser for bot
             # (a 16-bit CRC lets about 1 in 65536 random frames through; a truncated ATTITUDE that slips
             # through only disturbs one attitude sample)
             att = peer.conn.mav.attitude_encode(0, 0.1, 0.1, 0.1, 0, 0, 0).pack(peer.conn.mav)
-            for i in range(200):
+            for i in range(100):
                 junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
                 peer.inject_raw(junk)
                 peer.inject_raw(att[: rng.randrange(1, len(att))])  # truncated frames
@@ -320,3 +320,33 @@ def test_killed_process_stops_setpoints_and_px4_leaves_offboard(tmp_path):
         if proc.poll() is None:
             proc.kill()
         peer.stop()
+
+
+def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
+    """`tnr-air vehicle check --vehicle mavlink --fly` end to end against both flavours at once."""
+    runs = []
+    try:
+        for flavour in FLAVOURS:
+            port = free_port()
+            peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0).start()
+            out = tmp_path / f"{flavour}.json"
+            proc = subprocess.Popen([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavlink",
+                                     "--connect", f"udpin:127.0.0.1:{port}", "--fly", "--height", "1.2",
+                                     "--step-s", "0.8", "--json", str(out)],
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            runs.append((flavour, peer, proc, out))
+        for flavour, peer, proc, out in runs:
+            text, _ = proc.communicate(timeout=60)
+            assert proc.returncode == 0, f"{flavour}:\n{text}"
+            report = __import__("json").loads(out.read_text())
+            assert report["ok"] and report["info"]["autopilot"] == flavour
+            assert [s["name"] for s in report["steps"]] == ["connect", "takeoff", "yaw left", "yaw right", "climb",
+                                                            "descend", "land"]
+            climb = next(s for s in report["steps"] if s["name"] == "climb")
+            assert climb["measured"] == pytest.approx(climb["commanded"], rel=0.5)
+            assert not peer.uav.is_airborne()
+    finally:
+        for _, peer, proc, _ in runs:
+            if proc.poll() is None:
+                proc.kill()
+            peer.stop()

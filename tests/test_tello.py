@@ -43,7 +43,8 @@ def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
 
 def make(state_port: int, video: bool = False, **peer_kw):
     video_port = free_udp_port()
-    peer = TelloPeer(client_state_port=state_port, client_video_port=video_port, **peer_kw).start()
+    peer = TelloPeer(client_state_port=state_port, client_video_port=video_port, climb_m_s=2.0,
+                     **peer_kw).start()
     cfg = TelloConfig(host="127.0.0.1", command_port=peer.address[1], local_command_port=0, state_port=state_port,
                       video_ip="127.0.0.1", video_port=video_port, video=video, response_timeout_s=2.0,
                       retry_count=1, link_timeout_s=0.6, takeoff_height_m=1.0)
@@ -190,3 +191,28 @@ def test_killed_process_stops_rc_and_the_tello_lands_itself(state_port, tmp_path
         if proc.poll() is None:
             proc.kill()
         peer.stop()
+
+
+def test_vehicle_check_fly_against_the_stand_in(tmp_path):
+    """`tnr-air vehicle check --vehicle tello --fly` end to end, in its own process (djitellopy's ports)."""
+    state = free_udp_port()
+    peer = TelloPeer(client_state_port=state, climb_m_s=2.0).start()
+    config = tmp_path / "tello.yaml"
+    config.write_text(f"tello:\n  host: 127.0.0.1\n  command_port: {peer.address[1]}\n  local_command_port: 0\n"
+                      f"  state_port: {state}\n  video: false\n  response_timeout_s: 2.0\n  retry_count: 1\n")
+    out = tmp_path / "check.json"
+    try:
+        proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "tello",
+                               "--config", str(config), "--fly", "--height", "1.0", "--step-s", "0.8",
+                               "--json", str(out)], capture_output=True, text=True, timeout=60)
+    finally:
+        peer.stop()
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = __import__("json").loads(out.read_text())
+    names = [s["name"] for s in report["steps"]]
+    assert names == ["connect", "takeoff", "yaw left", "yaw right", "climb", "descend", "land"]
+    assert report["ok"] and all(s["ok"] for s in report["steps"])
+    yaw_left = report["steps"][2]
+    assert yaw_left["commanded"] < 0 and yaw_left["measured"] < 0 and yaw_left["unit"] == "deg/s"
+    assert "commanded" in proc.stdout and "measured" in proc.stdout  # the table
+    assert not peer.flying

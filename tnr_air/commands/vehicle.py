@@ -163,6 +163,9 @@ def describe(vehicle: Vehicle) -> dict:
 
 
 def measure_camera(vehicle: Vehicle, seconds: float = 1.0) -> dict:
+    configured = getattr(getattr(vehicle, "cfg", None), "camera", None)
+    if configured == "" or getattr(getattr(vehicle, "cfg", None), "video", None) is False:
+        return {"camera": "none configured"}
     seqs, first, last = set(), None, None
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -174,8 +177,7 @@ def measure_camera(vehicle: Vehicle, seconds: float = 1.0) -> dict:
                 last = f
         time.sleep(0.005)
     if last is None:
-        configured = getattr(getattr(vehicle, "cfg", None), "camera", None)
-        return {"camera": "none configured" if configured == "" else f"no frames in {seconds:.0f} s"}
+        return {"camera": f"no frames in {seconds:.0f} s"}
     h, w = last.image.shape[:2]
     fps = (len(seqs) - 1) / (last.stamp - first.stamp) if len(seqs) > 1 and last.stamp > first.stamp else None
     return {"camera": f"{w}x{h}", "camera_fps": round(fps, 1) if fps else None}
@@ -231,7 +233,8 @@ def fly_test(vehicle: Vehicle, report: Report, height_m: float, yaw_rate_deg_s: 
                              height_m, alt, "m"))
     if not report.steps[-1].ok:
         return
-    _hold(vehicle, VelocityCommand.zero(), 0.5, lambda: None, clock)
+    settle_s = min(0.5, step_s / 2)
+    _hold(vehicle, VelocityCommand.zero(), settle_s, lambda: None, clock)
     yaw = lambda: vehicle.telemetry().yaw_rad  # noqa: E731
     altitude = lambda: vehicle.telemetry().altitude_m  # noqa: E731
     for name, sign in (("yaw left", -1.0), ("yaw right", 1.0)):
@@ -241,13 +244,13 @@ def fly_test(vehicle: Vehicle, report: Report, height_m: float, yaw_rate_deg_s: 
         report.steps.append(Step(name, _rate_ok(cmd_rad_s, measured), math.degrees(cmd_rad_s),
                                  None if measured is None else math.degrees(measured), "deg/s",
                                  "" if measured is not None else "no yaw telemetry"))
-        _hold(vehicle, VelocityCommand.zero(), 0.5, lambda: None, clock)
+        _hold(vehicle, VelocityCommand.zero(), settle_s, lambda: None, clock)
     for name, up in (("climb", climb_m_s), ("descend", -climb_m_s)):
         samples = _hold(vehicle, VelocityCommand(down_m_s=-up), step_s, altitude, clock)
         measured = rate_of(samples)
         report.steps.append(Step(name, _rate_ok(up, measured), up, measured, "m/s (up)",
                                  "" if measured is not None else "no altitude telemetry"))
-        _hold(vehicle, VelocityCommand.zero(), 0.5, lambda: None, clock)
+        _hold(vehicle, VelocityCommand.zero(), settle_s, lambda: None, clock)
     vehicle.land()
     t = vehicle.telemetry()
     report.steps.append(Step("land", not t.flying, 0.0, t.altitude_m, "m"))
