@@ -350,3 +350,23 @@ def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
             if proc.poll() is None:
                 proc.kill()
             peer.stop()
+
+
+def test_sim_camera_renders_from_the_pose_the_autopilot_reports():
+    from tnr_air.vehicles.peers.scene import PanoramaScene
+
+    peer, cfg = pair("px4", camera="sim")
+    scene = PanoramaScene(160, 120)
+    seen = []
+
+    def source(pose):
+        seen.append(pose)
+        return scene(pose)
+
+    try:
+        with MavlinkVehicle(cfg, frame_source=source) as v:
+            assert wait_until(lambda: v.latest_frame() is not None, 2.0)
+            assert v.latest_frame().image.shape == (120, 160, 3)
+            assert seen[-1].x_m == pytest.approx(peer.uav.pose().x_m, abs=0.05)
+    finally:
+        peer.stop()

@@ -128,9 +128,13 @@ def test_low_battery_lands_by_itself(state_port):
 def test_refusal_carries_the_tellos_words(state_port):
     peer, cfg = make(state_port, battery_pct=8)
     try:
-        with TelloVehicle(cfg) as tello:
+        with TelloVehicle(cfg) as tello:  # our own check comes first ...
+            with pytest.raises(VehicleError, match="low_battery_pct"):
+                tello.takeoff()
+        with TelloVehicle(TelloConfig(**{**cfg.__dict__, "low_battery_pct": 5.0})) as tello:  # ... then the Tello's
             with pytest.raises(VehicleError, match="No valid imu"):
                 tello.takeoff()
+        assert "takeoff" in peer.commands and not peer.flying
     finally:
         peer.stop()
 

@@ -54,6 +54,8 @@ def register(subparsers) -> None:
                         "as PX4 SITL sends; tcpin:127.0.0.1:5760 serves as ArduPilot SITL does); "
                         "tello: the command port to listen on (default 18889)")
     p.add_argument("--seconds", type=float, default=600.0, help="stop after this long (default 600)")
+    p.add_argument("--camera", choices=("panorama", "sim"), default="panorama",
+                   help="tello: what its camera sees: a textured panorama (default) or the simulator's world")
     p.add_argument("--position-after-s", type=float, default=3.0,
                    help="ardupilot/px4: seconds until a position estimate (arming is refused before)")
     p.set_defaults(func=_peer)
@@ -301,8 +303,17 @@ def _peer(args) -> int:
     if args.flavour == "tello":
         from tnr_air.vehicles.peers.tello_peer import TelloPeer
 
+        if args.connect and not args.connect.isdigit():
+            print(f"tnr-air: error: --connect {args.connect!r}: a Tello peer takes a port number", file=sys.stderr)
+            return 2
         port = int(args.connect) if args.connect else 18889
-        peer = TelloPeer(command_port=port, max_lifetime_s=args.seconds)
+        frame_source = None
+        if args.camera == "sim":
+            from tnr_air.vehicles.camera import sim_frame_source
+
+            frame_source = sim_frame_source()
+        peer = TelloPeer(command_port=port, max_lifetime_s=args.seconds, frame_source=frame_source,
+                         **({"video_width": 480, "video_height": 360, "video_fps": 15} if frame_source else {}))
         where = f"Tello SDK on 127.0.0.1:{port}; try: tnr-air vehicle check --vehicle tello " \
                 f"--connect 127.0.0.1:{port} --fly"
     else:

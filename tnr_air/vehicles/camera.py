@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import dataclass
 from typing import Callable, Optional, Protocol
 
 import numpy as np
@@ -18,6 +19,22 @@ import numpy as np
 from tnr_air.vehicles.base import Frame, VehicleError
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Where a rendered camera looks from: local NED (m) from the takeoff point, yaw/pitch/roll (rad)."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_rad: float
+    pitch_rad: float = 0.0
+    roll_rad: float = 0.0
+
+    @property
+    def altitude_m(self) -> float:
+        return -self.z_m
 
 
 class CameraSource(Protocol):
@@ -83,31 +100,61 @@ class OpenCvCamera:
 
 
 class RenderedCamera:
-    """Renders on demand, at most `max_fps`, from `pose_fn()` (None while no pose is known)."""
+    """Renders the view from `pose_fn()` (None while no pose is known) in a daemon thread, at most `max_fps`,
+    so that a slow renderer never blocks the caller."""
 
     def __init__(self, frame_source: Callable[[object], np.ndarray], pose_fn: Callable[[], object],
-                 max_fps: float = 30.0):
+                 max_fps: float = 15.0):
         self.frame_source = frame_source
         self.pose_fn = pose_fn
         self.fps = max_fps
         self._frame: Optional[Frame] = None
-        self._seq = 0
         self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
 
     def start(self) -> None:
-        pass
+        self._thread = threading.Thread(target=self._loop, name="camera-rendered", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        seq = 0
+        period = 1.0 / self.fps
+        while not self._stop.wait(period):
+            pose = self.pose_fn()
+            if pose is None:
+                continue
+            try:
+                image = self.frame_source(pose)
+            except Exception:  # a renderer bug must show, and must not kill the camera silently
+                log.exception("camera: rendering failed")
+                continue
+            seq += 1
+            with self._lock:
+                self._frame = Frame(image=image, stamp=time.monotonic(), seq=seq)
 
     def latest(self) -> Optional[Frame]:
         with self._lock:
-            now = time.monotonic()
-            if self._frame is not None and now - self._frame.stamp < 1.0 / self.fps:
-                return self._frame
-            pose = self.pose_fn()
-            if pose is None:
-                return self._frame
-            self._seq += 1
-            self._frame = Frame(image=self.frame_source(pose), stamp=now, seq=self._seq)
             return self._frame
 
     def close(self) -> None:
-        pass
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
+def sim_frame_source(scenario: str = "default") -> Callable[[object], np.ndarray]:
+    """The simulator's world seen from a pose (any object with x_m, y_m, z_m, yaw_rad, pitch_rad, roll_rad in
+    local NED from the takeoff point), placed at the scenario's start. Building the world takes a few seconds."""
+    from tnr_air.sim.geometry import Pose
+    from tnr_air.vehicles.sim import SimVehicle
+
+    sim = SimVehicle(scenario)
+    sim.connect()
+    origin = sim.start_pose
+
+    def render(pose) -> np.ndarray:
+        return sim.render(Pose(origin.x_m + pose.x_m, origin.y_m + pose.y_m, pose.z_m, pose.yaw_rad,
+                               pose.pitch_rad, pose.roll_rad))
+
+    return render

@@ -237,7 +237,7 @@ class MavlinkVehicle(Vehicle):
         from tnr_air.vehicles import camera
 
         if spec == "sim":
-            source = self._frame_source or _default_sim_frame_source()
+            source = self._frame_source or camera.sim_frame_source()
             self._camera = camera.RenderedCamera(source, self._pose_for_camera)
         else:
             self._camera = camera.OpenCvCamera(spec)
@@ -335,7 +335,8 @@ class MavlinkVehicle(Vehicle):
             elif src_sys != self._target[0]:
                 return
             elif kind == "COMMAND_ACK":
-                link.acks[msg.command] = (msg.result, now)
+                if src_comp == self._target[1]:  # not a camera's or gimbal's answer
+                    link.acks[msg.command] = (msg.result, now)
                 return
             elif kind == "STATUSTEXT":
                 text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
@@ -551,11 +552,12 @@ class MavlinkVehicle(Vehicle):
             return
         start = time.monotonic()
         self._set_cmd(VelocityCommand.zero())
-        self._engaged = False  # the mode change to LAND is ours, not the pilot's
+        was_engaged, self._engaged = self._engaged, False  # the mode change to LAND is ours, not the pilot's
         result = self._command_ack(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, 0)
-        self._streaming = False
         if result != M.MAV_RESULT_ACCEPTED:
+            self._engaged = was_engaged  # still in command: keep hovering
             raise self._refusal("to land", result, start)
+        self._streaming = False
         if not self._wait(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
             raise VehicleError(f"{self._flavour}: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
 
@@ -667,17 +669,8 @@ class MavlinkVehicle(Vehicle):
 
 
 def _camera_pose(t: Telemetry):
-    """The pose type the simulator's renderer takes, built from the autopilot's local position and attitude."""
+    """The pose the renderer takes, from the autopilot's local position (NED from the EKF origin) and attitude."""
+    from tnr_air.vehicles.camera import CameraPose
+
     n, e, d = t.position_ned_m
-    try:
-        from tnr_air.sim.geometry import Pose
-    except ImportError:
-        from tnr_air.vehicles.peers.flight import UavPose as Pose
-    return Pose(x_m=n, y_m=e, z_m=d, yaw_rad=t.yaw_rad, pitch_rad=t.pitch_rad or 0.0, roll_rad=t.roll_rad or 0.0)
-
-
-def _default_sim_frame_source():
-    """A textured panorama panned by yaw, until a simulator world is wired in by the caller."""
-    from tnr_air.vehicles.peers.scene import PanoramaScene
-
-    return PanoramaScene()
+    return CameraPose(n, e, d, t.yaw_rad, t.pitch_rad or 0.0, t.roll_rad or 0.0)

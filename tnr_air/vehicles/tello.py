@@ -80,13 +80,17 @@ class TelloVehicle(Vehicle):
         tello.address = (cfg.host, cfg.command_port)  # the class attribute is also the local bind port
         tello.VS_UDP_IP = cfg.video_ip
         self._tello = tello
-        self._run("command", timeout_s=cfg.response_timeout_s)
-        self._wait_first_state()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._keepalive_loop, name="tello-keepalive", daemon=True)
-        self._thread.start()
-        if cfg.video:
-            self._start_video(dt)
+        try:
+            self._run("command", timeout_s=cfg.response_timeout_s)
+            self._wait_first_state()
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._keepalive_loop, name="tello-keepalive", daemon=True)
+            self._thread.start()
+            if cfg.video:
+                self._start_video(dt)
+        except Exception:
+            self.close()  # leaves no entry in djitellopy's tables and no thread behind
+            raise
         log.info("tello: connected to %s:%d, battery %s%%", cfg.host, cfg.command_port,
                  self._state().get("bat", "?"))
 
@@ -174,6 +178,10 @@ class TelloVehicle(Vehicle):
     def takeoff(self, height_m: float | None = None) -> None:
         self._check_can_command()
         target = self.cfg.takeoff_height_m if height_m is None else height_m
+        bat = self._state().get("bat")
+        if isinstance(bat, (int, float)) and bat <= self.cfg.low_battery_pct:
+            raise VehicleError(f"tello: battery {bat}% is at or below tello.low_battery_pct "
+                               f"({self.cfg.low_battery_pct:.0f}%): not taking off")
         self._run("takeoff", timeout_s=self.cfg.takeoff_timeout_s)
         self._flying = True
         self._tello.is_flying = True
@@ -282,18 +290,21 @@ class TelloVehicle(Vehicle):
         return False
 
     def _poll_frame(self) -> None:
+        """djitellopy's reader replaces its frame array on every decoded frame: a new object is a new frame,
+        stamped on arrival (within one keep-alive period, or at the caller's latest_frame())."""
         reader = self._reader
         if reader is None:
             return
         image = reader.frame
-        if image is None or image is self._last_image:
-            return
-        first = self._last_image is None
-        self._last_image = image
-        if first and not image.any():  # djitellopy's placeholder before the first decoded frame
-            return
-        self._frame_seq += 1
-        self._frame = Frame(image=image, stamp=time.monotonic(), seq=self._frame_seq)
+        with self._state_lock:  # the keep-alive thread and the caller both poll
+            if image is None or image is self._last_image:
+                return
+            first = self._last_image is None
+            self._last_image = image
+            if first and not image.any():  # djitellopy's placeholder before the first decoded frame
+                return
+            self._frame_seq += 1
+            self._frame = Frame(image=image, stamp=time.monotonic(), seq=self._frame_seq)
 
     # --- readings -------------------------------------------------------------------------------------------
 
