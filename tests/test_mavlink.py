@@ -370,3 +370,20 @@ def test_sim_camera_renders_from_the_pose_the_autopilot_reports():
             assert seen[-1].x_m == pytest.approx(peer.uav.pose().x_m, abs=0.05)
     finally:
         peer.stop()
+
+
+def test_vehicle_check_exits_non_zero_with_the_refusal_in_its_json(tmp_path):
+    port = free_port()
+    config = tmp_path / "px4.yaml"
+    config.write_text("mavlink:\n  arm_timeout_s: 1.0\n  heartbeat_timeout_s: 3.0\n")
+    out = tmp_path / "check.json"
+    with MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", position_estimate_after_s=60.0):
+        proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavlink",
+                               "--config", str(config), "--connect", f"udpin:127.0.0.1:{port}", "--fly",
+                               "--json", str(out)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    report = __import__("json").loads(out.read_text())
+    assert not report["ok"] and report["steps"][0] == {**report["steps"][0], "name": "connect", "ok": True}
+    failed = report["steps"][-1]
+    assert not failed["ok"] and "Arming denied: no valid position estimate" in failed["note"]
+    assert "FAIL" in proc.stdout

@@ -165,13 +165,14 @@ class MavlinkVehicle(Vehicle):
     def connect(self) -> None:
         cfg = self.cfg
         device, baud = connection_args(cfg.connect, cfg.baud)
+        key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else None
         try:
             self._conn = mavutil.mavlink_connection(device, baud=baud, source_system=cfg.source_system,
                                                     source_component=cfg.source_component, autoreconnect=True)
         except Exception as exc:  # pymavlink raises OSError, serial errors, ValueError...
             raise VehicleError(f"mavlink: cannot open {cfg.connect!r}: {exc}") from exc
-        if cfg.signing_key_file:
-            self._conn.setup_signing(load_signing_key(cfg.signing_key_file), sign_outgoing=True)
+        if key is not None:
+            self._conn.setup_signing(key, sign_outgoing=True)
         self._stop.clear()
         self._threads = [threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True),
                          threading.Thread(target=self._tx_loop, name="mavlink-keepalive", daemon=True)]
@@ -208,19 +209,24 @@ class MavlinkVehicle(Vehicle):
                            f"{self.cfg.heartbeat_timeout_s:.1f} s{hint}")
 
     def _request_version(self) -> None:
-        self._command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-        deadline = time.monotonic() + min(1.0, self.cfg.ack_timeout_s)
-        while time.monotonic() < deadline and not self._link.firmware:
-            time.sleep(0.02)
+        """AUTOPILOT_VERSION for the firmware version; older firmware only knows the capabilities request."""
+        for command, params in ((M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)),
+                                (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,))):
+            self._command_long(command, *params)
+            if self._wait(lambda: bool(self._link.firmware), min(1.0, self.cfg.ack_timeout_s)):
+                return
+        log.warning("mavlink: no AUTOPILOT_VERSION; firmware version unknown")
 
     def _request_streams(self) -> None:
         """ArduPilot sends nothing until asked; PX4 streams by default, but at its own rates."""
         interval_us = 1e6 / self.cfg.telemetry_hz
         refused = []
-        for msg_id in TELEMETRY_MESSAGES:
+        for msg_id in TELEMETRY_MESSAGES:  # one at a time: the ACKs differ only by their order
             result = self._command_ack(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
             if result != M.MAV_RESULT_ACCEPTED:
                 refused.append((msg_id, result))
+                if result is None:  # no answer at all: it will not answer the others either
+                    break
         if refused and self._flavour == "ardupilot":
             log.warning("mavlink: SET_MESSAGE_INTERVAL refused (%s); using REQUEST_DATA_STREAM",
                         ", ".join(f"{i}: {result_name(r)}" for i, r in refused))

@@ -85,7 +85,8 @@ class MavlinkPeer:
         self.conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=1)
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
-        self.params = {"MIS_TAKEOFF_ALT": 2.5} if flavour == "px4" else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0}
+        self.params = ({"MIS_TAKEOFF_ALT": 2.5} if flavour == "px4"
+                       else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0})
         self.mode = "STABILIZE" if flavour == "ardupilot" else "POSCTL"
         self.armed = False
         self._send_lock = threading.Lock()
@@ -416,7 +417,8 @@ class MavlinkPeer:
         self.uav.motors_on = True
         self._armed_t = time.monotonic()
         self._landed_t = None
-        self._statustext(M.MAV_SEVERITY_INFO, "Arming motors" if self.flavour == "ardupilot" else "Armed by external command")
+        self._statustext(M.MAV_SEVERITY_INFO,
+                         "Arming motors" if self.flavour == "ardupilot" else "Armed by external command")
         return M.MAV_RESULT_ACCEPTED
 
     def _disarm(self, why: str) -> None:
@@ -424,7 +426,8 @@ class MavlinkPeer:
             self.armed = False
             self.uav.motors_on = False
             self._landed_t = None
-            self._statustext(M.MAV_SEVERITY_INFO, "Disarming motors" if self.flavour == "ardupilot" else f"Disarmed ({why})")
+            self._statustext(M.MAV_SEVERITY_INFO,
+                             "Disarming motors" if self.flavour == "ardupilot" else f"Disarmed ({why})")
 
     def _takeoff(self, param7: float) -> int:
         if not self.armed:
