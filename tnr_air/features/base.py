@@ -105,11 +105,17 @@ class Extractor:
 
     # -- shared ------------------------------------------------------------------------------------------------
     def working_size(self, width: int, height: int) -> tuple[int, int]:
+        """The size the backend sees. With `keep_aspect`, the input's aspect ratio at the pixel budget
+        `working_pixels`, rounded to multiples of 32 (the learned networks' stride): every camera
+        costs about the same, and a wide image keeps its horizontal resolution, which the yaw control lives on."""
         cfg = self.cfg
         if not cfg.keep_aspect:
             return cfg.working_width, cfg.working_height
-        s = cfg.working_width / max(width, height)
-        return max(32, round(width * s)), max(32, round(height * s))
+        budget = cfg.working_pixels
+        aspect = width / height
+        ww = max(32, int(round((budget * aspect) ** 0.5 / 32)) * 32)
+        wh = max(32, int(round((budget / aspect) ** 0.5 / 32)) * 32)
+        return ww, wh
 
     def extract(self, image: np.ndarray) -> Features:
         rgb = as_rgb_uint8(image)

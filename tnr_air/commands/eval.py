@@ -1,0 +1,111 @@
+"""`tnr-air eval shift|vpr`: shift accuracy and place recognition on teach/repeat image sets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+SHIFT_COLUMNS = [("extractor", "extractor", None), ("n_pairs", "pairs", None),
+                 ("dx_within_20", "dx<=20px", ".1%"), ("dx_within_35", "dx<=35px", ".1%"),
+                 ("dx_median_err", "dx med err px", ".1f"), ("dy_within_20", "dy<=20px", ".1%"),
+                 ("dy_within_35", "dy<=35px", ".1%"), ("dy_median_err", "dy med err px", ".1f"),
+                 ("ms_per_image", "ms/image", ".1f")]
+VPR_COLUMNS = [("extractor", "extractor", None), ("n_queries", "queries", None),
+               ("recall_at_1", "recall@1", ".1%"), ("recall_pm1", "recall +-1", ".1%"),
+               ("ms_per_query", "ms/query", ".1f")]
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="platform config YAML (default: built-in defaults)")
+    p.add_argument("--extractor", action="append", metavar="NAME",
+                   help="extractor to evaluate: xfeat, aliked, aliked-t16, aliked-n16, d2net, sift, orb "
+                        "(repeatable; default: the config's)")
+    p.add_argument("--width", type=int, help="exact working width in pixels (with --height; overrides the config)")
+    p.add_argument("--height", type=int, help="exact working height in pixels (with --width)")
+    p.add_argument("--pixels", type=int, help="working pixel budget at the input's aspect ratio (overrides the config)")
+    p.add_argument("--keypoints", type=int, help="maximum keypoints per image (overrides the config)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the rows as JSON")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate shift estimation and place recognition on image sets",
+                       description="Evaluate the vision core on real or synthetic teach/repeat image sets.")
+    esub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=True)
+
+    ps = esub.add_parser("shift", help="shift accuracy against ground truth",
+                         description="Pairs images by file name and compares the estimated shift with "
+                                     "REPEAT/displacements.txt (line k = 'dx dy' for the k-th image).")
+    ps.add_argument("--teach", type=Path, help="directory of taught images")
+    ps.add_argument("--repeat", type=Path, help="directory of repeat images with displacements.txt")
+    ps.add_argument("--protocol", type=Path, metavar="DIR",
+                    help="a protocol dataset (tnr-air dataset synth, or the paper's layout) instead of --teach/--repeat")
+    _common(ps)
+    ps.set_defaults(func=run_shift)
+
+    pv = esub.add_parser("vpr", help="place recognition recall",
+                         description="For each repeat image, the rank of its own place (same file name) "
+                                     "among all teach images.")
+    pv.add_argument("--teach", type=Path, required=True, help="directory of taught images")
+    pv.add_argument("--repeat", type=Path, required=True, help="directory of repeat images")
+    pv.add_argument("--top-k", type=int, help="stage-1 candidates re-ranked by stage 2 (overrides the config)")
+    _common(pv)
+    pv.set_defaults(func=run_vpr)
+
+
+def _config(args):
+    from tnr_air.config import ConfigError, load_config
+
+    over: dict = {"features": {}, "vpr": {}}
+    if args.width or args.height:
+        if not (args.width and args.height):
+            raise ConfigError("--width and --height go together (or use --pixels)")
+        over["features"].update(working_width=args.width, working_height=args.height, keep_aspect=False)
+    if args.pixels:
+        over["features"].update(working_pixels=args.pixels, keep_aspect=True)
+    if args.keypoints:
+        over["features"]["max_keypoints"] = args.keypoints
+    if getattr(args, "top_k", None):
+        over["vpr"]["top_k"] = args.top_k
+    return load_config(args.config, over)
+
+
+def _emit(rows, columns, args) -> None:
+    from tnr_air.table import format_table
+
+    print(format_table(rows, columns))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=2))
+        print(f"wrote {args.json}")
+
+
+def run_shift(args) -> int:
+    from tnr_air.progress import bar
+
+    cfg = _config(args)
+    extractors = args.extractor or [cfg.features.extractor]
+    if args.protocol:
+        from tnr_air.eval.protocol import PROTOCOL_COLUMNS, evaluate_protocol
+
+        rows = evaluate_protocol(cfg, args.protocol, extractors, progress=bar)
+        _emit(rows, PROTOCOL_COLUMNS, args)
+        return 0
+    if not (args.teach and args.repeat):
+        from tnr_air.config import ConfigError
+
+        raise ConfigError("eval shift needs --teach DIR and --repeat DIR (or --protocol DIR)")
+    from tnr_air.eval.shift_eval import evaluate_shift
+
+    _emit(evaluate_shift(cfg, args.teach, args.repeat, extractors, progress=bar), SHIFT_COLUMNS, args)
+    return 0
+
+
+def run_vpr(args) -> int:
+    from tnr_air.eval.shift_eval import evaluate_vpr
+    from tnr_air.progress import bar
+
+    cfg = _config(args)
+    extractors = args.extractor or [cfg.features.extractor]
+    _emit(evaluate_vpr(cfg, args.teach, args.repeat, extractors, progress=bar), VPR_COLUMNS, args)
+    return 0

@@ -1,0 +1,1 @@
+"""Evaluation of the vision core on image sets."""

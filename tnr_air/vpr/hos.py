@@ -1,0 +1,191 @@
+"""Histogram of shifts (HoS): similarity and image shift between a query and K reference images.
+
+For each query/reference pair: mutual-nearest-neighbour matches on descriptors; each match's shift
+d = xy_query - xy_ref votes into a 2D histogram of shifts with weight score_query + score_ref; the histogram
+is blurred by a Gaussian. Similarity = the histogram's maximum, shift = where the maximum is, refined below the
+bin size by the weighted mean of the votes near the peak. All K references are handled in one batched call.
+
+Shifts are in pixels of the input images; bins and ranges come from the config in pixels of the working
+resolution and are scaled by the query's `Features.scale`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from tnr_air.config import HosConfig
+from tnr_air.features.base import Features
+
+
+@dataclass(frozen=True)
+class ShiftResult:
+    """HoS of one query/reference pair. dx, dy are None when the pair has too few matches (e.g. a black frame)."""
+
+    similarity: float
+    dx: Optional[float]
+    dy: Optional[float]
+    n_matches: int
+    peak_votes: float = 0.0  # summed weight of the matches within the refinement radius of the peak
+
+    @property
+    def has_shift(self) -> bool:
+        return self.dx is not None
+
+
+@dataclass
+class PaddedFeatures:
+    """K feature sets padded to a common length M, as tensors: xy (K, M, 2), desc (K, M, D), score (K, M),
+    valid (K, M) bool. Build once per reference set and reuse it across queries."""
+
+    xy: torch.Tensor
+    desc: torch.Tensor
+    score: torch.Tensor
+    valid: torch.Tensor
+
+    @classmethod
+    def stack(cls, feats: Sequence[Features], dim: int | None = None, device: str = "cpu") -> "PaddedFeatures":
+        k = len(feats)
+        if dim is None:
+            dim = next((f.dim for f in feats if len(f)), feats[0].descriptors.shape[1] if k else 1)
+        m = max([len(f) for f in feats] + [1])
+        xy = np.zeros((k, m, 2), np.float32)
+        desc = np.zeros((k, m, dim), np.float32)
+        score = np.zeros((k, m), np.float32)
+        valid = np.zeros((k, m), bool)
+        for i, f in enumerate(feats):
+            n = len(f)
+            if n == 0:
+                continue
+            if f.descriptors.shape[1] != dim:
+                raise ValueError(f"reference {i} has {f.descriptors.shape[1]}-D descriptors, expected {dim}-D")
+            xy[i, :n] = f.keypoints
+            desc[i, :n] = f.descriptors
+            score[i, :n] = f.scores
+            valid[i, :n] = True
+        t = lambda a: torch.from_numpy(a).to(device)  # noqa: E731
+        return cls(t(xy), t(desc), t(score), t(valid))
+
+    def __len__(self) -> int:
+        return int(self.xy.shape[0])
+
+
+def _gaussian_kernel(sigma_bins: float) -> torch.Tensor:
+    radius = max(1, int(math.ceil(3 * sigma_bins)))
+    x = torch.arange(-radius, radius + 1, dtype=torch.float32)
+    k = torch.exp(-0.5 * (x / sigma_bins) ** 2)
+    return k / k.sum()
+
+
+def _matmul_dtype(precision: str, device: str) -> torch.dtype:
+    """bfloat16 halves the descriptor matmul's cost where the CPU has native bf16 (AMX/AVX512-BF16) or on CUDA;
+    nearest-neighbour choices barely change at its 3 significant digits."""
+    if precision == "float32":
+        return torch.float32
+    if precision == "bfloat16":
+        return torch.bfloat16
+    if device.startswith("cuda"):
+        return torch.bfloat16
+    try:
+        native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        native = False
+    return torch.bfloat16 if native else torch.float32
+
+
+class HistogramOfShifts:
+    """Batched HoS with fixed parameters. Call `compare(query, refs)`; refs are Features or PaddedFeatures."""
+
+    def __init__(self, cfg: HosConfig, device: str = "cpu"):
+        self.cfg = cfg
+        self.device = device
+        s = cfg.sigma_px / cfg.bin_px
+        self._kernel = _gaussian_kernel(s).to(device) if s > 0.05 else None
+        self.dtype = _matmul_dtype(cfg.precision, device)
+
+    def compare(self, query: Features, refs: Sequence[Features] | PaddedFeatures) -> list[ShiftResult]:
+        padded = refs if isinstance(refs, PaddedFeatures) else PaddedFeatures.stack(
+            refs, dim=query.dim if len(query) else None, device=self.device)
+        k = len(padded)
+        if k == 0:
+            return []
+        if len(query) == 0 or not bool(padded.valid.any()):
+            return [ShiftResult(0.0, None, None, 0)] * k
+        if padded.desc.shape[2] != query.dim:
+            raise ValueError(f"query has {query.dim}-D descriptors, references {padded.desc.shape[2]}-D")
+        with torch.inference_mode():
+            return self._compare(query, padded)
+
+    def _compare(self, query: Features, ref: PaddedFeatures) -> list[ShiftResult]:
+        cfg = self.cfg
+        dev = self.device
+        qxy = torch.from_numpy(query.keypoints).to(dev)  # (N, 2)
+        qdesc = torch.from_numpy(query.descriptors).to(dev)  # (N, D)
+        qscore = torch.from_numpy(query.scores).to(dev)  # (N,)
+        n = qxy.shape[0]
+        k, m = ref.valid.shape
+
+        # mutual nearest neighbours on cosine similarity. Padded reference rows have zero descriptors, so they
+        # score 0 and are removed by the validity check below; no masked copy of the (K, N, M) tensor is needed.
+        sim = torch.matmul(qdesc.to(self.dtype), ref.desc.to(self.dtype).transpose(1, 2))  # (K, N, M)
+        best_q, q2r = sim.max(dim=2)  # (K, N)
+        col_max = sim.amax(dim=1)  # (K, M): best similarity of each reference keypoint to any query keypoint
+        mutual = best_q >= torch.gather(col_max, 1, q2r)
+        mutual &= best_q.float() >= cfg.min_similarity
+        mutual &= torch.gather(ref.valid, 1, q2r)
+        del sim
+
+        rxy = torch.gather(ref.xy, 1, q2r[..., None].expand(k, n, 2))  # (K, N, 2)
+        shift = qxy[None] - rxy  # (K, N, 2) input pixels
+        weight = (qscore[None] + torch.gather(ref.score, 1, q2r)) * mutual
+
+        # histogram in working-resolution pixels, so the config's bins mean the same at any input size
+        sx, sy = query.scale
+        bx, by = cfg.bin_px * sx, cfg.bin_px * sy
+        nx = 2 * int(math.ceil(cfg.max_shift_x_px / cfg.bin_px)) + 1
+        ny = 2 * int(math.ceil(cfg.max_shift_y_px / cfg.bin_px)) + 1
+        ix = torch.round(shift[..., 0] / bx).long() + nx // 2
+        iy = torch.round(shift[..., 1] / by).long() + ny // 2
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & mutual
+        flat = torch.where(inside, iy * nx + ix, torch.zeros_like(ix))
+        hist = torch.zeros(k, ny * nx, device=dev)
+        hist.scatter_add_(1, flat, weight * inside)
+        hist = hist.view(k, 1, ny, nx)
+        if self._kernel is not None:
+            kern = self._kernel
+            r = kern.numel() // 2
+            hist = F.conv2d(F.pad(hist, (r, r, 0, 0)), kern.view(1, 1, 1, -1))
+            hist = F.conv2d(F.pad(hist, (0, 0, r, r)), kern.view(1, 1, -1, 1))
+        hist = hist.view(k, ny * nx)
+        peak_val, peak_idx = hist.max(dim=1)
+        px = ((peak_idx % nx) - nx // 2).float() * bx  # (K,)
+        py = ((peak_idx // nx) - ny // 2).float() * by
+
+        # sub-bin refinement: weighted mean of the votes within the radius of the peak (elliptic in input pixels)
+        rad_x, rad_y = cfg.refine_radius_px * sx, cfg.refine_radius_px * sy
+        near = (((shift[..., 0] - px[:, None]) / rad_x) ** 2 + ((shift[..., 1] - py[:, None]) / rad_y) ** 2) <= 1.0
+        w_near = weight * (near & inside)
+        w_sum = w_near.sum(dim=1)
+        safe = w_sum.clamp_min(1e-12)
+        rdx = (w_near * shift[..., 0]).sum(1) / safe
+        rdy = (w_near * shift[..., 1]).sum(1) / safe
+        n_matches = inside.sum(dim=1)
+
+        out = []
+        for i, (val, cnt, ws, dx, dy) in enumerate(zip(peak_val.tolist(), n_matches.tolist(), w_sum.tolist(),
+                                                       rdx.tolist(), rdy.tolist())):
+            if cnt < cfg.min_matches or ws <= 0:
+                out.append(ShiftResult(0.0, None, None, int(cnt)))
+            else:
+                out.append(ShiftResult(float(val), float(dx), float(dy), int(cnt), float(ws)))
+        return out
+
+
+def histogram_of_shifts(query: Features, refs: Sequence[Features], cfg: HosConfig | None = None) -> list[ShiftResult]:
+    """One-shot convenience wrapper around HistogramOfShifts."""
+    return HistogramOfShifts(cfg or HosConfig()).compare(query, refs)

@@ -1,0 +1,95 @@
+"""Two-stage place recognition.
+
+Stage 1 ranks every node of the map by its global descriptor and keeps the top K; stage 2 re-ranks those K by
+the histogram-of-shifts similarity and gives each its image shift. Passing `candidates` skips stage 1 (the
+particle filter does this while it is confident).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Protocol, Sequence
+
+import numpy as np
+
+from tnr_air.config import HosConfig, VprConfig
+from tnr_air.features.base import Features
+from tnr_air.vpr.global_descriptor import pooled_descriptor
+from tnr_air.vpr.hos import HistogramOfShifts, PaddedFeatures
+from tnr_air.vpr.index import GlobalIndex
+
+
+class PlaceDatabase(Protocol):
+    """What the recogniser needs from a map: a route file (RouteMap) or an in-memory list."""
+
+    def __len__(self) -> int: ...
+
+    def features(self, index: int) -> Features: ...
+
+    def global_descriptors(self) -> np.ndarray: ...
+
+
+class FeatureList:
+    """An in-memory PlaceDatabase (evaluation, tests, a route being taught)."""
+
+    def __init__(self, feats: Sequence[Features]):
+        self._feats = list(feats)
+        self._globals = np.stack([pooled_descriptor(f) for f in self._feats]) if self._feats else np.zeros((0, 1))
+
+    def __len__(self) -> int:
+        return len(self._feats)
+
+    def features(self, index: int) -> Features:
+        return self._feats[index]
+
+    def global_descriptors(self) -> np.ndarray:
+        return self._globals
+
+
+@dataclass(frozen=True)
+class PlaceMatch:
+    node: int
+    similarity: float  # HoS similarity (stage 2); 0 when the pair has too few matches
+    dx: Optional[float]  # pixels: a feature at x in the node's image is at x + dx in the query
+    dy: Optional[float]
+    n_matches: int
+    stage1_similarity: Optional[float]  # cosine of the global descriptors; None when stage 1 was skipped
+
+
+class PlaceRecognizer:
+    def __init__(self, database: PlaceDatabase, vpr: VprConfig | None = None, hos: HosConfig | None = None,
+                 device: str = "cpu"):
+        self.db = database
+        self.cfg = vpr or VprConfig()
+        self.hos = HistogramOfShifts(hos or HosConfig(), device=device)
+        self.device = device
+        self._index: Optional[GlobalIndex] = None
+
+    @property
+    def index(self) -> GlobalIndex:
+        if self._index is None:  # built on first global search: tracking-only use never pays for it
+            self._index = GlobalIndex(self.db.global_descriptors(), self.cfg.exact_search_max)
+        return self._index
+
+    def recognize(self, query: Features, candidates: Sequence[int] | None = None,
+                  top_k: int | None = None) -> list[PlaceMatch]:
+        """Ranked matches, best first. `candidates` = node indices to compare (skips stage 1)."""
+        n = len(self.db)
+        if n == 0:
+            return []
+        stage1: dict[int, float] = {}
+        if candidates is None:
+            idx, sims = self.index.search(pooled_descriptor(query), top_k or self.cfg.top_k)
+            nodes = [int(i) for i in idx]
+            stage1 = dict(zip(nodes, map(float, sims)))
+        else:
+            nodes = sorted({int(c) for c in candidates if 0 <= int(c) < n})
+        if not nodes:
+            return []
+        refs = PaddedFeatures.stack([self.db.features(i) for i in nodes], dim=query.dim if len(query) else None,
+                                    device=self.device)
+        results = self.hos.compare(query, refs)
+        matches = [PlaceMatch(node, r.similarity, r.dx, r.dy, r.n_matches, stage1.get(node))
+                   for node, r in zip(nodes, results)]
+        matches.sort(key=lambda m: (-m.similarity, -(m.stage1_similarity or 0.0), m.node))
+        return matches
