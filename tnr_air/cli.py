@@ -15,7 +15,7 @@ import sys  # noqa: E402
 from tnr_air import __version__  # noqa: E402
 
 # module names under tnr_air.commands; each has `register(subparsers)` that sets `func` on its parser
-COMMANDS = ["eval", "bench_cmd", "route", "vehicle"]
+COMMANDS = ["eval", "route", "dataset", "vehicle"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,11 +46,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     from tnr_air.config import ConfigError
+    from tnr_air.eval.datasets import DatasetError
     from tnr_air.features import FeatureError
 
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, FeatureError, FileNotFoundError) as exc:
+    except (ConfigError, FeatureError, DatasetError, FileNotFoundError) as exc:
         print(f"tnr-air: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

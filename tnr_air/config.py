@@ -76,9 +76,12 @@ class FeaturesConfig:
 
     extractor: Literal["xfeat", "aliked", "d2net", "sift", "orb"] = "xfeat"
     max_keypoints: int = 1024
+    # The working resolution: with keep_aspect, the input's aspect ratio at `working_pixels` (rounded to
+    # multiples of 32); without it, exactly working_width x working_height (the paper squashes to 336 x 336).
+    keep_aspect: bool = True
+    working_pixels: int = 512 * 192
     working_width: int = 336
     working_height: int = 336
-    keep_aspect: bool = False  # True: scale the long side to working_width and keep the aspect ratio
     variant: Optional[str] = None  # aliked: t16 | n16 | n16rot | n32
     weights: Optional[str] = None  # d2net: path to d2_tf.pth
     multiscale: bool = False  # d2net: scales 0.5, 1, 2
@@ -90,6 +93,7 @@ class FeaturesConfig:
         _check(self.max_keypoints >= 8, f"{key}.max_keypoints", "must be at least 8")
         _check(32 <= self.working_width <= 4096, f"{key}.working_width", "must be in [32, 4096]")
         _check(32 <= self.working_height <= 4096, f"{key}.working_height", "must be in [32, 4096]")
+        _check(32 * 32 <= self.working_pixels <= 4096 * 4096, f"{key}.working_pixels", "must be in [1024, 16777216]")
         _check(self.threads >= 1, f"{key}.threads", "must be at least 1")
         _check(self.detection_threshold >= 0, f"{key}.detection_threshold", "must be >= 0")
         if self.variant is not None:
@@ -102,13 +106,14 @@ class FeaturesConfig:
 class HosConfig:
     """Histogram of shifts, in pixels of the working resolution."""
 
-    bin_px: float = 4.0
-    sigma_px: float = 6.0
+    bin_px: float = 2.0
+    sigma_px: float = 4.0
     max_shift_x_px: float = 168.0
     max_shift_y_px: float = 84.0
     min_matches: int = 5
     min_similarity: float = 0.6  # descriptor cosine below which a mutual match is ignored
     refine_radius_px: float = 8.0
+    precision: Literal["auto", "float32", "bfloat16"] = "float32"  # descriptor matmul; auto = bf16 where native
 
     def validate(self, key: str) -> None:
         _check(self.bin_px > 0, f"{key}.bin_px", "must be positive")
@@ -124,15 +129,13 @@ class HosConfig:
 class VprConfig:
     """Two-stage place recognition."""
 
-    top_k: int = 10
+    top_k: int = 25
     global_descriptor: Literal["pooled"] = "pooled"
     exact_search_max: int = 20000  # above this many nodes, stage 1 uses an approximate (HNSW) index
-    stage1_weight: float = 0.5  # weight of the stage-1 rank in the final ranking (0 = HoS only)
 
     def validate(self, key: str) -> None:
         _check(self.top_k >= 1, f"{key}.top_k", "must be at least 1")
         _check(self.exact_search_max >= 1, f"{key}.exact_search_max", "must be at least 1")
-        _check(0 <= self.stage1_weight <= 1, f"{key}.stage1_weight", "must be in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -219,6 +222,9 @@ class Config:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     tello: "TelloConfig" = field(default_factory=lambda: TelloConfig())
     mavlink: "MavlinkConfig" = field(default_factory=lambda: MavlinkConfig())
+    localize: "LocalizeConfig" = field(default_factory=lambda: LocalizeConfig())
+    control: "ControlConfig" = field(default_factory=lambda: ControlConfig())
+    safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
 
 
 # --- vehicle backends (tnr_air/vehicles/tello.py, tnr_air/vehicles/mavlink.py) ---------------------------------
@@ -413,3 +419,125 @@ def replace(obj: Any, **changes: Any) -> Any:
     if validate is not None:
         validate(type(new).__name__.lower())
     return new
+
+
+# --- repeat: localisation, control, safety (tnr_air/localize, tnr_air/control; docs/repeat.md) -----------------
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """Particle filter over the distance along the route (tnr_air/localize/particle_filter.py)."""
+
+    particles: int = 1000
+    motion_noise_fraction: float = 0.1  # odometry error (1 sigma) as a share of each distance increment ...
+    motion_noise_m: float = 0.03  # ... plus this much (1 sigma) per predict() call
+    score_exponent: float = 2.0  # likelihood = (score / the frame's best score) ** exponent; > 1 sharpens
+    score_floor: float = 0.05  # likelihood of a node without a score (outside the candidates); never 0
+    min_peak_score: float = 0.0  # a frame whose best score is at or below this carries no information
+    resample_ess_fraction: float = 0.5  # resample when the effective sample size drops below this share
+    resampler: Literal["systematic", "stratified"] = "systematic"
+    mode_window_m: float = 1.0  # estimate: weighted mean of the particles within +-this of the densest spot
+    confidence_window_m: float = 1.0  # confidence: share of the weight within +-this of the estimate
+    reseed_below_confidence: float = 0.3  # below this confidence, each update re-seeds ...
+    reseed_fraction: float = 0.02  # ... this share of the particles uniformly over the route (recovery)
+    tracking_confidence: float = 0.6  # INITIALISING/LOST -> TRACKING at or above this confidence ...
+    tracking_after_updates: int = 3  # ... for this many updates in a row
+    lost_confidence: float = 0.25  # TRACKING -> LOST below this confidence ...
+    lost_after_updates: int = 20  # ... for this many updates in a row
+    lost_reseed_fraction: float = 0.5  # share of the particles re-seeded uniformly on becoming LOST
+    candidate_window_m: float = 3.0  # TRACKING: compare nodes within +-max(this, 2 spread) of the estimate ...
+    candidate_max_nodes: int = 21  # ... but at most this many (bounded cost per frame)
+
+    def validate(self, key: str) -> None:
+        _check(self.particles >= 10, f"{key}.particles", "must be at least 10")
+        _check(self.motion_noise_fraction >= 0, f"{key}.motion_noise_fraction", "must be >= 0")
+        _check(self.motion_noise_m >= 0, f"{key}.motion_noise_m", "must be >= 0")
+        _check(self.score_exponent > 0, f"{key}.score_exponent", "must be positive")
+        _check(0 < self.score_floor < 1, f"{key}.score_floor", "must be in (0, 1)")
+        _check(self.min_peak_score >= 0, f"{key}.min_peak_score", "must be >= 0")
+        _check(0 < self.resample_ess_fraction <= 1, f"{key}.resample_ess_fraction", "must be in (0, 1]")
+        _check(self.mode_window_m > 0, f"{key}.mode_window_m", "must be positive")
+        _check(self.confidence_window_m > 0, f"{key}.confidence_window_m", "must be positive")
+        for name in ("reseed_below_confidence", "reseed_fraction", "lost_reseed_fraction"):
+            _check(0 <= getattr(self, name) <= 1, f"{key}.{name}", "must be in [0, 1]")
+        _check(0 < self.tracking_confidence <= 1, f"{key}.tracking_confidence", "must be in (0, 1]")
+        _check(0 <= self.lost_confidence < self.tracking_confidence, f"{key}.lost_confidence",
+               "must be in [0, tracking_confidence)")
+        _check(self.tracking_after_updates >= 1, f"{key}.tracking_after_updates", "must be at least 1")
+        _check(self.lost_after_updates >= 1, f"{key}.lost_after_updates", "must be at least 1")
+        _check(self.candidate_window_m > 0, f"{key}.candidate_window_m", "must be positive")
+        _check(self.candidate_max_nodes >= 3, f"{key}.candidate_max_nodes", "must be at least 3")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Image shift -> yaw and vertical rate, forward speed from the taught profile (tnr_air/control)."""
+
+    yaw_gain_per_s: float = 1.0  # yaw rate (rad/s) per radian of horizontal image offset, atan(dx / fx)
+    vertical_gain_m_s_per_rad: float = 1.0  # descent rate (m/s) per radian of vertical offset, atan(dy / fy)
+    node_shift_weight: float = 0.0  # 0..1: share of the stored node-to-node shift expected here taken off dx, dy
+    yaw_feedforward: bool = True  # fly the taught heading change per metre (turns) on top of the correction
+    vertical_feedforward: bool = True  # fly the taught altitude change per metre (climbs)
+    profile_window_m: float = 1.0  # the taught profile is averaged over this much route around the estimate
+    turn_slowdown_start_deg_s: float = 10.0  # |yaw rate| where forward speed starts to drop ...
+    turn_slowdown_full_deg_s: float = 45.0  # ... and where it reaches turn_speed_factor
+    turn_speed_factor: float = 0.4
+    confidence_slow: float = 0.3  # at or below this confidence: low_confidence_speed_factor ...
+    confidence_full_speed: float = 0.6  # ... ramping linearly to full speed at this confidence
+    low_confidence_speed_factor: float = 0.0
+    no_shift_yaw: Literal["feedforward", "zero"] = "feedforward"  # yaw rate when no shift is available
+    no_shift_speed_factor: float = 0.5  # forward speed factor when no shift is available
+
+    def validate(self, key: str) -> None:
+        _check(self.yaw_gain_per_s >= 0, f"{key}.yaw_gain_per_s", "must be >= 0")
+        _check(self.vertical_gain_m_s_per_rad >= 0, f"{key}.vertical_gain_m_s_per_rad", "must be >= 0")
+        _check(0 <= self.node_shift_weight <= 1, f"{key}.node_shift_weight", "must be in [0, 1]")
+        _check(self.profile_window_m > 0, f"{key}.profile_window_m", "must be positive")
+        _check(self.turn_slowdown_start_deg_s >= 0, f"{key}.turn_slowdown_start_deg_s", "must be >= 0")
+        _check(self.turn_slowdown_full_deg_s > self.turn_slowdown_start_deg_s, f"{key}.turn_slowdown_full_deg_s",
+               "must exceed turn_slowdown_start_deg_s")
+        _check(0 <= self.confidence_slow < self.confidence_full_speed <= 1, f"{key}.confidence_slow",
+               "must satisfy 0 <= confidence_slow < confidence_full_speed <= 1")
+        for name in ("turn_speed_factor", "low_confidence_speed_factor", "no_shift_speed_factor"):
+            _check(0 <= getattr(self, name) <= 1, f"{key}.{name}", "must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The layer between the controller and the vehicle (tnr_air/control/safety.py). null disables a rule."""
+
+    max_forward_m_s: float = 1.0
+    max_backward_m_s: float = 0.0
+    max_lateral_m_s: float = 0.5
+    max_vertical_m_s: float = 0.5
+    max_yaw_rate_deg_s: float = 45.0
+    min_altitude_m: Optional[float] = 0.5  # altitude band (telemetry altitude, positive up)
+    max_altitude_m: Optional[float] = 10.0
+    altitude_recover_m_s: float = 0.2  # vertical speed back into the band
+    altitude_approach_s: float = 1.0  # towards a band edge, vertical speed <= distance to the edge / this
+    geofence_m: Optional[float] = 5.0  # horizontal distance from the taught path beyond which: hover, land
+    geofence_hover_s: float = 2.0
+    low_battery_pct: float = 20.0  # at or below: low_battery_action
+    low_battery_action: Literal["auto", "land", "hand_back"] = "auto"  # auto: hand_back on mavlink, else land
+    lost_land_after_s: Optional[float] = 10.0  # localisation lost: hover (stop), land after this long
+    end_action: Literal["hover", "land"] = "hover"
+    end_margin_m: float = 0.5  # the route ends this far before its last node
+    frame_timeout_s: float = 1.0  # no new camera frame for this long: stale
+    decision_timeout_s: float = 0.5  # the command was computed this long ago: stale
+    stale_land_after_s: Optional[float] = 5.0  # stale or invalid inputs: zero velocity, land after this long
+
+    @property
+    def max_yaw_rate_rad_s(self) -> float:
+        return math.radians(self.max_yaw_rate_deg_s)
+
+    def validate(self, key: str) -> None:
+        for name in ("max_forward_m_s", "max_backward_m_s", "max_lateral_m_s", "max_vertical_m_s",
+                     "max_yaw_rate_deg_s", "end_margin_m", "geofence_hover_s"):
+            _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
+        for name in ("altitude_recover_m_s", "altitude_approach_s", "frame_timeout_s", "decision_timeout_s"):
+            _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
+        if self.min_altitude_m is not None and self.max_altitude_m is not None:
+            _check(self.min_altitude_m < self.max_altitude_m, f"{key}.max_altitude_m", "must exceed min_altitude_m")
+        _check(self.geofence_m is None or self.geofence_m > 0, f"{key}.geofence_m", "must be positive (or null)")
+        _check(0 <= self.low_battery_pct < 100, f"{key}.low_battery_pct", "must be in [0, 100)")
+        for name in ("lost_land_after_s", "stale_land_after_s"):
+            _check(getattr(self, name) is None or getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0 (or null)")
