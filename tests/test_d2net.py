@@ -245,3 +245,22 @@ def test_multiscale(weights_path):
     features = extractor.extract(data.astronaut())
     check_features(features, 512, 512, 32)
     assert len(features) > 0
+
+
+@pytest.mark.parametrize("sx,sy", [(24, 10), (-37, 0)])
+def test_finds_known_shift_between_crops_with_generated_weights(weights_path, sx, sy):
+    """The network and detector are exercised end to end; a pure translation needs no trained weights."""
+    import skimage.data
+
+    from tnr_air.config import HosConfig
+    from tnr_air.vpr.hos import HistogramOfShifts
+
+    photo = skimage.data.astronaut()
+    x0, y0, w, h = 100, 110, 224, 192
+    teach = photo[y0:y0 + h, x0:x0 + w]
+    repeat = photo[y0 + sy:y0 + sy + h, x0 + sx:x0 + sx + w]
+    ext = create_extractor(config(weights_path, working_width=w, working_height=h, keep_aspect=False,
+                                  max_keypoints=512))
+    r = HistogramOfShifts(HosConfig()).compare(ext.extract(repeat), [ext.extract(teach)])[0]
+    assert r.has_shift
+    assert abs(r.dx + sx) <= 2.0 and abs(r.dy + sy) <= 2.0, (r.dx, r.dy)

@@ -1,0 +1,113 @@
+"""Histogram of shifts on synthetic keypoints: exact shifts, batching, degenerate inputs."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tnr_air.config import HosConfig
+from tnr_air.features import Features
+from tnr_air.vpr.hos import HistogramOfShifts, PaddedFeatures
+
+
+def random_features(rng, n=300, dim=64, size=(336, 336)):
+    d = rng.normal(size=(n, dim)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    xy = rng.uniform(0, size[0], (n, 2)).astype(np.float32)
+    return Features(xy, d, rng.uniform(0.1, 1.0, n).astype(np.float32), size)
+
+
+def shifted(f, dx, dy, keep=1.0, rng=None):
+    n = len(f)
+    idx = np.arange(n) if keep >= 1 else rng.choice(n, int(n * keep), replace=False)
+    return Features(f.keypoints[idx] + np.array([dx, dy], np.float32), f.descriptors[idx].copy(),
+                    f.scores[idx].copy(), f.image_size)
+
+
+@pytest.mark.parametrize("dx,dy", [(0.0, 0.0), (17.3, -4.6), (-63.25, 11.5), (120.0, 40.0)])
+def test_recovers_known_shift_exactly(dx, dy):
+    rng = np.random.default_rng(1)
+    ref = random_features(rng)
+    query = shifted(ref, dx, dy)
+    r = HistogramOfShifts(HosConfig()).compare(query, [ref])[0]
+    assert r.has_shift
+    assert r.dx == pytest.approx(dx, abs=1e-3)
+    assert r.dy == pytest.approx(dy, abs=1e-3)
+    assert r.n_matches == len(ref)
+
+
+def test_shift_survives_outliers_and_missing_points():
+    rng = np.random.default_rng(2)
+    ref = random_features(rng, n=400)
+    query = shifted(ref, -25.0, 6.0, keep=0.5, rng=rng)
+    noise = random_features(rng, n=200)  # unrelated keypoints vote elsewhere
+    query = Features(np.concatenate([query.keypoints, noise.keypoints]),
+                     np.concatenate([query.descriptors, noise.descriptors]),
+                     np.concatenate([query.scores, noise.scores]), query.image_size)
+    r = HistogramOfShifts(HosConfig()).compare(query, [ref])[0]
+    assert r.dx == pytest.approx(-25.0, abs=0.5) and r.dy == pytest.approx(6.0, abs=0.5)
+
+
+def test_batched_equals_one_by_one_and_ranks_the_true_reference_first():
+    rng = np.random.default_rng(3)
+    refs = [random_features(rng, n=int(rng.integers(50, 300))) for _ in range(8)]
+    query = shifted(refs[5], 10.0, -3.0, keep=0.6, rng=rng)
+    hos = HistogramOfShifts(HosConfig())
+    batched = hos.compare(query, refs)
+    single = [hos.compare(query, [r])[0] for r in refs]
+    for b, s in zip(batched, single):
+        assert b.similarity == pytest.approx(s.similarity, rel=1e-5)
+        assert (b.dx is None) == (s.dx is None)
+    assert int(np.argmax([b.similarity for b in batched])) == 5
+    padded = PaddedFeatures.stack(refs)
+    again = hos.compare(query, padded)
+    assert [a.similarity for a in again] == pytest.approx([b.similarity for b in batched])
+
+
+def test_similarity_grows_with_agreeing_matches():
+    rng = np.random.default_rng(4)
+    ref = random_features(rng, n=400)
+    hos = HistogramOfShifts(HosConfig())
+    sims = [hos.compare(shifted(ref, 5, 5, keep=k, rng=rng), [ref])[0].similarity for k in (0.2, 0.5, 1.0)]
+    assert sims[0] < sims[1] < sims[2]
+
+
+def test_shift_scaled_to_input_pixels():
+    """Bins are in working pixels; a 3x larger input (scale 3) still finds the exact shift in input pixels."""
+    rng = np.random.default_rng(5)
+    ref = random_features(rng, size=(1008, 1008))
+    ref.scale = (3.0, 3.0)
+    query = shifted(ref, 150.0, -60.0)
+    query.scale = (3.0, 3.0)
+    r = HistogramOfShifts(HosConfig()).compare(query, [ref])[0]
+    assert r.dx == pytest.approx(150.0, abs=1e-3) and r.dy == pytest.approx(-60.0, abs=1e-3)
+
+
+def test_empty_and_degenerate_inputs_give_zero_not_nan():
+    rng = np.random.default_rng(6)
+    ref = random_features(rng)
+    empty = Features.empty(64, (336, 336))
+    hos = HistogramOfShifts(HosConfig())
+    for r in hos.compare(empty, [ref, ref]) + hos.compare(ref, [empty]) + hos.compare(empty, [empty]):
+        assert r.similarity == 0.0 and r.dx is None and r.dy is None
+    assert hos.compare(ref, []) == []
+    few = Features(ref.keypoints[:2], ref.descriptors[:2], ref.scores[:2], ref.image_size)
+    r = hos.compare(few, [few])[0]  # below min_matches
+    assert r.similarity == 0.0 and r.dx is None
+    # a shift beyond the histogram's range is not reported as an in-range shift
+    far = shifted(ref, 10_000.0, 0.0)
+    r = hos.compare(far, [ref])[0]
+    assert r.dx is None and not math.isnan(r.similarity)
+
+
+def test_mismatched_descriptor_dims_are_an_error():
+    rng = np.random.default_rng(7)
+    with pytest.raises(ValueError, match="128-D"):
+        HistogramOfShifts(HosConfig()).compare(random_features(rng, dim=64), [random_features(rng, dim=128)])
+
+
+def test_bfloat16_precision_finds_the_same_shift():
+    rng = np.random.default_rng(8)
+    ref = random_features(rng)
+    r = HistogramOfShifts(HosConfig(precision="bfloat16")).compare(shifted(ref, 33.0, 2.0), [ref])[0]
+    assert r.dx == pytest.approx(33.0, abs=0.01) and r.dy == pytest.approx(2.0, abs=0.01)
