@@ -1,0 +1,136 @@
+"""From the image shift against the nearest taught node to a body-frame velocity command.
+
+Sign derivation (body FRD: yaw rate positive = turning right; image x to the right, y downwards; pinhole camera
+looking forward with focal lengths fx, fy in pixels):
+
+Heading. A far feature at bearing b (to the right of the camera axis) is imaged at x = cx + fx * tan(b). Taught,
+the vehicle had heading h_t; now it has h = h_t + e (e > 0: yawed to the right of the taught heading). The same
+world feature now lies at bearing b - e, so for a feature on the taught axis (b = 0)
+
+    dx = x_now - x_taught = fx * tan(-e) - 0   =>   atan(dx / fx) = -e.
+
+Yawed right (e > 0) the world appears shifted left (dx < 0). To remove e the vehicle must turn left (negative
+yaw rate), so
+
+    yaw_rate = -K * e = +K * atan(dx / fx)        [rad/s, K = yaw_gain_per_s].
+
+(Written with a left-positive yaw, as in ROS FLU, the same law reads yaw_rate = -K * atan(dx / fx).)
+
+Altitude. A feature at depth D and height p (positive up) is imaged at y = cy + fy * (a - p) / D for a camera
+at altitude a (features below the camera appear below the image centre). Taught at a_t, now at a = a_t + e_z:
+
+    dy = y_now - y_taught = fy * e_z / D   =>   atan(dy / fy) ~ e_z / D.
+
+Too high (e_z > 0) the features appear lower (dy > 0) and the vehicle must descend, i.e. positive down speed:
+
+    down_m_s = +K_z * atan(dy / fy)               [m/s, K_z = vertical_gain_m_s_per_rad].
+
+Between nodes, even a perfect repeat sees part of the shift from this node to the next (the view changes along
+the route, most in turns). With node_shift_weight w the shift expected at this distance from the stored
+node-to-node shift is taken off: dx' = dx - w * expected_dx (same for dy); w = 0 uses the raw shift.
+
+Forward speed: the taught forward speed at the estimated distance, slowed in turns (linear ramp on |yaw rate|)
+and at low confidence (linear ramp between two confidence thresholds); lateral speed is always zero. The taught
+turns and climbs are flown as feed-forward: heading (altitude) change per metre of the taught profile times the
+forward speed now commanded, so slowing down in a turn keeps its radius. With no shift (black frame, too few
+matches) there is no correction: the yaw rate is the feed-forward only (no_shift_yaw: feedforward) or zero
+(no_shift_yaw: zero), and the speed is scaled by no_shift_speed_factor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+from tnr_air.config import ControlConfig
+from tnr_air.control.profile import TaughtProfile
+from tnr_air.vehicles.base import VelocityCommand
+
+
+def yaw_correction_rad_s(dx_px: float, fx_px: float, gain_per_s: float) -> float:
+    """Yaw rate (rad/s, positive right) that turns towards the taught heading, from dx = x_now - x_taught."""
+    return gain_per_s * math.atan(dx_px / fx_px)
+
+
+def down_correction_m_s(dy_px: float, fy_px: float, gain_m_s_per_rad: float) -> float:
+    """Downward speed (m/s, positive down) that returns to the taught altitude, from dy = y_now - y_taught."""
+    return gain_m_s_per_rad * math.atan(dy_px / fy_px)
+
+
+def ramp(value: float, at_low: float, at_high: float, low_factor: float, high_factor: float) -> float:
+    """Linear from low_factor at `at_low` to high_factor at `at_high`, constant outside."""
+    if value <= at_low:
+        return low_factor
+    if value >= at_high:
+        return high_factor
+    return low_factor + (high_factor - low_factor) * (value - at_low) / (at_high - at_low)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """The command and how it came about (for the flight log and the console)."""
+
+    command: VelocityCommand
+    taught_forward_m_s: float
+    speed_factor: float  # commanded / taught forward speed
+    yaw_feedforward_rad_s: float
+    yaw_correction_rad_s: float
+    down_feedforward_m_s: float
+    down_correction_m_s: float
+    has_shift: bool
+
+
+class Controller:
+    """Shift -> velocity command. `fx_px`, `fy_px`: focal lengths in pixels of the images the shifts were measured
+    in (CameraConfig.focal_x / focal_y for full-resolution keypoints)."""
+
+    def __init__(self, profile: TaughtProfile, fx_px: float, fy_px: float, cfg: Optional[ControlConfig] = None):
+        for name, f in (("fx_px", fx_px), ("fy_px", fy_px)):
+            if not (math.isfinite(f) and f > 0):
+                raise ValueError(f"{name} is {f!r}, must be a positive focal length in pixels")
+        self.profile = profile
+        self.fx_px = float(fx_px)
+        self.fy_px = float(fy_px)
+        self.cfg = cfg if cfg is not None else ControlConfig()
+
+    def command(self, distance_m: float, confidence: float, node_index: Optional[int],
+                dx_px: Optional[float], dy_px: Optional[float]) -> ControlOutput:
+        """The command for one frame. `distance_m`, `confidence`, `node_index` come from the localisation
+        estimate; (dx_px, dy_px) is the shift of the current image against node `node_index` (None, or
+        non-finite, when there is none)."""
+        if not math.isfinite(distance_m):
+            raise ValueError(f"distance_m is {distance_m!r}, not a finite distance")
+        if not math.isfinite(confidence):
+            raise ValueError(f"confidence is {confidence!r}, not a finite number")
+        cfg = self.cfg
+        has_shift = (node_index is not None and dx_px is not None and dy_px is not None
+                     and math.isfinite(dx_px) and math.isfinite(dy_px))
+
+        yaw_corr = down_corr = 0.0
+        if has_shift:
+            exp_dx, exp_dy = (self.profile.expected_shift_px(distance_m, node_index)
+                              if cfg.node_shift_weight > 0 else (0.0, 0.0))
+            yaw_corr = yaw_correction_rad_s(dx_px - cfg.node_shift_weight * exp_dx, self.fx_px, cfg.yaw_gain_per_s)
+            down_corr = down_correction_m_s(dy_px - cfg.node_shift_weight * exp_dy, self.fy_px,
+                                            cfg.vertical_gain_m_s_per_rad)
+
+        taught_forward = max(0.0, self.profile.forward_m_s(distance_m))  # repeat never flies backwards
+        heading_rate_rad_m = self.profile.heading_rate_rad_m(distance_m) if cfg.yaw_feedforward else 0.0
+        if not has_shift and cfg.no_shift_yaw == "zero":
+            heading_rate_rad_m = 0.0
+        # the turn the vehicle is about to fly, at the taught speed: what decides how much to slow down
+        turn_rad_s = abs(heading_rate_rad_m * taught_forward + yaw_corr)
+        factor = ramp(turn_rad_s, math.radians(cfg.turn_slowdown_start_deg_s),
+                      math.radians(cfg.turn_slowdown_full_deg_s), 1.0, cfg.turn_speed_factor)
+        factor *= ramp(confidence, cfg.confidence_slow, cfg.confidence_full_speed, cfg.low_confidence_speed_factor,
+                       1.0)
+        if not has_shift:
+            factor *= cfg.no_shift_speed_factor
+        forward = taught_forward * factor
+
+        yaw_ff = heading_rate_rad_m * forward  # taught heading change per metre at the speed flown now
+        down_ff = self.profile.down_rate_m_m(distance_m) * forward if cfg.vertical_feedforward else 0.0
+        cmd = VelocityCommand(forward_m_s=forward, right_m_s=0.0, down_m_s=down_ff + down_corr,
+                              yaw_rate_rad_s=yaw_ff + yaw_corr)
+        return ControlOutput(cmd, taught_forward, factor, yaw_ff, yaw_corr, down_ff, down_corr, has_shift)

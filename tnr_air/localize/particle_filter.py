@@ -1,0 +1,305 @@
+"""Particle filter over the distance along the taught route (metres).
+
+Each particle is one guess of how far along the route the vehicle is. Per camera frame the repeat loop calls
+`predict(delta_m)` with the odometry's distance increment and `update(scores)` with the place-recognition
+scores `{node_index: similarity}` of the nodes it compared; `estimate()` then gives the position, a confidence
+and the mode, and `candidate_nodes()` says which nodes to compare next frame (None: all of them, i.e. run
+stage 1 over the whole route).
+
+Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
+- Start: particles uniform over the whole route (the vehicle may start anywhere on it).
+- Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; particles stay
+  on the route (clipped to its first and last node).
+- Measurement: a frame's scores are divided by the frame's best score and raised to `score_exponent`; a node's
+  likelihood is score_floor + (1 - score_floor) * that, and a node without a score has score_floor. The floor
+  keeps every weight positive, so a frame that matches no particle cannot collapse the cloud to all zeros,
+  and a particle outside the compared nodes is down-weighted, not killed. A particle's likelihood is
+  interpolated linearly between the two nodes around it. A frame with no usable score (black frame, no
+  matches) carries no information and leaves the weights alone.
+- Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
+- Recovery: while confidence is below reseed_below_confidence, each informative update moves a share of the
+  particles to uniform random places on the route; on becoming LOST a larger share is re-seeded.
+- Estimate: the weighted mean of the particles within +-mode_window_m of the densest spot of the cloud (the
+  window holding the most weight), so a second mode does not pull the estimate into the gap between them.
+  Confidence: the share of weight within +-confidence_window_m of the estimate.
+
+Cost per frame is O(P log P + P log N) (sort of the particles, binary searches on the node distances): it
+never builds an array as long as the route, so tracking costs the same on any route length.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import operator
+from dataclasses import dataclass
+from typing import Mapping, Optional
+
+import numpy as np
+from filterpy.monte_carlo import stratified_resample, systematic_resample
+
+from tnr_air.config import LocalizeConfig
+
+# filterpy walks the cumulative sum until it passes each sample position and does not clamp its last value to 1;
+# a sum that rounds to just below 1 would run past the end, so weights are scaled up by this before resampling.
+_RESAMPLE_ROUNDING_MARGIN = 1e-9
+
+
+class LocalizationMode(enum.Enum):
+    INITIALISING = "initialising"  # not localised yet: compare the whole route (stage 1 over all nodes)
+    TRACKING = "tracking"  # confident: compare only the nodes near the estimate (stage 1 skipped)
+    LOST = "lost"  # was tracking, confidence stayed low: re-seeded, comparing the whole route again
+
+
+@dataclass(frozen=True)
+class Estimate:
+    distance_m: float  # along the route
+    confidence: float  # [0, 1]: share of the weight within +-confidence_window_m of distance_m
+    mode: LocalizationMode
+    node_index: int  # the node nearest distance_m (the one to steer by)
+    spread_m: float  # RMS distance of the particles from distance_m
+
+
+class ParticleFilter:
+    """Particle filter along a route. `distances_m` are the nodes' distances along the route (RouteMap.distances:
+    non-decreasing; nodes captured on the spot share a distance). `rng` makes runs reproducible, except for the
+    resampling offset, which filterpy draws from numpy's global generator."""
+
+    def __init__(self, distances_m, cfg: Optional[LocalizeConfig] = None,
+                 rng: Optional[np.random.Generator] = None):
+        self.cfg = cfg if cfg is not None else LocalizeConfig()
+        self._rng = rng if rng is not None else np.random.default_rng()
+        d = np.asarray(distances_m, dtype=float)
+        if d.ndim != 1:
+            raise ValueError(f"distances_m must be one-dimensional, got shape {d.shape}")
+        if d.size < 2:
+            raise ValueError(f"the route needs at least 2 nodes, got {d.size}")
+        if not np.isfinite(d).all():
+            raise ValueError(f"distances_m: node {int(np.flatnonzero(~np.isfinite(d))[0])} has a non-finite distance")
+        if (np.diff(d) < 0).any():
+            bad = int(np.flatnonzero(np.diff(d) < 0)[0]) + 1
+            raise ValueError(f"distances_m must not decrease: node {bad} is at {d[bad]:.3f} m, "
+                             f"node {bad - 1} at {d[bad - 1]:.3f} m")
+        if d[-1] <= d[0]:
+            raise ValueError(f"the route has zero length (all nodes at {d[0]:.3f} m)")
+        self._distances = d
+        # Nodes captured on the spot share one distance: the filter sees them as one place and takes the best of
+        # their scores. Built once, O(N); nothing per frame is O(N).
+        self._places_m, self._place_of_node = np.unique(d, return_inverse=True)
+        self._start_m = float(d[0])
+        self._end_m = float(d[-1])
+        self._last_scores: dict[int, float] = {}
+        self.restart()
+
+    # -- public API --------------------------------------------------------------------------------------------
+    @property
+    def route_length_m(self) -> float:
+        return self._end_m - self._start_m
+
+    @property
+    def particles(self) -> np.ndarray:
+        """(P,) particle positions, metres along the route (read-only view, for plots and the console)."""
+        view = self._positions.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(P,) normalised particle weights (read-only view)."""
+        view = self._weights.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def mode(self) -> LocalizationMode:
+        return self._mode
+
+    def restart(self) -> None:
+        """Forget everything: particles uniform over the route, INITIALISING."""
+        n = self.cfg.particles
+        self._positions = self._rng.uniform(self._start_m, self._end_m, n)
+        self._weights = np.full(n, 1.0 / n)
+        self._mode = LocalizationMode.INITIALISING
+        self._streak = 0  # consecutive updates meeting the condition of the next mode change
+        self._last_scores = {}
+        self._cached: Optional[Estimate] = None
+
+    def predict(self, delta_m: float) -> None:
+        """Move every particle by the odometry's distance increment since the last call, plus noise."""
+        delta = float(delta_m)
+        if not math.isfinite(delta):
+            raise ValueError(f"delta_m is {delta_m!r}, not a finite distance")
+        sigma = self.cfg.motion_noise_fraction * abs(delta) + self.cfg.motion_noise_m
+        self._positions += delta
+        if sigma > 0:
+            self._positions += self._rng.normal(0.0, sigma, self._positions.size)
+        np.clip(self._positions, self._start_m, self._end_m, out=self._positions)
+        self._cached = None
+
+    def update(self, scores: Mapping[int, float]) -> Estimate:
+        """Weigh the particles by this frame's place-recognition scores {node_index: similarity >= 0}.
+
+        Nodes left out score the floor. Non-finite scores are ignored and negative ones count as 0; an empty
+        mapping, or one whose best score is at most `min_peak_score`, carries no information (a black frame):
+        the weights stay, the mode logic still runs. A node index outside the route is an error."""
+        informative = self._weigh(scores)
+        if informative:
+            self._resample_if_degenerate()
+        self._cached = None
+        estimate = self.estimate()
+        self._advance_mode(estimate.confidence, informative)
+        if informative and estimate.confidence < self.cfg.reseed_below_confidence:
+            self._reseed(self.cfg.reseed_fraction)
+        return self.estimate()
+
+    def estimate(self) -> Estimate:
+        if self._cached is None:
+            self._cached = self._compute_estimate()
+        return self._cached
+
+    def candidate_nodes(self) -> Optional[list[int]]:
+        """Nodes to compare next frame: None (all: run stage 1 over the route) unless TRACKING; then the nodes
+        within +-max(candidate_window_m, 2 * spread) of the estimate, always including the nearest node and its
+        neighbours, at most candidate_max_nodes of them."""
+        if self._mode is not LocalizationMode.TRACKING:
+            return None
+        est = self.estimate()
+        n_nodes = self._distances.size
+        half_m = max(self.cfg.candidate_window_m, 2.0 * est.spread_m)
+        lo = int(np.searchsorted(self._distances, est.distance_m - half_m, side="left"))
+        hi = int(np.searchsorted(self._distances, est.distance_m + half_m, side="right"))
+        lo = max(0, min(lo, est.node_index - 1))
+        hi = min(n_nodes, max(hi, est.node_index + 2))
+        cap = self.cfg.candidate_max_nodes
+        if hi - lo > cap:  # centre the capped window on the nearest node
+            lo = max(0, est.node_index - cap // 2)
+            hi = min(n_nodes, lo + cap)
+            lo = max(0, hi - cap)
+        return list(range(lo, hi))
+
+    # -- measurement -------------------------------------------------------------------------------------------
+    def _weigh(self, scores: Mapping[int, float]) -> bool:
+        """Multiply the weights by the frame's likelihood; False when the frame carries no information."""
+        table = self._place_likelihoods(scores)
+        if table is None:
+            return False
+        places, likelihood = table
+        x = self._positions
+        m = self._places_m
+        j = np.clip(np.searchsorted(m, x, side="right") - 1, 0, m.size - 2)
+        t = np.clip((x - m[j]) / (m[j + 1] - m[j]), 0.0, 1.0)
+        w = self._weights * ((1.0 - t) * self._lookup(places, likelihood, j)
+                             + t * self._lookup(places, likelihood, j + 1))
+        total = w.sum()
+        if not (total > 0 and math.isfinite(total)):  # cannot happen with a positive floor; never divide by 0
+            w = np.ones_like(w)
+            total = w.sum()
+        self._weights = w / total
+        return True
+
+    def _place_likelihoods(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """(sorted place indices, their likelihoods) for the scored nodes, or None for an uninformative frame."""
+        if not scores:
+            return None
+        n_nodes = self._distances.size
+        nodes = np.empty(len(scores), dtype=np.int64)
+        values = np.empty(len(scores), dtype=float)
+        for k, (node, value) in enumerate(scores.items()):
+            try:
+                i = operator.index(node)
+            except TypeError:
+                raise ValueError(f"scores: node index {node!r} is not an integer") from None
+            if not 0 <= i < n_nodes:
+                raise ValueError(f"scores: node {i} is not on the route (nodes 0..{n_nodes - 1})")
+            nodes[k] = i
+            values[k] = float(value)
+        values = np.where(np.isfinite(values), np.maximum(values, 0.0), 0.0)
+        peak = values.max()
+        if peak <= 0 or peak <= self.cfg.min_peak_score:
+            return None
+        floor = self.cfg.score_floor
+        likelihood = floor + (1.0 - floor) * (values / peak) ** self.cfg.score_exponent
+        self._last_scores = {int(i): float(v) for i, v in zip(nodes, values)}
+        places, slot = np.unique(self._place_of_node[nodes], return_inverse=True)
+        best = np.full(places.size, floor)
+        np.maximum.at(best, slot, likelihood)  # nodes sharing a place: the best one counts
+        return places, best
+
+    def _lookup(self, places: np.ndarray, likelihood: np.ndarray, query: np.ndarray) -> np.ndarray:
+        """Likelihood of each queried place: from the table when scored, else the floor."""
+        pos = np.minimum(np.searchsorted(places, query), places.size - 1)
+        return np.where(places[pos] == query, likelihood[pos], self.cfg.score_floor)
+
+    # -- resampling, recovery, mode ----------------------------------------------------------------------------
+    def _resample_if_degenerate(self) -> None:
+        n = self._weights.size
+        ess = 1.0 / float(np.sum(self._weights ** 2))
+        if ess >= self.cfg.resample_ess_fraction * n:
+            return
+        resample = systematic_resample if self.cfg.resampler == "systematic" else stratified_resample
+        index = resample(self._weights * (1.0 + _RESAMPLE_ROUNDING_MARGIN))
+        self._positions = self._positions[index]
+        self._weights = np.full(n, 1.0 / n)
+
+    def _reseed(self, fraction: float) -> None:
+        n = self._positions.size
+        k = int(round(fraction * n))
+        if k == 0:
+            return
+        index = self._rng.choice(n, size=k, replace=False)
+        self._positions[index] = self._rng.uniform(self._start_m, self._end_m, k)
+        self._weights[index] = 1.0 / n  # as much as an average particle: a fair chance, not a takeover
+        self._weights /= self._weights.sum()
+        self._cached = None
+
+    def _advance_mode(self, confidence: float, informative: bool) -> None:
+        cfg = self.cfg
+        if self._mode is LocalizationMode.TRACKING:
+            self._streak = self._streak + 1 if confidence < cfg.lost_confidence else 0
+            if self._streak >= cfg.lost_after_updates:
+                self._mode = LocalizationMode.LOST
+                self._streak = 0
+                self._reseed(cfg.lost_reseed_fraction)
+        else:
+            confident = informative and confidence >= cfg.tracking_confidence
+            self._streak = self._streak + 1 if confident else 0
+            if self._streak >= cfg.tracking_after_updates:
+                self._mode = LocalizationMode.TRACKING
+                self._streak = 0
+        self._cached = None
+
+    # -- estimate ----------------------------------------------------------------------------------------------
+    def _compute_estimate(self) -> Estimate:
+        order = np.argsort(self._positions, kind="stable")
+        xs = self._positions[order]
+        ws = self._weights[order]
+        cum = np.concatenate(([0.0], np.cumsum(ws)))
+        win = self.cfg.mode_window_m
+        lo = np.searchsorted(xs, xs - win, side="left")
+        hi = np.searchsorted(xs, xs + win, side="right")
+        best = int(np.argmax(cum[hi] - cum[lo]))  # the window around a particle that holds the most weight
+        a, b = int(lo[best]), int(hi[best])
+        mass = ws[a:b].sum()
+        distance = float(np.dot(ws[a:b], xs[a:b]) / mass) if mass > 0 else float(xs[best])
+        cw = self.cfg.confidence_window_m
+        c_lo = int(np.searchsorted(xs, distance - cw, side="left"))
+        c_hi = int(np.searchsorted(xs, distance + cw, side="right"))
+        confidence = float(min(1.0, max(0.0, cum[c_hi] - cum[c_lo])))
+        spread = float(math.sqrt(max(0.0, float(np.dot(ws, (xs - distance) ** 2)))))
+        return Estimate(distance, confidence, self._mode, self._nearest_node(distance), spread)
+
+    def _nearest_node(self, distance_m: float) -> int:
+        """The node nearest `distance_m`; among nodes sharing that distance, the best-scored one of the last
+        informative frame (else the first)."""
+        m = self._places_m
+        j = int(np.searchsorted(m, distance_m))
+        if j >= m.size or (j > 0 and distance_m - m[j - 1] <= m[j] - distance_m):
+            j -= 1
+        place_m = m[j]
+        first = int(np.searchsorted(self._distances, place_m, side="left"))
+        last = int(np.searchsorted(self._distances, place_m, side="right"))
+        if last - first > 1:
+            tied = [(v, i) for i, v in self._last_scores.items() if first <= i < last]
+            if tied:
+                return max(tied)[1]
+        return first
