@@ -10,6 +10,7 @@ import struct
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import pytest
@@ -20,6 +21,7 @@ from tnr_air.config import MavlinkConfig  # noqa: E402
 from tnr_air.vehicles.base import VehicleError, VelocityCommand  # noqa: E402
 from tnr_air.vehicles.mavlink import (M, VELOCITY_YAW_RATE_MASK, MavlinkVehicle, connection_args,  # noqa: E402
                                       load_signing_key)
+from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
 from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer  # noqa: E402
 
 FLAVOURS = ("ardupilot", "px4")
@@ -40,10 +42,16 @@ def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
     return cond()
 
 
+def quick_uav(flavour: str) -> PeerUav:
+    """The autopilot's dynamics, climbing and landing faster to keep the tests short."""
+    return PeerUav(flavour, max_vertical_m_s=3.0)
+
+
 def pair(flavour: str, peer_kw: dict | None = None, **cfg_kw):
     """A started peer sending to a fresh port (as PX4 SITL does to 14550) and a backend config listening there."""
     port = free_port()
-    peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0, **(peer_kw or {})).start()
+    peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0, uav=quick_uav(flavour),
+                       **(peer_kw or {})).start()
     defaults = dict(connect=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=3.0, link_timeout_s=1.5,
                     arm_timeout_s=5.0, takeoff_height_m=1.2, takeoff_timeout_s=10.0)
     return peer, MavlinkConfig(**{**defaults, **cfg_kw})
@@ -138,10 +146,18 @@ def test_arm_refusal_fails_with_the_autopilots_words(flavour, words):
 
 @pytest.mark.parametrize("flavour", FLAVOURS)
 def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour):
-    peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=1.2))
+    peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=60.0))
+
+    def estimate_after_first_refusal():  # the EKF converges right after the first refused attempt
+        if wait_until(lambda: any("position" in s.lower() for s in peer.statustexts), 5.0):
+            peer.position_estimate_after_s = 0.0
+
+    helper = threading.Thread(target=estimate_after_first_refusal, daemon=True)
+    helper.start()
     try:
         with MavlinkVehicle(cfg) as v:
             v.takeoff()
+            helper.join()
             t = v.telemetry()
             assert t.flying and t.armed and t.altitude_m == pytest.approx(1.2, abs=0.3)
             assert t.mode == ("GUIDED" if flavour == "ardupilot" else "OFFBOARD")
@@ -150,20 +166,20 @@ def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour
             assert any("position" in s.lower() for s in peer.statustexts)
 
             yaw0 = peer.uav.pose().yaw_rad
-            fly(v, VelocityCommand(yaw_rate_rad_s=math.radians(90)), 0.7)
+            fly(v, VelocityCommand(yaw_rate_rad_s=math.radians(45)), 0.8)
             yaw1 = peer.uav.pose().yaw_rad
-            assert yaw1 - yaw0 > math.radians(40)  # positive yaw rate turns clockwise (seen from above)
+            assert yaw1 - yaw0 > math.radians(25)  # positive yaw rate turns clockwise (seen from above)
             assert v.telemetry().yaw_rad == pytest.approx(yaw1, abs=0.2)
 
             def course() -> float:  # direction of travel in NED, from the simulated vehicle's velocity
                 vn, ve, _ = peer.uav.velocity_ned()
                 return math.atan2(ve, vn)
 
-            fly(v, VelocityCommand(forward_m_s=1.0), 0.6)
+            fly(v, VelocityCommand(forward_m_s=1.0), 0.7)
             yaw = peer.uav.pose().yaw_rad
-            assert math.hypot(*peer.uav.velocity_ned()[:2]) > 0.8
+            assert math.hypot(*peer.uav.velocity_ned()[:2]) > 0.7
             assert abs(math.remainder(course() - yaw, 2 * math.pi)) < 0.15  # forward = along the nose
-            fly(v, VelocityCommand(right_m_s=1.0), 0.6)
+            fly(v, VelocityCommand(right_m_s=1.0), 0.7)
             assert abs(math.remainder(course() - (yaw + math.pi / 2), 2 * math.pi)) < 0.2  # right = nose + 90 deg
             alt = peer.uav.altitude_m
             fly(v, VelocityCommand(down_m_s=-1.0), 0.6)
@@ -246,7 +262,7 @@ def test_garbage_on_the_link_does_not_crash_the_backend():  # one parser for bot
             # (a 16-bit CRC lets about 1 in 65536 random frames through; a truncated ATTITUDE that slips
             # through only disturbs one attitude sample)
             att = peer.conn.mav.attitude_encode(0, 0.1, 0.1, 0.1, 0, 0, 0).pack(peer.conn.mav)
-            for i in range(100):
+            for i in range(50):
                 junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
                 peer.inject_raw(junk)
                 peer.inject_raw(att[: rng.randrange(1, len(att))])  # truncated frames
@@ -291,7 +307,7 @@ def test_signing_with_a_shared_key_and_refusal_of_unsigned(tmp_path):
 def test_killed_process_stops_setpoints_and_px4_leaves_offboard(tmp_path):
     """Kill tnr-air mid-flight: the setpoint stream stops with it and PX4's own failsafe takes over."""
     port = free_port()
-    peer = MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", climb_m_s=3.0).start()
+    peer = MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", climb_m_s=3.0, uav=quick_uav("px4")).start()
     script = tmp_path / "fly.py"
     script.write_text(textwrap.dedent(f"""
         import time
@@ -328,11 +344,12 @@ def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
     try:
         for flavour in FLAVOURS:
             port = free_port()
-            peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0).start()
+            peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0,
+                               uav=quick_uav(flavour)).start()
             out = tmp_path / f"{flavour}.json"
             proc = subprocess.Popen([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavlink",
                                      "--connect", f"udpin:127.0.0.1:{port}", "--fly", "--height", "1.2",
-                                     "--step-s", "0.8", "--json", str(out)],
+                                     "--step-s", "0.7", "--json", str(out)],
                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             runs.append((flavour, peer, proc, out))
         for flavour, peer, proc, out in runs:

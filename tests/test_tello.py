@@ -16,6 +16,7 @@ pytest.importorskip("av")
 
 from tnr_air.config import TelloConfig  # noqa: E402
 from tnr_air.vehicles.base import VehicleError, VelocityCommand  # noqa: E402
+from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
 from tnr_air.vehicles.peers.tello_peer import TelloPeer  # noqa: E402
 from tnr_air.vehicles.tello import TelloVehicle, rc_from_velocity  # noqa: E402
 
@@ -32,6 +33,11 @@ def state_port() -> int:
     return free_udp_port()
 
 
+def quick_uav() -> PeerUav:
+    """The Tello's dynamics, climbing and landing faster to keep the tests short."""
+    return PeerUav("tello", max_vertical_m_s=2.0)
+
+
 def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -43,7 +49,7 @@ def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
 
 def make(state_port: int, video: bool = False, **peer_kw):
     video_port = free_udp_port()
-    peer = TelloPeer(client_state_port=state_port, client_video_port=video_port, climb_m_s=2.0,
+    peer = TelloPeer(client_state_port=state_port, client_video_port=video_port, climb_m_s=2.0, uav=quick_uav(),
                      **peer_kw).start()
     cfg = TelloConfig(host="127.0.0.1", command_port=peer.address[1], local_command_port=0, state_port=state_port,
                       video_ip="127.0.0.1", video_port=video_port, video=video, response_timeout_s=2.0,
@@ -163,7 +169,7 @@ def test_other_ports_in_same_process_are_refused(state_port):
 
 def test_killed_process_stops_rc_and_the_tello_lands_itself(state_port, tmp_path):
     """When tnr-air dies mid-flight, no setpoint keeps flowing; the Tello's own 15 s (here 1 s) timeout lands it."""
-    peer = TelloPeer(client_state_port=free_udp_port(), auto_land_s=1.0).start()
+    peer = TelloPeer(client_state_port=free_udp_port(), auto_land_s=1.0, climb_m_s=2.0, uav=quick_uav()).start()
     script = tmp_path / "fly.py"
     script.write_text(textwrap.dedent(f"""
         import time
@@ -200,14 +206,14 @@ def test_killed_process_stops_rc_and_the_tello_lands_itself(state_port, tmp_path
 def test_vehicle_check_fly_against_the_stand_in(tmp_path):
     """`tnr-air vehicle check --vehicle tello --fly` end to end, in its own process (djitellopy's ports)."""
     state = free_udp_port()
-    peer = TelloPeer(client_state_port=state, climb_m_s=2.0).start()
+    peer = TelloPeer(client_state_port=state, climb_m_s=2.0, uav=quick_uav()).start()
     config = tmp_path / "tello.yaml"
     config.write_text(f"tello:\n  host: 127.0.0.1\n  command_port: {peer.address[1]}\n  local_command_port: 0\n"
                       f"  state_port: {state}\n  video: false\n  response_timeout_s: 2.0\n  retry_count: 1\n")
     out = tmp_path / "check.json"
     try:
         proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "tello",
-                               "--config", str(config), "--fly", "--height", "1.0", "--step-s", "0.8",
+                               "--config", str(config), "--fly", "--height", "1.0", "--step-s", "0.7",
                                "--json", str(out)], capture_output=True, text=True, timeout=60)
     finally:
         peer.stop()

@@ -38,7 +38,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from tnr_air.vehicles.peers.flight import FirstOrderUav  # noqa: E402
+from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
 
 log = logging.getLogger(__name__)
 M = mavutil.mavlink
@@ -70,11 +70,11 @@ class MavlinkPeer:
     def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
                  offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
-                 message_interval_supported: bool = True, uav: Optional[FirstOrderUav] = None):
+                 message_interval_supported: bool = True, uav: Optional[PeerUav] = None):
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
         self.flavour = flavour
-        self.uav = uav or FirstOrderUav()
+        self.uav = uav or PeerUav(flavour)
         self.position_estimate_after_s = position_estimate_after_s
         self.offboard_timeout_s = offboard_timeout_s
         self.climb_m_s = climb_m_s

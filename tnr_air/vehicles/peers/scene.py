@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from tnr_air.vehicles.peers.flight import UavPose
+from tnr_air.sim.geometry import Pose
 
 
 class PanoramaScene:
@@ -29,7 +29,7 @@ class PanoramaScene:
             pano += np.kron(blocks, np.ones((cell, cell, 1), np.float32))[: self.pano_h, : self.pano_w]
         self.panorama = (pano / 3 * 255).astype(np.uint8)
 
-    def __call__(self, pose: UavPose) -> np.ndarray:
+    def __call__(self, pose: Pose) -> np.ndarray:
         col0 = int(round(pose.yaw_rad / (2 * math.pi) * self.pano_w)) - self.width // 2
         cols = (np.arange(self.width) + col0) % self.pano_w
         # climbing moves the scene down in the image

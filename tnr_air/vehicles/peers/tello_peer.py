@@ -25,7 +25,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from tnr_air.vehicles.peers.flight import FirstOrderUav, UavPose
+from tnr_air.sim.geometry import Pose
+from tnr_air.vehicles.peers.flight import PeerUav
 from tnr_air.vehicles.peers.scene import PanoramaScene
 
 log = logging.getLogger(__name__)
@@ -36,11 +37,11 @@ TAKEOFF_HEIGHT_M = 0.8
 
 class TelloPeer:
     def __init__(self, *, host: str = "127.0.0.1", command_port: int = 0, client_state_port: int = 8890,
-                 client_video_port: int = 11111, frame_source: Optional[Callable[[UavPose], np.ndarray]] = None,
+                 client_video_port: int = 11111, frame_source: Optional[Callable[[Pose], np.ndarray]] = None,
                  video_width: int = 320, video_height: int = 240, video_fps: int = 30, battery_pct: float = 90.0,
                  rc_full_m_s: float = 1.0, rc_full_yaw_deg_s: float = 100.0, climb_m_s: float = 1.0,
-                 auto_land_s: float = 15.0, max_lifetime_s: float = 120.0, uav: Optional[FirstOrderUav] = None):
-        self.uav = uav or FirstOrderUav()
+                 auto_land_s: float = 15.0, max_lifetime_s: float = 120.0, uav: Optional[PeerUav] = None):
+        self.uav = uav or PeerUav("tello")
         self.frame_source = frame_source or PanoramaScene(video_width, video_height)
         self.video_width, self.video_height, self.video_fps = video_width, video_height, video_fps
         self.battery_pct = battery_pct
