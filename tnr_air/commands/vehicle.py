@@ -277,17 +277,23 @@ def run_check(vehicle: Vehicle, report: Report, fly: bool, **fly_args) -> None:
         vehicle.__exit__(None, None, None)  # hover, land when flying, close
 
 
+# a test flight stays gentle: limits on what the options may ask for
+CHECK_LIMITS = {"--height": (0.5, 10.0), "--step-s": (0.3, 10.0), "--climb-m-s": (0.05, 1.0),
+                "--yaw-rate-deg-s": (2.0, 90.0)}
+
+
 def _check(args) -> int:
+    for name, value in (("--height", args.height), ("--step-s", args.step_s), ("--climb-m-s", args.climb_m_s),
+                        ("--yaw-rate-deg-s", args.yaw_rate_deg_s)):
+        low, high = CHECK_LIMITS[name]
+        if not low <= value <= high:
+            print(f"tnr-air: error: {name} must be in [{low:g}, {high:g}], got {value:g}", file=sys.stderr)
+            return 2
     try:
         vehicle = make_vehicle(args.vehicle, args.config, args.connect, args.camera)
     except VehicleError as exc:
         print(f"tnr-air: error: {exc}", file=sys.stderr)
         return 2
-    for name, value in (("--height", args.height), ("--step-s", args.step_s), ("--climb-m-s", args.climb_m_s),
-                        ("--yaw-rate-deg-s", args.yaw_rate_deg_s)):
-        if not value > 0:
-            print(f"tnr-air: error: {name} must be positive, got {value}", file=sys.stderr)
-            return 2
     report = Report(args.vehicle)
     run_check(vehicle, report, args.fly, height_m=args.height, yaw_rate_deg_s=args.yaw_rate_deg_s,
               climb_m_s=args.climb_m_s, step_s=args.step_s)

@@ -80,6 +80,8 @@ class TelloVehicle(Vehicle):
         tello.address = (cfg.host, cfg.command_port)  # the class attribute is also the local bind port
         tello.VS_UDP_IP = cfg.video_ip
         self._tello = tello
+        self._link_ok, self._landed_reason, self._flying = True, "", False
+        self._last_state, self._last_image, self._frame = None, None, None
         try:
             self._run("command", timeout_s=cfg.response_timeout_s)
             self._wait_first_state()
