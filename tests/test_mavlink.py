@@ -404,3 +404,28 @@ def test_vehicle_check_exits_non_zero_with_the_refusal_in_its_json(tmp_path):
     failed = report["steps"][-1]
     assert not failed["ok"] and "Arming denied: no valid position estimate" in failed["note"]
     assert "FAIL" in proc.stdout
+
+
+def test_opencv_camera_reads_a_file_as_rgb(tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    import numpy as np
+
+    from tnr_air.vehicles.camera import OpenCvCamera
+
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    for _ in range(20):
+        writer.write(np.full((48, 64, 3), (255, 0, 0), np.uint8))  # blue, in OpenCV's BGR order
+    writer.release()
+    cam = OpenCvCamera(str(path))
+    cam.start()
+    try:
+        assert wait_until(lambda: cam.latest() is not None, 2.0)
+        frame = cam.latest()
+        assert frame.image.shape == (48, 64, 3)
+        r, g, b = frame.image.reshape(-1, 3).mean(axis=0)
+        assert b > 200 and r < 50  # RGB now
+    finally:
+        cam.close()
+    with pytest.raises(VehicleError, match="cannot open"):
+        OpenCvCamera(str(tmp_path / "missing.avi")).start()
