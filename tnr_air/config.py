@@ -430,15 +430,19 @@ class LocalizeConfig:
     particles: int = 1000
     motion_noise_fraction: float = 0.1  # odometry error (1 sigma) as a share of each distance increment ...
     motion_noise_m: float = 0.03  # ... plus this much (1 sigma) per predict() call
-    score_exponent: float = 2.0  # likelihood = (score / the frame's best score) ** exponent; > 1 sharpens
+    score_exponent: float = 2.0  # likelihood ~ (normalised score) ** exponent; > 1 sharpens
     score_floor: float = 0.05  # likelihood of a node without a score (outside the candidates); never 0
+    reference_decay: float = 0.01  # scores are normalised by max(frame best, a reference decaying this per frame)
+    agreement_smoothing: float = 0.2  # weight of the newest frame in the running agreement (part of confidence)
+    blind_decay: float = 0.02  # the agreement shrinks by this share per frame without information (black frame)
     min_peak_score: float = 0.0  # a frame whose best score is at or below this carries no information
     resample_ess_fraction: float = 0.5  # resample when the effective sample size drops below this share
     resampler: Literal["systematic", "stratified"] = "systematic"
     mode_window_m: float = 1.0  # estimate: weighted mean of the particles within +-this of the densest spot
     confidence_window_m: float = 1.0  # confidence: share of the weight within +-this of the estimate
     reseed_below_confidence: float = 0.3  # below this confidence, each update re-seeds ...
-    reseed_fraction: float = 0.02  # ... this share of the particles uniformly over the route (recovery)
+    reseed_fraction: float = 0.02  # ... this share of the particles (recovery)
+    reseed_at_scores: float = 0.5  # share of re-seeded particles put at the frame's scored nodes; rest uniform
     tracking_confidence: float = 0.6  # INITIALISING/LOST -> TRACKING at or above this confidence ...
     tracking_after_updates: int = 3  # ... for this many updates in a row
     lost_confidence: float = 0.25  # TRACKING -> LOST below this confidence ...
@@ -454,10 +458,13 @@ class LocalizeConfig:
         _check(self.score_exponent > 0, f"{key}.score_exponent", "must be positive")
         _check(0 < self.score_floor < 1, f"{key}.score_floor", "must be in (0, 1)")
         _check(self.min_peak_score >= 0, f"{key}.min_peak_score", "must be >= 0")
+        _check(0 <= self.reference_decay < 1, f"{key}.reference_decay", "must be in [0, 1)")
+        _check(0 < self.agreement_smoothing <= 1, f"{key}.agreement_smoothing", "must be in (0, 1]")
+        _check(0 <= self.blind_decay < 1, f"{key}.blind_decay", "must be in [0, 1)")
         _check(0 < self.resample_ess_fraction <= 1, f"{key}.resample_ess_fraction", "must be in (0, 1]")
         _check(self.mode_window_m > 0, f"{key}.mode_window_m", "must be positive")
         _check(self.confidence_window_m > 0, f"{key}.confidence_window_m", "must be positive")
-        for name in ("reseed_below_confidence", "reseed_fraction", "lost_reseed_fraction"):
+        for name in ("reseed_below_confidence", "reseed_fraction", "reseed_at_scores", "lost_reseed_fraction"):
             _check(0 <= getattr(self, name) <= 1, f"{key}.{name}", "must be in [0, 1]")
         _check(0 < self.tracking_confidence <= 1, f"{key}.tracking_confidence", "must be in (0, 1]")
         _check(0 <= self.lost_confidence < self.tracking_confidence, f"{key}.lost_confidence",

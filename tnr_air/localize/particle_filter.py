@@ -10,18 +10,28 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
 - Start: particles uniform over the whole route (the vehicle may start anywhere on it).
 - Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; particles stay
   on the route (clipped to its first and last node).
-- Measurement: a frame's scores are divided by the frame's best score and raised to `score_exponent`; a node's
-  likelihood is score_floor + (1 - score_floor) * that, and a node without a score has score_floor. The floor
-  keeps every weight positive, so a frame that matches no particle cannot collapse the cloud to all zeros,
-  and a particle outside the compared nodes is down-weighted, not killed. A particle's likelihood is
-  interpolated linearly between the two nodes around it. A frame with no usable score (black frame, no
-  matches) carries no information and leaves the weights alone.
+- Measurement: a frame's scores are normalised, n = score / max(the frame's best score, reference), where the
+  reference follows the best scores of recent frames (it jumps up to a higher peak and decays by
+  reference_decay per frame), so a frame that matches nothing well does not look like a perfect match. n is
+  interpolated linearly between the two nodes around each particle (a node without a score has n = 0), and the
+  particle's weight is multiplied by score_floor + (1 - score_floor) * n ** score_exponent. The floor keeps
+  every weight positive, so a frame that matches no particle cannot collapse the cloud to all zeros, and a
+  particle outside the compared nodes is down-weighted, not killed. A frame with no usable score (black frame,
+  no matches) carries no information and leaves the weights alone.
 - Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
-- Recovery: while confidence is below reseed_below_confidence, each informative update moves a share of the
-  particles to uniform random places on the route; on becoming LOST a larger share is re-seeded.
+- Recovery: while confidence is below reseed_below_confidence, each informative update re-seeds a share of the
+  particles (reseed_fraction); on becoming LOST a larger share (lost_reseed_fraction). Of the re-seeded
+  particles, reseed_at_scores go to the nodes this frame scored (drawn in proportion to their likelihood,
+  within +-mode_window_m), the rest uniformly over the route. Seeding at the scores makes a global fix as
+  quick on a 100 km route as on a 100 m one, where uniform particles alone would lie 100 m apart.
 - Estimate: the weighted mean of the particles within +-mode_window_m of the densest spot of the cloud (the
   window holding the most weight), so a second mode does not pull the estimate into the gap between them.
-  Confidence: the share of weight within +-confidence_window_m of the estimate.
+- Confidence = concentration * agreement. Concentration: the share of weight within +-confidence_window_m of
+  the estimate. Agreement: a running mean (agreement_smoothing) over informative frames of the cloud's mean n
+  before the update, i.e. how well the frames match where the filter thinks it is. A compact cloud in the wrong
+  place (the vehicle was moved, or the route looks different now) thus loses confidence and goes LOST. Frames
+  without information leave the weights alone and shrink the agreement by blind_decay, so confidence cannot
+  rise on them and a long blind stretch ends in LOST.
 
 Cost per frame is O(P log P + P log N) (sort of the particles, binary searches on the node distances): it
 never builds an array as long as the route, so tracking costs the same on any route length.
@@ -54,7 +64,7 @@ class LocalizationMode(enum.Enum):
 @dataclass(frozen=True)
 class Estimate:
     distance_m: float  # along the route
-    confidence: float  # [0, 1]: share of the weight within +-confidence_window_m of distance_m
+    confidence: float  # [0, 1]: concentration of the weight near distance_m times agreement of recent frames
     mode: LocalizationMode
     node_index: int  # the node nearest distance_m (the one to steer by)
     spread_m: float  # RMS distance of the particles from distance_m
@@ -122,6 +132,8 @@ class ParticleFilter:
         self._mode = LocalizationMode.INITIALISING
         self._streak = 0  # consecutive updates meeting the condition of the next mode change
         self._last_scores = {}
+        self._reference_score = 0.0  # recent best frame peak: what a good match scores
+        self._agreement = 0.0  # running mean of how well frames match the cloud
         self._cached: Optional[Estimate] = None
 
     def predict(self, delta_m: float) -> None:
@@ -142,14 +154,16 @@ class ParticleFilter:
         Nodes left out score the floor. Non-finite scores are ignored and negative ones count as 0; an empty
         mapping, or one whose best score is at most `min_peak_score`, carries no information (a black frame):
         the weights stay, the mode logic still runs. A node index outside the route is an error."""
-        informative = self._weigh(scores)
-        if informative:
+        table = self._weigh(scores)
+        if table is not None:
             self._resample_if_degenerate()
+        else:  # nothing seen: trust in the last match fades, so a long blind stretch ends in LOST
+            self._agreement *= 1.0 - self.cfg.blind_decay
         self._cached = None
         estimate = self.estimate()
-        self._advance_mode(estimate.confidence, informative)
-        if informative and estimate.confidence < self.cfg.reseed_below_confidence:
-            self._reseed(self.cfg.reseed_fraction)
+        self._advance_mode(estimate.confidence, table)
+        if table is not None and estimate.confidence < self.cfg.reseed_below_confidence:
+            self._reseed(self.cfg.reseed_fraction, table)
         return self.estimate()
 
     def estimate(self) -> Estimate:
@@ -178,27 +192,32 @@ class ParticleFilter:
         return list(range(lo, hi))
 
     # -- measurement -------------------------------------------------------------------------------------------
-    def _weigh(self, scores: Mapping[int, float]) -> bool:
-        """Multiply the weights by the frame's likelihood; False when the frame carries no information."""
-        table = self._place_likelihoods(scores)
+    def _weigh(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """Multiply the weights by the frame's likelihood. Returns the frame's (places, normalised scores), or
+        None when the frame carries no information."""
+        table = self._place_scores(scores)
         if table is None:
-            return False
-        places, likelihood = table
+            return None
+        places, normalised = table
         x = self._positions
         m = self._places_m
         j = np.clip(np.searchsorted(m, x, side="right") - 1, 0, m.size - 2)
         t = np.clip((x - m[j]) / (m[j + 1] - m[j]), 0.0, 1.0)
-        w = self._weights * ((1.0 - t) * self._lookup(places, likelihood, j)
-                             + t * self._lookup(places, likelihood, j + 1))
+        n = (1.0 - t) * self._lookup(places, normalised, j) + t * self._lookup(places, normalised, j + 1)
+        alpha = self.cfg.agreement_smoothing
+        self._agreement = (1.0 - alpha) * self._agreement + alpha * float(np.dot(self._weights, n))
+        floor = self.cfg.score_floor
+        w = self._weights * (floor + (1.0 - floor) * n ** self.cfg.score_exponent)
         total = w.sum()
         if not (total > 0 and math.isfinite(total)):  # cannot happen with a positive floor; never divide by 0
             w = np.ones_like(w)
             total = w.sum()
         self._weights = w / total
-        return True
+        return table
 
-    def _place_likelihoods(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
-        """(sorted place indices, their likelihoods) for the scored nodes, or None for an uninformative frame."""
+    def _place_scores(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """(sorted place indices, their normalised scores) for the scored nodes, or None for an uninformative
+        frame."""
         if not scores:
             return None
         n_nodes = self._distances.size
@@ -217,18 +236,18 @@ class ParticleFilter:
         peak = values.max()
         if peak <= 0 or peak <= self.cfg.min_peak_score:
             return None
-        floor = self.cfg.score_floor
-        likelihood = floor + (1.0 - floor) * (values / peak) ** self.cfg.score_exponent
+        self._reference_score = max(peak, self._reference_score * (1.0 - self.cfg.reference_decay))
         self._last_scores = {int(i): float(v) for i, v in zip(nodes, values)}
         places, slot = np.unique(self._place_of_node[nodes], return_inverse=True)
-        best = np.full(places.size, floor)
-        np.maximum.at(best, slot, likelihood)  # nodes sharing a place: the best one counts
+        best = np.zeros(places.size)
+        np.maximum.at(best, slot, values / self._reference_score)  # nodes sharing a place: the best one counts
         return places, best
 
-    def _lookup(self, places: np.ndarray, likelihood: np.ndarray, query: np.ndarray) -> np.ndarray:
-        """Likelihood of each queried place: from the table when scored, else the floor."""
+    @staticmethod
+    def _lookup(places: np.ndarray, table: np.ndarray, query: np.ndarray) -> np.ndarray:
+        """The table's value for each queried place, 0 for a place without a score."""
         pos = np.minimum(np.searchsorted(places, query), places.size - 1)
-        return np.where(places[pos] == query, likelihood[pos], self.cfg.score_floor)
+        return np.where(places[pos] == query, table[pos], 0.0)
 
     # -- resampling, recovery, mode ----------------------------------------------------------------------------
     def _resample_if_degenerate(self) -> None:
@@ -241,27 +260,37 @@ class ParticleFilter:
         self._positions = self._positions[index]
         self._weights = np.full(n, 1.0 / n)
 
-    def _reseed(self, fraction: float) -> None:
+    def _reseed(self, fraction: float, table: Optional[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Move a share of the particles: some to the places the frame `table` scored, the rest uniformly."""
         n = self._positions.size
         k = int(round(fraction * n))
         if k == 0:
             return
         index = self._rng.choice(n, size=k, replace=False)
-        self._positions[index] = self._rng.uniform(self._start_m, self._end_m, k)
+        fresh = self._rng.uniform(self._start_m, self._end_m, k)
+        k_scored = int(round(self.cfg.reseed_at_scores * k)) if table is not None else 0
+        if k_scored:
+            places, normalised = table
+            p = normalised ** self.cfg.score_exponent
+            if p.sum() > 0:
+                pick = self._rng.choice(places.size, size=k_scored, p=p / p.sum())
+                win = self.cfg.mode_window_m
+                fresh[:k_scored] = self._places_m[places[pick]] + self._rng.uniform(-win, win, k_scored)
+        self._positions[index] = np.clip(fresh, self._start_m, self._end_m)
         self._weights[index] = 1.0 / n  # as much as an average particle: a fair chance, not a takeover
         self._weights /= self._weights.sum()
         self._cached = None
 
-    def _advance_mode(self, confidence: float, informative: bool) -> None:
+    def _advance_mode(self, confidence: float, table: Optional[tuple[np.ndarray, np.ndarray]]) -> None:
         cfg = self.cfg
         if self._mode is LocalizationMode.TRACKING:
             self._streak = self._streak + 1 if confidence < cfg.lost_confidence else 0
             if self._streak >= cfg.lost_after_updates:
                 self._mode = LocalizationMode.LOST
                 self._streak = 0
-                self._reseed(cfg.lost_reseed_fraction)
+                self._reseed(cfg.lost_reseed_fraction, table)
         else:
-            confident = informative and confidence >= cfg.tracking_confidence
+            confident = table is not None and confidence >= cfg.tracking_confidence
             self._streak = self._streak + 1 if confident else 0
             if self._streak >= cfg.tracking_after_updates:
                 self._mode = LocalizationMode.TRACKING
@@ -284,7 +313,8 @@ class ParticleFilter:
         cw = self.cfg.confidence_window_m
         c_lo = int(np.searchsorted(xs, distance - cw, side="left"))
         c_hi = int(np.searchsorted(xs, distance + cw, side="right"))
-        confidence = float(min(1.0, max(0.0, cum[c_hi] - cum[c_lo])))
+        concentration = min(1.0, max(0.0, float(cum[c_hi] - cum[c_lo])))
+        confidence = concentration * min(1.0, max(0.0, self._agreement))
         spread = float(math.sqrt(max(0.0, float(np.dot(ws, (xs - distance) ** 2)))))
         return Estimate(distance, confidence, self._mode, self._nearest_node(distance), spread)
 

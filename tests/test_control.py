@@ -1,0 +1,274 @@
+"""Controller: signs checked against a pinhole camera, taught speed profile, slow-downs, no-shift behaviour."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tnr_air.config import CameraConfig, ConfigError, ControlConfig, from_dict
+from tnr_air.control import Controller, TaughtProfile, down_correction_m_s, yaw_correction_rad_s
+from tnr_air.route.store import RouteMap
+from tnr_air.route.synthetic import write_synthetic_route
+
+CAMERA = CameraConfig()  # Tello: 960x720, 82.6 deg horizontal field of view
+FX, FY = CAMERA.focal_x, CAMERA.focal_y
+CX, CY = CAMERA.principal
+LOOP_S = 0.05
+
+
+def straight_profile(speed_m_s: float = 1.0, length_m: float = 100.0) -> TaughtProfile:
+    """Teach: hover 2 s at the start, then fly straight at speed_m_s."""
+    hover_t = np.arange(0.0, 2.0, LOOP_S)
+    fly_t = np.arange(2.0, 2.0 + length_m / speed_m_s, LOOP_S)
+    t = np.concatenate((hover_t, fly_t))
+    d = np.concatenate((np.zeros(hover_t.size), (fly_t - 2.0) * speed_m_s))
+    v = np.zeros((t.size, 4))
+    v[hover_t.size:, 0] = speed_m_s
+    return TaughtProfile(d, t, v, np.arange(0.0, length_m, 1.0))
+
+
+def turn_profile(speed_m_s: float = 1.0, yaw_rate_rad_s: float = math.radians(30)) -> TaughtProfile:
+    """10 m straight, 10 m turning right at yaw_rate_rad_s, 10 m straight."""
+    t = np.arange(0.0, 30.0 / speed_m_s, LOOP_S)
+    d = t * speed_m_s
+    v = np.zeros((t.size, 4))
+    v[:, 0] = speed_m_s
+    v[(d >= 10) & (d < 20), 3] = yaw_rate_rad_s
+    return TaughtProfile(d, t, v, np.arange(0.0, 30.0, 1.0))
+
+
+def project_x(bearing_rad: np.ndarray, heading_offset_rad: float) -> np.ndarray:
+    """Image x of far points at world bearings (right of the taught heading) for a camera yawed right by
+    heading_offset_rad."""
+    rel = bearing_rad - heading_offset_rad
+    return CX + FX * np.tan(rel)
+
+
+def project_y(point_alt_m: np.ndarray, depth_m: np.ndarray, camera_alt_m: float) -> np.ndarray:
+    """Image y (down) of points at altitude point_alt_m and depth depth_m for a level camera at camera_alt_m."""
+    return CY + FY * (camera_alt_m - point_alt_m) / depth_m
+
+
+# -- signs ----------------------------------------------------------------------------------------------------
+
+def test_yaw_correction_sign():
+    # features further right than taught (dx > 0): the vehicle is yawed left of the taught heading: turn right
+    assert yaw_correction_rad_s(50.0, FX, 1.0) > 0
+    assert yaw_correction_rad_s(-50.0, FX, 1.0) < 0
+    assert yaw_correction_rad_s(0.0, FX, 1.0) == 0.0
+    assert yaw_correction_rad_s(FX, FX, 2.0) == pytest.approx(2.0 * math.pi / 4)
+
+
+def test_vertical_correction_sign():
+    # features lower than taught (dy > 0): the vehicle is too high: positive down speed (descend)
+    assert down_correction_m_s(30.0, FY, 1.0) > 0
+    assert down_correction_m_s(-30.0, FY, 1.0) < 0
+
+
+@pytest.mark.parametrize("offset_deg", [20.0, -20.0, 5.0, -35.0])
+def test_pinhole_closed_loop_removes_a_heading_offset(offset_deg):
+    """Far points seen by a pinhole camera yawed by offset_deg from the taught heading: the controller's yaw rate,
+    integrated, brings the heading back to the taught one, whichever side it started on."""
+    rng = np.random.default_rng(0)
+    bearings = rng.uniform(-0.6, 0.6, 50)  # within the field of view
+    taught_x = project_x(bearings, 0.0)
+    ctrl = Controller(straight_profile(), FX, FY, ControlConfig(yaw_gain_per_s=1.5))
+    e = math.radians(offset_deg)
+    history = [abs(e)]
+    for _ in range(100):  # 5 s
+        now_x = project_x(bearings, e)
+        visible = np.abs(now_x - CX) < CAMERA.width / 2
+        dx = float(np.median((now_x - taught_x)[visible]))  # the histogram-of-shifts peak
+        out = ctrl.command(50.0, 1.0, 50, dx, 0.0)
+        assert math.copysign(1, out.yaw_correction_rad_s) == -math.copysign(1, e)  # turns against the offset
+        e += out.command.yaw_rate_rad_s * LOOP_S
+        history.append(abs(e))
+    assert history[-1] < 0.02 * history[0]
+    assert all(b <= a + 1e-12 for a, b in zip(history, history[1:]))  # no overshoot at this gain
+
+
+@pytest.mark.parametrize("offset_m", [1.0, -1.0])
+def test_pinhole_closed_loop_returns_to_the_taught_altitude(offset_m):
+    rng = np.random.default_rng(1)
+    depth = rng.uniform(5.0, 30.0, 60)
+    point_alt = rng.uniform(0.0, 4.0, 60)
+    taught_alt = 1.5
+    taught_y = project_y(point_alt, depth, taught_alt)
+    ctrl = Controller(straight_profile(), FX, FY, ControlConfig(vertical_gain_m_s_per_rad=4.0))
+    alt = taught_alt + offset_m
+    for _ in range(400):  # 20 s
+        dy = float(np.median(project_y(point_alt, depth, alt) - taught_y))
+        out = ctrl.command(50.0, 1.0, 50, 0.0, dy)
+        if alt > taught_alt + 0.05:
+            assert out.command.down_m_s > 0  # too high: descend
+        elif alt < taught_alt - 0.05:
+            assert out.command.down_m_s < 0  # too low: climb
+        alt -= out.command.down_m_s * LOOP_S  # altitude is up, the command is down
+    assert abs(alt - taught_alt) < 0.1 * abs(offset_m)
+
+
+# -- speed ----------------------------------------------------------------------------------------------------
+
+def test_forward_speed_follows_the_taught_profile_and_hovering_before_the_start_does_not_count():
+    profile = straight_profile(speed_m_s=0.8)
+    ctrl = Controller(profile, FX, FY)
+    assert profile.forward_m_s(0.0) == pytest.approx(0.8)  # not dragged to 0 by the 2 s of hover at 0 m
+    out = ctrl.command(40.0, 1.0, 40, 0.0, 0.0)
+    assert out.command.forward_m_s == pytest.approx(0.8)
+    assert out.command.right_m_s == 0.0
+    assert out.command.yaw_rate_rad_s == pytest.approx(0.0, abs=1e-12)
+
+
+def test_speed_profile_varies_along_the_route():
+    t = np.arange(0.0, 30.0, LOOP_S)
+    speed = np.where(t < 10, 1.0, 0.5)
+    d = np.concatenate(([0.0], np.cumsum(speed[:-1] * LOOP_S)))
+    v = np.zeros((t.size, 4))
+    v[:, 0] = speed
+    profile = TaughtProfile(d, t, v, [0.0, d[-1]])
+    assert profile.forward_m_s(5.0) == pytest.approx(1.0)
+    assert profile.forward_m_s(15.0) == pytest.approx(0.5)
+    assert 0.5 < profile.forward_m_s(10.0) < 1.0  # averaged over the window across the change
+
+
+def test_slows_down_in_turns():
+    profile = turn_profile()
+    ctrl = Controller(profile, FX, FY)
+    straight = ctrl.command(5.0, 1.0, 5, 0.0, 0.0)
+    turning = ctrl.command(15.0, 1.0, 15, 0.0, 0.0)
+    assert turning.command.forward_m_s < straight.command.forward_m_s
+    assert straight.command.forward_m_s == pytest.approx(1.0)
+    # a large correction on a straight slows down too
+    correcting = ctrl.command(5.0, 1.0, 5, -0.6 * FX, 0.0)
+    assert correcting.command.forward_m_s < straight.command.forward_m_s
+
+
+def test_turn_feedforward_keeps_the_taught_radius_when_slower():
+    profile = turn_profile(yaw_rate_rad_s=math.radians(30))
+    ctrl = Controller(profile, FX, FY)
+    out = ctrl.command(15.0, 1.0, 15, 0.0, 0.0)
+    # the taught turn: 30 deg/s at 1 m/s = 30 deg per metre; flown slower, the same heading change per metre
+    assert profile.heading_rate_rad_m(15.0) == pytest.approx(math.radians(30), rel=1e-6)
+    assert out.command.yaw_rate_rad_s == pytest.approx(math.radians(30) * out.command.forward_m_s, rel=1e-6)
+    assert out.command.yaw_rate_rad_s > 0  # a right turn stays a right turn
+
+
+def test_feedforward_plus_correction():
+    ctrl = Controller(turn_profile(), FX, FY)
+    plain = ctrl.command(15.0, 1.0, 15, 0.0, 0.0)
+    corrected = ctrl.command(15.0, 1.0, 15, 40.0, 0.0)
+    assert corrected.yaw_correction_rad_s == pytest.approx(yaw_correction_rad_s(40.0, FX, 1.0))
+    assert corrected.command.yaw_rate_rad_s == pytest.approx(corrected.yaw_feedforward_rad_s
+                                                             + corrected.yaw_correction_rad_s)
+    assert corrected.command.yaw_rate_rad_s > plain.command.yaw_rate_rad_s
+
+
+def test_turn_on_the_spot_is_spread_over_the_window():
+    """The pilot turned 90 deg on the spot at 10 m: repeat flies it as a tight turn around 10 m."""
+    t = np.arange(0.0, 23.0, LOOP_S)
+    v = np.zeros((t.size, 4))
+    moving = (t < 10) | (t >= 13)
+    v[moving, 0] = 1.0
+    v[~moving, 3] = math.radians(30)
+    d = np.concatenate(([0.0], np.cumsum(v[:-1, 0] * LOOP_S)))
+    profile = TaughtProfile(d, t, v, [0.0, 10.0, 10.0, d[-1]], window_m=1.0)
+    assert profile.heading_rate_rad_m(10.0) == pytest.approx(math.radians(90) / 1.0, rel=0.05)
+    assert profile.heading_rate_rad_m(5.0) == pytest.approx(0.0, abs=1e-9)
+    assert profile.forward_m_s(10.0) == pytest.approx(1.0)
+
+
+def test_climb_feedforward():
+    t = np.arange(0.0, 20.0, LOOP_S)
+    v = np.zeros((t.size, 4))
+    v[:, 0] = 1.0
+    v[t >= 10, 2] = -0.5  # climbing 0.5 m/s in the second half
+    d = t * 1.0
+    ctrl = Controller(TaughtProfile(d, t, v, [0.0, d[-1]]), FX, FY)
+    assert ctrl.command(5.0, 1.0, 0, 0.0, 0.0).command.down_m_s == pytest.approx(0.0, abs=1e-9)
+    out = ctrl.command(15.0, 1.0, 1, 0.0, 0.0)
+    assert out.command.down_m_s == pytest.approx(-0.5 * out.command.forward_m_s, rel=1e-6)
+
+
+@pytest.mark.parametrize("confidence, factor", [(0.0, 0.0), (0.3, 0.0), (0.45, 0.5), (0.6, 1.0), (0.95, 1.0)])
+def test_speed_ramps_with_confidence(confidence, factor):
+    ctrl = Controller(straight_profile(), FX, FY, ControlConfig(confidence_slow=0.3, confidence_full_speed=0.6,
+                                                                 low_confidence_speed_factor=0.0))
+    out = ctrl.command(40.0, confidence, 40, 0.0, 0.0)
+    assert out.command.forward_m_s == pytest.approx(factor * 1.0)
+
+
+# -- no shift -------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("dx, dy", [(None, None), (float("nan"), 0.0), (0.0, float("inf"))])
+def test_without_a_shift_only_the_feedforward_is_flown(dx, dy):
+    cfg = ControlConfig(no_shift_speed_factor=0.5)
+    ctrl = Controller(turn_profile(), FX, FY, cfg)
+    out = ctrl.command(15.0, 1.0, 15, dx, dy)
+    assert not out.has_shift
+    assert out.yaw_correction_rad_s == 0.0 and out.down_correction_m_s == 0.0
+    assert out.command.yaw_rate_rad_s == pytest.approx(out.yaw_feedforward_rad_s)
+    assert out.command.yaw_rate_rad_s > 0
+    with_shift = ctrl.command(15.0, 1.0, 15, 0.0, 0.0)
+    assert out.command.forward_m_s == pytest.approx(0.5 * with_shift.command.forward_m_s)
+
+
+def test_without_a_shift_and_no_shift_yaw_zero_holds_the_heading():
+    ctrl = Controller(turn_profile(), FX, FY, ControlConfig(no_shift_yaw="zero"))
+    out = ctrl.command(15.0, 1.0, 15, None, None)
+    assert out.command.yaw_rate_rad_s == 0.0
+    assert math.isfinite(out.command.forward_m_s)
+
+
+def test_node_shift_weight_takes_off_the_shift_expected_between_nodes():
+    t = np.arange(0.0, 10.0, LOOP_S)
+    v = np.zeros((t.size, 4))
+    v[:, 0] = 1.0
+    shifts = np.array([[40.0, 10.0], [np.nan, np.nan], [0.0, 0.0]])
+    profile = TaughtProfile(t, t, v, [0.0, 2.0, 4.0], shifts)
+    assert profile.expected_shift_px(1.0, 0) == pytest.approx((20.0, 5.0))  # halfway to node 1
+    assert profile.expected_shift_px(1.5, 1) == pytest.approx((-10.0, -2.5))  # a quarter back to node 0
+    assert profile.expected_shift_px(3.0, 1) == (0.0, 0.0)  # no shift stored from node 1
+    full = Controller(profile, FX, FY, ControlConfig(node_shift_weight=1.0))
+    raw = Controller(profile, FX, FY, ControlConfig(node_shift_weight=0.0))
+    # on the taught path halfway between nodes 0 and 1, the image shows half the stored shift: no correction
+    assert full.command(1.0, 1.0, 0, 20.0, 5.0).yaw_correction_rad_s == pytest.approx(0.0)
+    assert full.command(1.0, 1.0, 0, 20.0, 5.0).down_correction_m_s == pytest.approx(0.0)
+    assert raw.command(1.0, 1.0, 0, 20.0, 5.0).yaw_correction_rad_s > 0
+
+
+# -- routes and inputs ----------------------------------------------------------------------------------------
+
+def test_profile_from_a_stored_route(tmp_path):
+    write_synthetic_route(tmp_path / "r.tnr", nodes=12, spacing_m=1.0)
+    with RouteMap.open(tmp_path / "r.tnr") as route:
+        profile = TaughtProfile.from_route(route)
+    assert profile.forward_m_s(5.0) == pytest.approx(1.0)
+    assert profile.heading_rate_rad_m(5.0) == pytest.approx(0.05, rel=1e-6)  # 0.05 rad/s at 1 m/s
+    ctrl = Controller(profile, FX, FY)
+    out = ctrl.command(5.0, 1.0, 5, 0.0, 0.0)
+    assert out.command.forward_m_s > 0
+
+
+def test_bad_inputs_give_clear_errors():
+    with pytest.raises(ValueError, match="fx_px"):
+        Controller(straight_profile(), 0.0, FY)
+    ctrl = Controller(straight_profile(), FX, FY)
+    with pytest.raises(ValueError, match="distance_m is nan"):
+        ctrl.command(float("nan"), 1.0, 0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="at least 2 commands"):
+        TaughtProfile([0.0], [0.0], [[1.0, 0, 0, 0]], [0.0])
+    with pytest.raises(ValueError, match="must not decrease"):
+        TaughtProfile([0.0, 1.0, 0.5], [0.0, 1.0, 2.0], np.zeros((3, 4)), [0.0])
+    with pytest.raises(ValueError, match="node_index 7"):
+        TaughtProfile([0.0, 1.0], [0.0, 1.0], np.zeros((2, 4)), [0.0, 1.0]).expected_shift_px(0.5, 7)
+
+
+def test_config_rejects_bad_values_naming_the_key():
+    with pytest.raises(ConfigError, match="control.node_shift_weight"):
+        from_dict(ControlConfig, {"node_shift_weight": 1.5}, "control")
+    with pytest.raises(ConfigError, match="control.turn_slowdown_full_deg_s"):
+        from_dict(ControlConfig, {"turn_slowdown_start_deg_s": 50.0}, "control")
+    with pytest.raises(ConfigError, match="control.no_shift_yaw"):
+        from_dict(ControlConfig, {"no_shift_yaw": "hold"}, "control")

@@ -1,0 +1,304 @@
+"""Particle filter along the route: convergence from a uniform start, black frames, kidnapping, modes, inputs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tnr_air.config import ConfigError, LocalizeConfig, from_dict
+from tnr_air.localize import LocalizationMode, ParticleFilter
+
+STEP_M = 0.25  # true distance flown per frame
+
+
+def route_distances(n_nodes: int, seed: int = 0) -> np.ndarray:
+    """Irregular spacing (0.5 to 2 m), as a capture policy that is denser in turns gives."""
+    rng = np.random.default_rng(seed)
+    return np.concatenate(([0.0], np.cumsum(rng.uniform(0.5, 2.0, n_nodes - 1))))
+
+
+class SceneScores:
+    """Synthetic place recognition: scores peak at the true place with noise; a global search (candidates None)
+    returns top-K nodes that hold the true neighbourhood and random distractors, some nearly as good."""
+
+    def __init__(self, distances: np.ndarray, rng: np.random.Generator, top_k: int = 10, distractors: int = 4):
+        self.d = distances
+        self.rng = rng
+        self.top_k = top_k
+        self.distractors = distractors
+
+    def __call__(self, true_m: float, candidates) -> dict[int, float]:
+        if candidates is None:
+            near = np.argsort(np.abs(self.d - true_m))[: self.top_k - self.distractors]
+            far = self.rng.choice(self.d.size, self.distractors, replace=False)
+            candidates = np.concatenate((near, far))
+        candidates = np.asarray(candidates, int)
+        peak = np.exp(-0.5 * ((self.d[candidates] - true_m) / 1.0) ** 2)
+        noise = self.rng.uniform(0.0, 0.3, candidates.size)
+        scores = peak + noise
+        scores[self.rng.random(candidates.size) < 0.1] += 0.6  # occasional strong distractor
+        return {int(i): float(s) for i, s in zip(candidates, scores)}
+
+
+def fly(pf: ParticleFilter, scores: SceneScores, true_m: float, frames: int, rng: np.random.Generator,
+        odometry_scale: float = 1.05, black: bool = False) -> tuple[float, list]:
+    """Fly `frames` frames forward; odometry is biased by odometry_scale and noisy. Returns the true distance
+    and (true, estimate) per frame."""
+    log = []
+    end = float(scores.d[-1])
+    for _ in range(frames):
+        step = min(STEP_M, end - true_m)
+        true_m += step
+        pf.predict(step * odometry_scale * (1 + rng.normal(0, 0.05)))
+        frame = {} if black else scores(true_m, pf.candidate_nodes())
+        est = pf.update(frame)
+        log.append((true_m, est))
+    return true_m, log
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_converges_from_a_uniform_start_at_the_route_start(seed):
+    d = route_distances(300, seed)
+    rng = np.random.default_rng(seed)
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(seed + 10))
+    assert pf.estimate().mode is LocalizationMode.INITIALISING
+    assert pf.candidate_nodes() is None  # global search first
+    # the start is uniform over the whole route
+    assert pf.particles.min() < d[-1] * 0.05 and pf.particles.max() > d[-1] * 0.95
+    true_m, log = fly(pf, SceneScores(d, rng), 0.0, 120, rng)
+    errors = [abs(e.distance_m - t) for t, e in log[40:]]
+    assert max(errors) < 1.0
+    est = log[-1][1]
+    assert est.mode is LocalizationMode.TRACKING
+    assert est.confidence > 0.6
+    assert est.spread_m < 1.0
+    assert abs(d[est.node_index] - est.distance_m) <= np.max(np.diff(d)) / 2 + 1e-9
+
+
+@pytest.mark.parametrize("start_fraction", [0.5, 0.9])
+def test_start_in_the_middle_converges(start_fraction):
+    d = route_distances(500, 3)
+    rng = np.random.default_rng(4)
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(5))
+    start = float(d[-1] * start_fraction)
+    _, log = fly(pf, SceneScores(d, rng), start, 80, rng)
+    assert all(abs(e.distance_m - t) < 1.0 for t, e in log[40:])
+    assert log[-1][1].mode is LocalizationMode.TRACKING
+
+
+def test_black_frames_keep_predicting_without_gaining_confidence_then_reconverge():
+    d = route_distances(300, 6)
+    rng = np.random.default_rng(7)
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(8))
+    scores = SceneScores(d, rng)
+    true_m, log = fly(pf, scores, 100.0, 60, rng)
+    before = log[-1][1]
+    assert before.mode is LocalizationMode.TRACKING and abs(before.distance_m - true_m) < 1.0
+
+    # 40 black frames: empty score maps and maps of zeros carry no information
+    odometry_m = 0.0
+    confidences = []
+    for k in range(40):
+        step = STEP_M
+        true_m += step
+        delta = step * 1.05
+        odometry_m += delta
+        pf.predict(delta)
+        est = pf.update({} if k % 2 else {i: 0.0 for i in range(10)})
+        confidences.append(est.confidence)
+    # the estimate moved with odometry (the particles were predicted through the stretch) ...
+    assert est.distance_m - before.distance_m == pytest.approx(odometry_m, abs=0.6)
+    # ... and confidence never rose above where it was (only the spread of the motion noise changes it)
+    assert max(confidences) <= before.confidence + 0.02
+    assert confidences[-1] < before.confidence
+
+    # good frames again: back within a metre
+    true_m, log = fly(pf, scores, true_m, 40, rng)
+    assert all(abs(e.distance_m - t) < 1.0 for t, e in log[15:])
+    assert log[-1][1].mode is LocalizationMode.TRACKING
+
+
+def test_long_black_stretch_goes_lost_and_recovers_by_global_search():
+    d = route_distances(300, 9)
+    rng = np.random.default_rng(10)
+    cfg = LocalizeConfig(lost_after_updates=10)
+    pf = ParticleFilter(d, cfg, np.random.default_rng(11))
+    scores = SceneScores(d, rng)
+    true_m, _ = fly(pf, scores, 20.0, 60, rng)
+    assert pf.mode is LocalizationMode.TRACKING
+    # odometry badly off during a long blind stretch: the cloud spreads, confidence falls, the filter gives up
+    true_m, log = fly(pf, scores, true_m, 300, rng, odometry_scale=1.4, black=True)
+    assert pf.mode is LocalizationMode.LOST
+    assert pf.candidate_nodes() is None  # back to global search
+    true_m, log = fly(pf, scores, true_m, 60, rng)
+    assert all(abs(e.distance_m - t) < 1.0 for t, e in log[35:])
+    assert log[-1][1].mode is LocalizationMode.TRACKING
+
+
+def test_kidnapped_vehicle_is_detected_and_relocalised():
+    """The vehicle is moved 150 m along the route while tracking: the frames stop matching near the estimate,
+    agreement and confidence fall, the filter goes LOST, re-seeds and finds the new place."""
+    d = route_distances(400, 12)
+    rng = np.random.default_rng(13)
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(14))
+    scores = SceneScores(d, rng)
+    true_m, _ = fly(pf, scores, 30.0, 60, rng)
+    assert pf.mode is LocalizationMode.TRACKING
+    true_m, log = fly(pf, scores, true_m + 150.0, 150, rng)
+    modes = [e.mode for _, e in log]
+    assert LocalizationMode.LOST in modes
+    assert all(abs(e.distance_m - t) < 1.0 for t, e in log[-20:])
+    assert log[-1][1].mode is LocalizationMode.TRACKING
+
+
+def test_candidate_nodes_are_bounded_and_around_the_estimate_while_tracking():
+    d = np.arange(100_000) * 0.1  # dense nodes: the window in metres would hold far more than the cap
+    rng = np.random.default_rng(15)
+    cfg = LocalizeConfig(candidate_max_nodes=21)
+    pf = ParticleFilter(d, cfg, np.random.default_rng(16))
+    scores = SceneScores(d, rng)
+    true_m, _ = fly(pf, scores, 5000.0, 60, rng)
+    assert pf.mode is LocalizationMode.TRACKING
+    cands = pf.candidate_nodes()
+    est = pf.estimate()
+    assert 3 <= len(cands) <= 21
+    assert cands == list(range(cands[0], cands[-1] + 1))
+    assert est.node_index in cands
+
+
+def test_candidate_window_always_holds_the_nearest_node_and_its_neighbours():
+    d = np.arange(50) * 10.0  # sparse nodes: the +-3 m window alone would hold at most one
+    pf = ParticleFilter(d, LocalizeConfig(mode_window_m=5.0, confidence_window_m=5.0), np.random.default_rng(0))
+    for _ in range(10):
+        pf.update({20: 1.0, 19: 0.2, 21: 0.2})
+    assert pf.mode is LocalizationMode.TRACKING
+    assert pf.estimate().node_index == 20
+    assert {19, 20, 21} <= set(pf.candidate_nodes())
+
+
+def test_scores_are_interpolated_between_nodes():
+    """Two neighbouring nodes scoring equally put the estimate halfway between them."""
+    d = np.arange(20) * 2.0
+    pf = ParticleFilter(d, LocalizeConfig(particles=4000), np.random.default_rng(1))
+    for _ in range(15):
+        pf.update({10: 1.0, 11: 1.0})
+        pf.predict(0.0)
+    assert pf.estimate().distance_m == pytest.approx(21.0, abs=0.3)
+
+
+def test_floor_keeps_weights_positive_when_no_particle_is_near_the_scored_nodes():
+    d = np.arange(100) * 1.0
+    pf = ParticleFilter(d, LocalizeConfig(particles=200, reseed_fraction=0.0), np.random.default_rng(2))
+    for _ in range(30):
+        pf.update({50: 1.0})
+    # move every particle far from node 50, then score only node 50 again
+    pf.predict(-45.0)
+    before = pf.particles.copy()
+    assert abs(before - 50).min() > 2.0
+    pf.update({50: 1.0})
+    assert np.isfinite(pf.weights).all() and pf.weights.min() > 0
+    assert pf.weights.sum() == pytest.approx(1.0)
+
+
+def test_nodes_captured_on_the_spot_share_a_place_and_the_best_scored_one_is_reported():
+    d = np.array([0.0, 1.0, 2.0, 2.0, 2.0, 3.0, 4.0, 5.0])  # nodes 2-4: a turn on the spot
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(3))
+    for _ in range(10):
+        pf.update({2: 0.3, 3: 0.9, 4: 0.5, 1: 0.1, 5: 0.1})
+    est = pf.estimate()
+    assert est.distance_m == pytest.approx(2.0, abs=0.3)
+    assert est.node_index == 3
+
+
+def test_estimate_follows_the_heavier_mode_not_the_gap_between_two():
+    d = np.arange(200) * 1.0
+    pf = ParticleFilter(d, LocalizeConfig(particles=2000, reseed_fraction=0.0), np.random.default_rng(4))
+    for _ in range(6):
+        pf.update({40: 1.0, 140: 0.9})
+    est = pf.estimate()
+    assert est.distance_m == pytest.approx(40.0, abs=1.0)
+    assert est.confidence < 0.9  # part of the weight sits on the other mode
+
+
+def test_uninformative_frames_do_not_change_weights():
+    d = np.arange(50) * 1.0
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(5))
+    pf.update({10: 1.0, 11: 0.5})
+    w = pf.weights.copy()
+    x = pf.particles.copy()
+    for frame in ({}, {3: 0.0}, {3: float("nan")}, {3: -1.0}):
+        pf.update(frame)
+        np.testing.assert_array_equal(pf.weights, w)
+        np.testing.assert_array_equal(pf.particles, x)
+
+
+@pytest.mark.parametrize("resampler", ["systematic", "stratified"])
+def test_resampling_keeps_particle_count_and_resets_weights(resampler):
+    d = np.arange(100) * 1.0
+    cfg = LocalizeConfig(particles=500, resampler=resampler, resample_ess_fraction=0.9, reseed_fraction=0.0)
+    pf = ParticleFilter(d, cfg, np.random.default_rng(6))
+    near_before = np.mean(np.abs(pf.particles - 30) < 1.0)
+    pf.update({30: 1.0})  # most particles get the floor: the effective sample size collapses
+    assert pf.particles.size == 500
+    assert 1.0 / np.sum(pf.weights ** 2) == pytest.approx(500)  # resampled: equal weights
+    assert np.mean(np.abs(pf.particles - 30) < 1.0) > 5 * near_before
+
+
+def test_particles_stay_on_the_route():
+    d = np.arange(10) * 1.0
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(7))
+    pf.predict(100.0)
+    assert pf.particles.max() <= 9.0 and pf.particles.min() >= 0.0
+    pf.predict(-1000.0)
+    assert pf.particles.min() >= 0.0
+
+
+def test_particles_view_is_read_only():
+    pf = ParticleFilter(np.arange(10) * 1.0, LocalizeConfig(), np.random.default_rng(8))
+    with pytest.raises(ValueError):
+        pf.particles[0] = 3.0
+
+
+@pytest.mark.parametrize("distances, match", [
+    ([0.0], "at least 2 nodes"),
+    ([0.0, 0.0, 0.0], "zero length"),
+    ([0.0, 2.0, 1.0], "must not decrease: node 2"),
+    ([0.0, float("nan")], "node 1 has a non-finite"),
+    ([[0.0, 1.0]], "one-dimensional"),
+])
+def test_bad_routes_are_rejected_with_a_clear_error(distances, match):
+    with pytest.raises(ValueError, match=match):
+        ParticleFilter(distances, LocalizeConfig())
+
+
+def test_bad_inputs_are_rejected_with_a_clear_error():
+    pf = ParticleFilter(np.arange(10) * 1.0, LocalizeConfig(), np.random.default_rng(9))
+    with pytest.raises(ValueError, match="delta_m is nan"):
+        pf.predict(math.nan)
+    with pytest.raises(ValueError, match="node 10 is not on the route"):
+        pf.update({10: 1.0})
+    with pytest.raises(ValueError, match="not an integer"):
+        pf.update({1.5: 1.0})
+
+
+def test_restart_goes_back_to_a_uniform_cloud():
+    d = np.arange(100) * 1.0
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(10))
+    for _ in range(10):
+        pf.update({50: 1.0, 51: 0.5})
+    assert pf.mode is LocalizationMode.TRACKING
+    pf.restart()
+    assert pf.mode is LocalizationMode.INITIALISING
+    assert pf.estimate().confidence == 0.0
+    assert pf.particles.std() > 20
+
+
+def test_config_rejects_bad_values_naming_the_key():
+    with pytest.raises(ConfigError, match="localize.lost_confidence"):
+        from_dict(LocalizeConfig, {"tracking_confidence": 0.3, "lost_confidence": 0.5}, "localize")
+    with pytest.raises(ConfigError, match="localize.score_floor"):
+        from_dict(LocalizeConfig, {"score_floor": 0.0}, "localize")
+    with pytest.raises(ConfigError, match="localize.resampler"):
+        from_dict(LocalizeConfig, {"resampler": "multinomial"}, "localize")
