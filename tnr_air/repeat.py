@@ -1,0 +1,212 @@
+"""The repeat loop: fly a taught route again from what the camera sees.
+
+Per step: camera frame -> local features -> place recognition (stage 1 only while the filter is not tracking)
+-> particle filter (odometry motion + recognition scores) -> shift against the nearest node -> controller ->
+safety layer -> vehicle, and one record in the flight log. Written against interfaces only.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import cv2
+import numpy as np
+
+from tnr_air.config import Config
+from tnr_air.control.controller import Controller
+from tnr_air.control.profile import TaughtProfile
+from tnr_air.control.safety import SafetyAction, SafetyInputs, SafetyLayer
+from tnr_air.features import create_extractor
+from tnr_air.flightlog import FlightLogWriter
+from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
+from tnr_air.odometry import create_odometry
+from tnr_air.route import RouteMap, RouteMetadata
+from tnr_air.vehicles.base import Vehicle, VelocityCommand
+from tnr_air.vpr.recognizer import PlaceRecognizer
+
+log = logging.getLogger(__name__)
+
+TERMINAL = {SafetyAction.LAND, SafetyAction.HAND_BACK, SafetyAction.PILOT}
+
+
+@dataclass
+class StepInfo:
+    """What one step did (the status line, the console and the flight log read it)."""
+
+    t_s: float
+    mode: str
+    distance_m: float
+    confidence: float
+    node: int
+    similarity: float
+    dx_px: Optional[float]
+    dy_px: Optional[float]
+    command: VelocityCommand
+    action: str
+    reasons: list[str]
+    clamped: bool
+    n_candidates: int
+    stage_ms: dict
+    battery_pct: Optional[float] = None
+    altitude_m: Optional[float] = None
+    link_ok: bool = True
+    particles: Optional[np.ndarray] = None
+    true_pose: Optional[tuple] = None  # simulator ground truth (x, y, z, yaw), only for logs and evaluation
+    frame: Optional[np.ndarray] = None
+
+    def record(self) -> dict:
+        c = self.command
+        return {"t_s": self.t_s, "mode": self.mode, "distance_m": self.distance_m, "confidence": self.confidence,
+                "node": self.node, "similarity": self.similarity, "dx_px": self.dx_px, "dy_px": self.dy_px,
+                "forward_m_s": c.forward_m_s, "right_m_s": c.right_m_s, "down_m_s": c.down_m_s,
+                "yaw_rate_rad_s": c.yaw_rate_rad_s, "action": self.action, "reasons": self.reasons,
+                "clamped": self.clamped, "candidates": self.n_candidates, "stage_ms": self.stage_ms,
+                "battery_pct": self.battery_pct, "altitude_m": self.altitude_m, "link_ok": self.link_ok,
+                "true_pose": self.true_pose}
+
+
+@dataclass
+class RepeatResult:
+    completed: bool  # reached the end of the route
+    reason: str
+    steps: int
+    seconds: float
+    loop_hz: float
+    final_distance_m: float
+    route_length_m: float
+    true_path: list = field(default_factory=list)  # simulator only: (x, y) per step
+
+
+def _clock(vehicle: Vehicle) -> Callable[[], float]:
+    sim_clock = getattr(vehicle, "clock", None)
+    return sim_clock if callable(sim_clock) else time.monotonic
+
+
+def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
+           takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
+           backend: str = "sim", rng: Optional[np.random.Generator] = None,
+           on_step: Optional[Callable[[StepInfo], None]] = None) -> RepeatResult:
+    """Repeat `route` on a connected `vehicle`. Stops at the end of the route, on a terminal safety action
+    (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`."""
+    extractor = create_extractor(cfg.features)
+    route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
+    recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos)
+    pf = ParticleFilter(route.distances, cfg.localize, rng)
+    profile = TaughtProfile.from_route(route, cfg.control.profile_window_m)
+    controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control)
+    safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
+    # the geofence needs a position in the taught frame, which dead reckoning from an arbitrary start lacks
+    odometry = create_odometry(cfg.odometry)
+    clock = _clock(vehicle)
+    simulated = clock is not time.monotonic
+    flight_log = FlightLogWriter(log_path) if log_path else None
+    if flight_log:
+        flight_log.route(route.distances, route.poses()[:, :2])
+
+    route_length = float(route.distances[-1] - route.distances[0])
+    last_cmd = VelocityCommand.zero()
+    last_seq = None
+    prev_odo = None
+    steps = 0
+    wall0 = time.monotonic()
+    reason, completed = "", False
+    match_sim, dx, dy, n_cand = 0.0, None, None, 0
+    true_path = []
+    t_start = None
+    last_action: Optional[SafetyAction] = None
+    try:
+        if takeoff:
+            vehicle.takeoff()
+        t_start = clock()
+        while True:
+            now = clock()
+            if max_seconds is not None and now - t_start > max_seconds:
+                reason = f"time limit {max_seconds:.0f} s"
+                break
+            stage_ms = {}
+            tel = vehicle.telemetry()
+            odo = odometry.update(now, last_cmd, tel)
+            if prev_odo is not None:
+                pf.predict(odo.distance_m - prev_odo)
+            prev_odo = odo.distance_m
+            frame = vehicle.latest_frame()
+            new_frame = frame is not None and frame.seq != last_seq
+            if new_frame:
+                last_seq = frame.seq
+                t0 = time.perf_counter()
+                feats = extractor.extract(frame.image)
+                t1 = time.perf_counter()
+                candidates = pf.candidate_nodes()
+                matches = recognizer.recognize(feats, candidates)
+                t2 = time.perf_counter()
+                est = pf.update({m.node: m.similarity for m in matches if m.similarity > 0})
+                t3 = time.perf_counter()
+                n_cand = len(matches)
+                by_node = {m.node: m for m in matches}
+                m = by_node.get(est.node_index)
+                if m is None:  # the nearest node was not compared (e.g. stage 1 did not rank it)
+                    m = recognizer.recognize(feats, [est.node_index])[0]
+                match_sim, dx, dy = m.similarity, m.dx, m.dy
+                stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": 1e3 * (t2 - t1), "filter": 1e3 * (t3 - t2)}
+            else:
+                est = pf.estimate()
+            t4 = time.perf_counter()
+            tracking = est.mode is LocalizationMode.TRACKING
+            ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy)
+            decision = safety.step(SafetyInputs(
+                now_s=now, command=ctrl.command, telemetry=tel,
+                frame_stamp_s=frame.stamp if frame is not None else None, decision_stamp_s=now,
+                localization_lost=not tracking, distance_m=est.distance_m if tracking else None))
+            stage_ms["control"] = 1e3 * (time.perf_counter() - t4)
+            last_action = decision.action
+            if decision.sends_command:
+                vehicle.send_velocity(decision.command)
+                last_cmd = decision.command
+            else:
+                last_cmd = VelocityCommand.zero()
+            truth = getattr(vehicle, "true_pose", None)
+            true_pose = (truth.x_m, truth.y_m, truth.z_m, truth.yaw_rad) if truth is not None else None
+            if true_pose is not None:
+                true_path.append(true_pose[:2])
+            info = StepInfo(now - t_start, est.mode.value, est.distance_m, est.confidence, est.node_index,
+                            match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
+                            decision.clamped, n_cand, stage_ms, tel.battery_pct, tel.altitude_m, tel.link_ok,
+                            pf.particles, true_pose, frame.image if new_frame else None)
+            steps += 1
+            if flight_log:
+                jpeg = None
+                if new_frame and steps % flight_log.image_every == 0:
+                    jpeg = cv2.imencode(".jpg", cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR),
+                                        [cv2.IMWRITE_JPEG_QUALITY, 70])[1].tobytes()
+                flight_log.step(info.record(), jpeg)
+            if on_step is not None:
+                on_step(info)
+            if decision.action in TERMINAL:
+                reason = "; ".join(decision.reasons) or decision.action.value
+                break
+            if any(r.startswith("end of the route") for r in decision.reasons):
+                completed, reason = True, "end of the route"
+                break
+            if not simulated:
+                time.sleep(max(0.0, period_s - (clock() - now)))
+    except KeyboardInterrupt:
+        reason = "interrupted (Ctrl-C)"
+    finally:
+        try:
+            # the pilot or the autopilot has the vehicle after a hand-back or an override: command nothing
+            if last_action not in (SafetyAction.HAND_BACK, SafetyAction.PILOT):
+                vehicle.hover()
+                if vehicle.telemetry().flying and (reason != "end of the route" or cfg.safety.end_action == "land"):
+                    vehicle.land()
+        except Exception:
+            log.exception("repeat: stopping the vehicle failed")
+        if flight_log:
+            flight_log.close()
+    seconds = (clock() - t_start) if t_start is not None else 0.0
+    return RepeatResult(completed, reason, steps, seconds, steps / max(time.monotonic() - wall0, 1e-9),
+                        float(pf.estimate().distance_m), route_length, true_path)

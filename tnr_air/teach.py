@@ -1,0 +1,184 @@
+"""The teach loop: a pilot flies, tnr-air records a route map.
+
+Written against interfaces only: a `Vehicle`, a pilot (anything with `next_command(now_s)`), the extractor,
+the odometry and the route writer. Every node is committed as it is captured; on Ctrl-C, an error or the
+pilot's "land" the loop stops the vehicle, lands it and closes the route, which stays valid.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator, Optional, Protocol
+
+from tnr_air.config import Config
+from tnr_air.features import create_extractor
+from tnr_air.odometry import create_odometry
+from tnr_air.odometry.base import Pose
+from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
+from tnr_air.vehicles.base import Vehicle, VelocityCommand
+from tnr_air.vpr.global_descriptor import pooled_descriptor
+from tnr_air.vpr.hos import HistogramOfShifts
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PilotCommand:
+    """One tick of pilot input: a body velocity, or a request."""
+
+    velocity: VelocityCommand = VelocityCommand()
+    land: bool = False  # finish: stop, land, close the route
+    emergency: bool = False  # motors off at once (the route so far is kept)
+
+
+class Pilot(Protocol):
+    def next_command(self, now_s: float) -> Optional[PilotCommand]:
+        """The pilot's input now; None when a scripted pilot has finished (treated as land)."""
+
+
+class ScriptedPilot:
+    """Replays a sequence of velocity commands, one per control tick (the simulator's scenarios)."""
+
+    def __init__(self, commands: Iterator[VelocityCommand]):
+        self._it = iter(commands)
+
+    def next_command(self, now_s: float) -> Optional[PilotCommand]:
+        cmd = next(self._it, None)
+        return None if cmd is None else PilotCommand(cmd)
+
+
+@dataclass
+class TeachStatus:
+    nodes: int = 0
+    distance_m: float = 0.0
+    seconds: float = 0.0
+    loop_hz: float = 0.0
+    battery_pct: Optional[float] = None
+    last_spacing_m: float = 0.0
+
+
+@dataclass
+class TeachResult:
+    route: Path
+    nodes: int
+    length_m: float
+    seconds: float
+    loop_hz: float
+    completed: bool
+    reason: str = ""
+    node_distances_m: list[float] = field(default_factory=list)
+
+
+def clamp_command(cmd: VelocityCommand, cfg: Config) -> VelocityCommand:
+    """The platform's limits (safety section) applied to a pilot command; NaN becomes 0."""
+    s = cfg.safety
+
+    def c(v: float, lo: float, hi: float) -> float:
+        return min(max(v, lo), hi) if math.isfinite(v) else 0.0
+
+    yaw = math.radians(s.max_yaw_rate_deg_s)
+    return VelocityCommand(c(cmd.forward_m_s, -s.max_backward_m_s, s.max_forward_m_s),
+                           c(cmd.right_m_s, -s.max_lateral_m_s, s.max_lateral_m_s),
+                           c(cmd.down_m_s, -s.max_vertical_m_s, s.max_vertical_m_s),
+                           c(cmd.yaw_rate_rad_s, -yaw, yaw))
+
+
+def _clock(vehicle: Vehicle) -> Callable[[], float]:
+    sim_clock = getattr(vehicle, "clock", None)
+    return sim_clock if callable(sim_clock) else time.monotonic
+
+
+def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, period_s: float = 0.05,
+          store_node_shifts: bool = True, takeoff: bool = True, max_seconds: Optional[float] = None,
+          on_status: Optional[Callable[[TeachStatus], None]] = None,
+          on_node: Optional[Callable[[int, object], None]] = None) -> TeachResult:
+    """Fly `pilot`'s commands on a connected `vehicle` and record the route at `route_path`.
+
+    The vehicle takes off first (unless `takeoff=False`, e.g. a MAVLink vehicle the pilot flies with the RC
+    transmitter), and lands at the end. Simulated vehicles (with a `clock()`) run as fast as they can; real
+    ones are paced at `period_s`."""
+    extractor = create_extractor(cfg.features)
+    odometry = create_odometry(cfg.odometry)
+    policy = CapturePolicy(cfg.route.capture)
+    hos = HistogramOfShifts(cfg.hos) if store_node_shifts else None
+    clock = _clock(vehicle)
+    simulated = clock is not time.monotonic
+    meta = RouteMetadata.from_setup(cfg, extractor, odometry_source=cfg.odometry.source)
+    status = TeachStatus()
+    completed, reason = False, ""
+    node_distances: list[float] = []
+    t0 = clock()
+    ticks = 0
+    wall0 = time.monotonic()
+    prev_feats = None
+    writer = RouteWriter.create(route_path, meta, cfg.route.storage)
+    try:
+        if takeoff:
+            vehicle.takeoff()
+        t_start = clock()
+        while True:
+            now = clock()
+            if max_seconds is not None and now - t_start > max_seconds:
+                reason = f"time limit {max_seconds:.0f} s"
+                completed = True
+                break
+            pc = pilot.next_command(now)
+            if pc is None or pc.land:
+                completed, reason = True, "pilot finished"
+                break
+            if pc.emergency:
+                vehicle.emergency_stop()
+                reason = "emergency stop"
+                break
+            cmd = clamp_command(pc.velocity, cfg)
+            vehicle.send_velocity(cmd)
+            tel = vehicle.telemetry()
+            est = odometry.update(clock(), cmd, tel)
+            writer.add_command(est.stamp_s - t0, est.distance_m, cmd)
+            sample = CaptureSample(est.distance_m, est.pose.yaw_rad, est.stamp_s)
+            if policy.decide(sample).capture:
+                frame = vehicle.latest_frame()
+                if frame is not None:
+                    feats = extractor.extract(frame.image)
+                    shift = None
+                    if hos is not None and prev_feats is not None:
+                        r = hos.compare(feats, [prev_feats])[0]
+                        if r.has_shift:
+                            shift = NodeShift(r.dx, r.dy, r.similarity)
+                    idx = writer.add_node(distance_m=est.distance_m, time_s=est.stamp_s - t0,
+                                          pose=Pose(*est.pose.as_tuple()), command=cmd, image=frame.image,
+                                          features=feats, global_descriptor=pooled_descriptor(feats),
+                                          shift_from_previous=shift)
+                    policy.mark_captured(sample)
+                    status.last_spacing_m = est.distance_m - (node_distances[-1] if node_distances else 0.0)
+                    node_distances.append(est.distance_m)
+                    prev_feats = feats
+                    if on_node is not None:
+                        on_node(idx, frame)
+            ticks += 1
+            status.nodes, status.distance_m, status.seconds = len(writer), est.distance_m, now - t_start
+            status.battery_pct = tel.battery_pct
+            status.loop_hz = ticks / max(time.monotonic() - wall0, 1e-9)
+            if on_status is not None:
+                on_status(status)
+            if not simulated:
+                time.sleep(max(0.0, period_s - (clock() - now)))
+    except KeyboardInterrupt:
+        reason = "interrupted (Ctrl-C)"
+        completed = True  # what was recorded is a valid, shorter route
+    finally:
+        try:
+            vehicle.hover()
+            if vehicle.telemetry().flying:
+                vehicle.land()
+        except Exception:  # landing must not hide the original error nor lose the route
+            log.exception("teach: stopping the vehicle failed")
+        writer.close(complete=completed and len(writer) >= 2)
+    if len(node_distances) < 2:
+        log.warning("teach: only %d node(s) recorded; a route needs at least 2 to be repeated", len(node_distances))
+    return TeachResult(Path(route_path), len(node_distances), node_distances[-1] if node_distances else 0.0,
+                       status.seconds, status.loop_hz, completed, reason, node_distances)
