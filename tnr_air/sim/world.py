@@ -85,6 +85,8 @@ class World:
             self.corners[i] = q.corners()
             nrm = np.cross(q.u, q.v)
             self.normals[i] = nrm / max(np.linalg.norm(nrm), 1e-12)
+        self.us = np.array([q.u for q in self.quads], float).reshape(n, 3)
+        self.vs = np.array([q.v for q in self.quads], float).reshape(n, 3)
         self.centroids = self.corners.mean(axis=1)
         self.radii = np.linalg.norm(self.corners - self.centroids[:, None], axis=2).max(axis=1)
         self.two_sided = np.array([q.two_sided for q in self.quads], bool)
