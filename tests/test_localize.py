@@ -153,6 +153,26 @@ def test_kidnapped_vehicle_is_detected_and_relocalised():
     assert log[-1][1].mode is LocalizationMode.TRACKING
 
 
+@pytest.mark.parametrize("when", ["first frame", "while tracking"])
+def test_one_outlier_frame_does_not_set_the_score_reference(when):
+    """A frame scoring 100 times the usual (say, a close-up full of texture) must not make every later frame look
+    like a poor match."""
+    d = route_distances(300, 17)
+    rng = np.random.default_rng(18)
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(19))
+    scores = SceneScores(d, rng)
+    true_m = 50.0
+    if when == "while tracking":
+        true_m, _ = fly(pf, scores, true_m, 60, rng)
+        assert pf.mode is LocalizationMode.TRACKING
+    frame = scores(true_m, pf.candidate_nodes())
+    frame[max(frame, key=frame.get)] *= 100.0
+    pf.update(frame)
+    true_m, log = fly(pf, scores, true_m, 60, rng)
+    assert all(abs(e.distance_m - t) < 1.0 for t, e in log[40:])
+    assert all(e.mode is LocalizationMode.TRACKING and e.confidence > 0.6 for _, e in log[40:])
+
+
 def test_candidate_nodes_are_bounded_and_around_the_estimate_while_tracking():
     d = np.arange(100_000) * 0.1  # dense nodes: the window in metres would hold far more than the cap
     rng = np.random.default_rng(15)

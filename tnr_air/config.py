@@ -432,7 +432,8 @@ class LocalizeConfig:
     motion_noise_m: float = 0.03  # ... plus this much (1 sigma) per predict() call
     score_exponent: float = 2.0  # likelihood ~ (normalised score) ** exponent; > 1 sharpens
     score_floor: float = 0.05  # likelihood of a node without a score (outside the candidates); never 0
-    reference_decay: float = 0.01  # scores are normalised by max(frame best, a reference decaying this per frame)
+    reference_frames: int = 100  # scores are normalised by max(the frame's best, a reference): the ...
+    reference_quantile: float = 0.75  # ... this quantile of the best scores of the last reference_frames frames
     agreement_smoothing: float = 0.2  # weight of the newest frame in the running agreement (part of confidence)
     blind_decay: float = 0.02  # the agreement shrinks by this share per frame without information (black frame)
     min_peak_score: float = 0.0  # a frame whose best score is at or below this carries no information
@@ -458,7 +459,8 @@ class LocalizeConfig:
         _check(self.score_exponent > 0, f"{key}.score_exponent", "must be positive")
         _check(0 < self.score_floor < 1, f"{key}.score_floor", "must be in (0, 1)")
         _check(self.min_peak_score >= 0, f"{key}.min_peak_score", "must be >= 0")
-        _check(0 <= self.reference_decay < 1, f"{key}.reference_decay", "must be in [0, 1)")
+        _check(self.reference_frames >= 1, f"{key}.reference_frames", "must be at least 1")
+        _check(0 <= self.reference_quantile <= 1, f"{key}.reference_quantile", "must be in [0, 1]")
         _check(0 < self.agreement_smoothing <= 1, f"{key}.agreement_smoothing", "must be in (0, 1]")
         _check(0 <= self.blind_decay < 1, f"{key}.blind_decay", "must be in [0, 1)")
         _check(0 < self.resample_ess_fraction <= 1, f"{key}.resample_ess_fraction", "must be in (0, 1]")

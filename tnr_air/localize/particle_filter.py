@@ -11,8 +11,9 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
 - Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; particles stay
   on the route (clipped to its first and last node).
 - Measurement: a frame's scores are normalised, n = score / max(the frame's best score, reference), where the
-  reference follows the best scores of recent frames (it jumps up to a higher peak and decays by
-  reference_decay per frame), so a frame that matches nothing well does not look like a perfect match. n is
+  reference is the reference_quantile of the best scores of the last reference_frames informative frames (what
+  a good match scores lately; a quantile, so that a few outlier frames do not set it), so a frame that matches
+  nothing well does not look like a perfect match. n is
   interpolated linearly between the two nodes around each particle (a node without a score has n = 0), and the
   particle's weight is multiplied by score_floor + (1 - score_floor) * n ** score_exponent. The floor keeps
   every weight positive, so a frame that matches no particle cannot collapse the cloud to all zeros, and a
@@ -132,7 +133,8 @@ class ParticleFilter:
         self._mode = LocalizationMode.INITIALISING
         self._streak = 0  # consecutive updates meeting the condition of the next mode change
         self._last_scores = {}
-        self._reference_score = 0.0  # recent best frame peak: what a good match scores
+        self._recent_peaks = np.zeros(self.cfg.reference_frames)  # ring buffer of informative frames' best scores
+        self._n_peaks = 0
         self._agreement = 0.0  # running mean of how well frames match the cloud
         self._cached: Optional[Estimate] = None
 
@@ -236,12 +238,20 @@ class ParticleFilter:
         peak = values.max()
         if peak <= 0 or peak <= self.cfg.min_peak_score:
             return None
-        self._reference_score = max(peak, self._reference_score * (1.0 - self.cfg.reference_decay))
+        reference = max(peak, self._reference(peak))
         self._last_scores = {int(i): float(v) for i, v in zip(nodes, values)}
         places, slot = np.unique(self._place_of_node[nodes], return_inverse=True)
         best = np.zeros(places.size)
-        np.maximum.at(best, slot, values / self._reference_score)  # nodes sharing a place: the best one counts
+        np.maximum.at(best, slot, values / reference)  # nodes sharing a place: the best one counts
         return places, best
+
+    def _reference(self, peak: float) -> float:
+        """Record this frame's best score; return what a good match scores lately (a high quantile of recent
+        frames' best scores, this one included)."""
+        self._recent_peaks[self._n_peaks % self._recent_peaks.size] = peak
+        self._n_peaks += 1
+        recent = self._recent_peaks[: min(self._n_peaks, self._recent_peaks.size)]
+        return float(np.quantile(recent, self.cfg.reference_quantile))
 
     @staticmethod
     def _lookup(places: np.ndarray, table: np.ndarray, query: np.ndarray) -> np.ndarray:
