@@ -79,7 +79,7 @@ class FlightLogWriter:
     def step(self, record: dict, jpeg: Optional[bytes] = None) -> None:
         t = float(record.get("t_s", 0.0))
         self._add(STEP_TOPIC, t, record)
-        if jpeg is not None and self._steps % self.image_every == 0:
+        if jpeg is not None:  # the caller passes one every `image_every` frames
             sec = int(t)
             self._add(CAMERA_TOPIC, t, {"timestamp": {"sec": sec, "nsec": int((t - sec) * 1e9)},
                                         "frame_id": "camera", "format": "jpeg",

@@ -180,7 +180,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             steps += 1
             if flight_log:
                 jpeg = None
-                if new_frame and steps % flight_log.image_every == 0:
+                if new_frame and frame.seq % flight_log.image_every == 0:
                     jpeg = cv2.imencode(".jpg", cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR),
                                         [cv2.IMWRITE_JPEG_QUALITY, 70])[1].tobytes()
                 flight_log.step(info.record(), jpeg)

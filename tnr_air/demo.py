@@ -1,0 +1,181 @@
+"""`tnr-air demo`: teach a route in the simulator, repeat it from several starts and at night, and report.
+
+Scenarios (all from one taught route): normal start, start 0.3 m to the side, start half-way along, and the
+normal start at night. Deviation is measured on the simulator's ground truth: the horizontal distance of the
+repeat vehicle from the path it flew while teaching.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from tnr_air.config import Config, load_config
+from tnr_air.route import RouteMap
+from tnr_air.sim.geometry import Pose
+from tnr_air.sim.pilot import pose_along
+from tnr_air.sim.scenario import Scenario, load_scenario
+from tnr_air.teach import ScriptedPilot, teach
+from tnr_air.vehicles.sim import SimVehicle
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RepeatCase:
+    name: str
+    along_fraction: float = 0.0
+    lateral_m: float = 0.0
+    lighting: str = "day"
+
+
+CASES = (RepeatCase("normal start"), RepeatCase("0.3 m shifted start", lateral_m=0.3),
+         RepeatCase("start in the middle", along_fraction=0.5), RepeatCase("night", lighting="night"))
+
+
+class PathRef:
+    """A polyline in the horizontal plane: distance from it and arc length along it."""
+
+    def __init__(self, xy: np.ndarray):
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-6])
+        self.xy = np.asarray(xy, float)[keep]
+        seg = np.diff(self.xy, axis=0)
+        self._seg = seg
+        self._len2 = np.maximum((seg ** 2).sum(1), 1e-12)
+        self.s = np.concatenate([[0.0], np.cumsum(np.sqrt(self._len2))])
+
+    def project(self, p) -> tuple[float, float]:
+        """(distance from the path, arc length of the nearest point)."""
+        p = np.asarray(p, float)[:2]
+        t = np.clip(((p - self.xy[:-1]) * self._seg).sum(1) / self._len2, 0, 1)
+        closest = self.xy[:-1] + t[:, None] * self._seg
+        d = np.linalg.norm(closest - p, axis=1)
+        i = int(np.argmin(d))
+        return float(d[i]), float(self.s[i] + t[i] * math.sqrt(self._len2[i]))
+
+
+def sim_config(scenario: Scenario, base: Optional[Config] = None) -> Config:
+    """The platform config with the scenario's camera (what a real platform's config would say)."""
+    cfg = base or load_config()
+    kind = "ground" if scenario.vehicle.preset == "ground" else "uav"
+    return dataclasses.replace(cfg, camera=scenario.camera,
+                               platform=dataclasses.replace(cfg.platform, name=f"sim-{scenario.vehicle.preset}",
+                                                            kind=kind))
+
+
+class _RecordingPilot(ScriptedPilot):
+    """The scenario's scripted pilot, recording the vehicle's true path as it flies (for evaluation only)."""
+
+    def __init__(self, scenario: Scenario, vehicle: SimVehicle):
+        super().__init__(scenario.pilot())
+        self.vehicle = vehicle
+        self.path: list[tuple[float, float]] = []
+
+    def next_command(self, now_s):
+        p = self.vehicle.true_pose
+        self.path.append((p.x_m, p.y_m))
+        return super().next_command(now_s)
+
+
+def teach_route(scenario: Scenario, cfg: Config, route_path: Path) -> tuple[np.ndarray, dict]:
+    """Teach the scenario's route; returns the true taught path (N, 2) and a summary."""
+    route_path.unlink(missing_ok=True)
+    vehicle = SimVehicle(scenario, start="teach")
+    t0 = time.monotonic()
+    with vehicle:
+        pilot = _RecordingPilot(scenario, vehicle)
+        result = teach(vehicle, cfg, route_path, pilot)
+    return np.array(pilot.path), {"nodes": result.nodes, "length_m": result.length_m,
+                                  "wall_s": time.monotonic() - t0, "completed": result.completed}
+
+
+def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np.ndarray, case: RepeatCase,
+                log_path: Optional[Path] = None, world=None, seed: int = 0,
+                on_step: Optional[Callable] = None) -> dict:
+    """Repeat the taught route from the case's start; deviation and localisation against ground truth."""
+    from tnr_air.repeat import repeat
+
+    path, yaws = scenario.taught_path()
+    start = pose_along(path, yaws, case.along_fraction, case.lateral_m)
+    lighting = dataclasses.replace(scenario.lighting, condition=case.lighting)
+    sc = dataclasses.replace(scenario, lighting=lighting)
+    vehicle = SimVehicle(sc, start=Pose(start.x_m, start.y_m, start.z_m, start.yaw_rad), world=world)
+    ref = PathRef(taught_xy)
+    series = {"t": [], "est_m": [], "true_m": [], "dev_m": [], "mode": [], "xy": []}
+
+    def record(info):
+        if info.true_pose is not None:
+            dev, s_true = ref.project(info.true_pose[:2])
+            series["t"].append(info.t_s)
+            series["est_m"].append(info.distance_m)
+            series["true_m"].append(s_true)
+            series["dev_m"].append(dev)
+            series["mode"].append(info.mode)
+            series["xy"].append(info.true_pose[:2])
+        if on_step is not None:
+            on_step(info)
+
+    with RouteMap.open(route_path) as route, vehicle:
+        t0 = time.monotonic()
+        result = repeat(vehicle, cfg, route, log_path=log_path, on_step=record,
+                        max_seconds=3.0 * scenario.route_seconds() + 30.0, rng=np.random.default_rng(seed))
+        wall = time.monotonic() - t0
+        end_err = float(np.linalg.norm(np.asarray(vehicle.true_pose.position[:2]) - ref.xy[-1]))
+    # deviation while following the route: from the first tracking step on (the start may be off the path)
+    modes = series["mode"]
+    first = next((i for i, m in enumerate(modes) if m == "tracking"), len(modes))
+    dev = np.array(series["dev_m"][first:]) if first < len(modes) else np.array([np.nan])
+    completed = bool(result.completed and end_err < 1.5)
+    return {"scenario": case.name, "method": "tnr-air", "completed": completed,
+            "mean_dev_cm": float(np.nanmean(dev) * 100), "max_dev_cm": float(np.nanmax(dev) * 100),
+            "final_error_cm": end_err * 100, "loop_hz": result.steps / max(wall, 1e-9),
+            "reason": result.reason, "series": series}
+
+
+def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,
+             cases=CASES, progress: Callable[[str], None] = print, config_path: Optional[Path] = None) -> dict:
+    """Teach, repeat every case, write the report; returns {'teach': ..., 'rows': [...]}."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    scenario = load_scenario(scenario_name)
+    if quick:  # the first straight and turn only: the test suite's end-to-end run
+        scenario = dataclasses.replace(scenario, route=scenario.route[:3])
+    # 10 Hz control, as a Tello's video loop: the demo then runs faster than real time on 2 CPU cores
+    scenario = dataclasses.replace(scenario, control_period_s=0.1)
+    cfg = sim_config(scenario, load_config(config_path) if config_path else None)
+    route_path = out_dir / "route.db"
+    progress(f"teaching '{scenario.name}' ({scenario.route_seconds():.0f} s of flight) ...")
+    taught_xy, teach_info = teach_route(scenario, cfg, route_path)
+    progress(f"  taught {teach_info['nodes']} nodes over {teach_info['length_m']:.1f} m "
+             f"in {teach_info['wall_s']:.1f} s")
+    world = scenario.build_world()
+    rows = []
+    for i, case in enumerate(cases):
+        progress(f"repeat {i + 1}/{len(cases)}: {case.name} ...")
+        row = repeat_case(scenario, cfg, route_path, taught_xy, case, log_path=out_dir / f"repeat_{i + 1}.mcap",
+                          world=world, seed=i)
+        rows.append(row)
+        progress(f"  {'completed' if row['completed'] else 'NOT completed'}: mean deviation "
+                 f"{row['mean_dev_cm']:.0f} cm, max {row['max_dev_cm']:.0f} cm, {row['loop_hz']:.1f} Hz"
+                 f" ({row['reason']})")
+    from tnr_air.report import demo_report
+
+    demo_report(out_dir, taught_xy, rows)
+    return {"teach": teach_info, "rows": rows}
+
+
+def table_rows(rows: list[dict]) -> list[dict]:
+    keys = ("scenario", "method", "completed", "mean_dev_cm", "max_dev_cm", "loop_hz")
+    return [{k: r[k] for k in keys} for r in rows]
+
+
+def write_json(rows: list[dict], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(table_rows(rows), indent=2))

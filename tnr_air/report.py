@@ -1,0 +1,130 @@
+"""Pictures of flights: the demo's report and `tnr-air report LOG` for a flight log."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def demo_report(out_dir: Path, taught_xy: np.ndarray, rows: list[dict]) -> list[Path]:
+    """top_view.png, deviation.png, localisation.png and report.md in out_dir."""
+    plt = _plt()
+    out = []
+    fig, ax = plt.subplots(figsize=(7, 6))
+    # NED: x north (up on the page), y east (right)
+    ax.plot(taught_xy[:, 1], taught_xy[:, 0], "k-", lw=3, alpha=0.35, label="taught path")
+    for r in rows:
+        xy = np.array(r["series"]["xy"]) if r["series"]["xy"] else np.zeros((0, 2))
+        if len(xy):
+            ax.plot(xy[:, 1], xy[:, 0], lw=1.2, label=r["scenario"])
+            ax.plot(xy[0, 1], xy[0, 0], "o", ms=4, color=ax.lines[-1].get_color())
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Top view: taught path and repeats (ground truth)")
+    out.append(_save(fig, out_dir / "top_view.png"))
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for r in rows:
+        s = r["series"]
+        ax.plot(s["true_m"], np.array(s["dev_m"]) * 100, lw=1, label=r["scenario"])
+    ax.set_xlabel("distance along the taught path (m)")
+    ax.set_ylabel("deviation (cm)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Deviation from the taught path")
+    out.append(_save(fig, out_dir / "deviation.png"))
+
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8, 2.3 * len(rows)), sharex=True, squeeze=False)
+    for ax, r in zip(axes[:, 0], rows):
+        s = r["series"]
+        ax.plot(s["t"], s["true_m"], "k-", lw=2, alpha=0.4, label="true")
+        ax.plot(s["t"], s["est_m"], "-", lw=1, label="estimate")
+        lost = np.array([m != "tracking" for m in s["mode"]])
+        if lost.any():
+            ax.fill_between(s["t"], 0, max(s["true_m"] + [1]), where=lost, color="red", alpha=0.1,
+                            label="not tracking")
+        ax.set_ylabel("m")
+        ax.set_title(r["scenario"], fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle("Localisation along the route over time")
+    out.append(_save(fig, out_dir / "localisation.png"))
+
+    lines = ["# tnr-air demo report", "", "| scenario | completed | mean dev (cm) | max dev (cm) | final error (cm) "
+             "| loop Hz |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scenario']} | {'yes' if r['completed'] else 'no'} | {r['mean_dev_cm']:.0f} | "
+                     f"{r['max_dev_cm']:.0f} | {r['final_error_cm']:.0f} | {r['loop_hz']:.1f} |")
+    lines += ["", "![top view](top_view.png)", "", "![deviation](deviation.png)", "",
+              "![localisation](localisation.png)", ""]
+    (out_dir / "report.md").write_text("\n".join(lines))
+    out.append(out_dir / "report.md")
+    return out
+
+
+def log_report(log_path: Path, out_dir: Path) -> list[Path]:
+    """Distance estimate and confidence over time, shifts, commands (and ground truth when logged)."""
+    from tnr_air.flightlog import read_flight_log
+
+    plt = _plt()
+    data = read_flight_log(log_path)
+    steps = data["steps"]
+    if not steps:
+        raise ValueError(f"{log_path}: the flight log has no steps")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = np.array([s["t_s"] for s in steps])
+
+    def col(key):
+        return np.array([np.nan if s.get(key) is None else s[key] for s in steps], float)
+
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    axes[0].plot(t, col("distance_m"), label="estimate")
+    truth = [s.get("true_pose") for s in steps]
+    if data["route"] is not None and all(p is not None for p in truth):
+        from tnr_air.demo import PathRef
+
+        ref = PathRef(np.array(data["route"]["xy_m"]))
+        axes[0].plot(t, [ref.project(p[:2])[1] for p in truth], "k-", alpha=0.4, lw=2,
+                     label="true (nearest point of the taught nodes)")
+    axes[0].set_ylabel("along route (m)")
+    axes[0].legend(fontsize=8)
+    axes[1].plot(t, col("confidence"), color="tab:green")
+    axes[1].set_ylabel("confidence")
+    axes[1].set_ylim(0, 1.05)
+    axes[2].plot(t, col("dx_px"), label="dx")
+    axes[2].plot(t, col("dy_px"), label="dy")
+    axes[2].set_ylabel("shift (px)")
+    axes[2].legend(fontsize=8)
+    axes[3].plot(t, col("forward_m_s"), label="forward m/s")
+    axes[3].plot(t, col("yaw_rate_rad_s"), label="yaw rate rad/s")
+    axes[3].plot(t, col("down_m_s"), label="down m/s")
+    axes[3].set_ylabel("command")
+    axes[3].set_xlabel("time (s)")
+    axes[3].legend(fontsize=8)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Flight log {log_path.name}")
+    return [_save(fig, out_dir / f"{log_path.stem}_report.png")]
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
