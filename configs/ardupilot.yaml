@@ -1,0 +1,21 @@
+# An ArduCopter vehicle in GUIDED mode; camera from an RTSP stream.
+platform:
+  name: ardupilot
+  kind: uav
+camera:
+  width: 1280
+  height: 720
+  hfov_deg: 90.0
+odometry:
+  source: telemetry
+safety:
+  max_forward_m_s: 2.0
+  max_vertical_m_s: 1.0
+  max_yaw_rate_deg_s: 45.0
+  min_altitude_m: 1.5
+  max_altitude_m: 30.0
+  low_battery_action: hand_back   # stop commanding; ArduPilot's battery failsafe (RTL/land) acts
+mavlink:
+  connect: tcp:127.0.0.1:5760
+  camera: rtsp://192.168.1.10:8554/video
+  takeoff_height_m: 3.0

@@ -1,0 +1,22 @@
+# A PX4 multicopter with a companion computer; camera from OpenCV (device 0).
+platform:
+  name: px4
+  kind: uav
+camera:
+  width: 1280
+  height: 720
+  hfov_deg: 90.0
+odometry:
+  source: telemetry       # LOCAL_POSITION_NED from the autopilot's estimator
+safety:
+  max_forward_m_s: 2.0
+  max_lateral_m_s: 1.0
+  max_vertical_m_s: 1.0
+  max_yaw_rate_deg_s: 45.0
+  min_altitude_m: 1.5
+  max_altitude_m: 30.0
+  low_battery_action: hand_back   # stop commanding; PX4's own battery failsafe acts
+mavlink:
+  connect: udpin:0.0.0.0:14540
+  camera: "0"
+  takeoff_height_m: 3.0

@@ -1,0 +1,28 @@
+# DJI Tello (djitellopy). Camera: 960x720, ~82.6 deg horizontal field of view.
+platform:
+  name: tello
+  kind: uav
+camera:
+  width: 960
+  height: 720
+  hfov_deg: 82.6
+features:
+  extractor: xfeat
+  max_keypoints: 1024
+odometry:
+  source: auto            # the Tello reports its velocity (vgx/vgy/vgz); dead reckoning otherwise
+  time_constant_s: 0.4
+safety:
+  max_forward_m_s: 1.0
+  max_lateral_m_s: 0.5
+  max_vertical_m_s: 0.5
+  max_yaw_rate_deg_s: 45.0
+  min_altitude_m: 0.5
+  max_altitude_m: 5.0
+  low_battery_pct: 20.0
+  low_battery_action: land
+  end_action: land
+tello:
+  host: 192.168.10.1
+  low_battery_pct: 15.0
+  takeoff_height_m: 1.2
