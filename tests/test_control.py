@@ -272,3 +272,104 @@ def test_config_rejects_bad_values_naming_the_key():
         from_dict(ControlConfig, {"turn_slowdown_start_deg_s": 50.0}, "control")
     with pytest.raises(ConfigError, match="control.no_shift_yaw"):
         from_dict(ControlConfig, {"no_shift_yaw": "hold"}, "control")
+
+
+# -- closed loop: filter + controller + safety on a simulated vehicle -----------------------------------------
+
+class TaughtLap:
+    """A taught path in the horizontal plane (NED x north, y east, yaw clockwise from north): 15 m north, a right
+    turn of radius 5 m, 15 m east; nodes every metre, commands at 10 Hz at 1 m/s."""
+
+    def __init__(self, dt_s: float = 0.1, radius_m: float = 5.0):
+        self.radius_m = radius_m
+        arc_m = math.pi / 2 * radius_m
+        self.length_m = 15.0 + arc_m + 15.0
+        t = np.arange(0.0, self.length_m, dt_s)
+        self.command_t = t
+        self.command_d = t * 1.0
+        v = np.zeros((t.size, 4))
+        v[:, 0] = 1.0
+        v[(self.command_d >= 15.0) & (self.command_d < 15.0 + arc_m), 3] = 1.0 / radius_m
+        self.command_v = v
+        self.node_d = np.arange(0.0, self.length_m, 1.0)
+        self.node_pose = np.array([self.pose_at(s) for s in self.node_d])
+        dense = np.arange(0.0, self.length_m, 0.02)
+        self.dense_d = dense
+        self.dense_xy = np.array([self.pose_at(s)[:2] for s in dense])
+
+    def pose_at(self, s: float) -> tuple[float, float, float]:
+        arc_m = math.pi / 2 * self.radius_m
+        if s < 15.0:
+            return s, 0.0, 0.0
+        if s < 15.0 + arc_m:
+            a = (s - 15.0) / self.radius_m
+            return 15.0 + self.radius_m * math.sin(a), self.radius_m * (1 - math.cos(a)), a
+        return 15.0 + self.radius_m, self.radius_m + (s - 15.0 - arc_m), math.pi / 2
+
+    def project(self, x: float, y: float) -> tuple[float, float]:
+        """(distance along the path of the nearest path point, horizontal distance to it)."""
+        gap = np.hypot(self.dense_xy[:, 0] - x, self.dense_xy[:, 1] - y)
+        i = int(np.argmin(gap))
+        return float(self.dense_d[i]), float(gap[i])
+
+
+def view_shift_px(lap: TaughtLap, node: int, x: float, y: float, yaw: float) -> float:
+    """dx of a feature 10 m ahead of the node's camera axis, seen now from (x, y, yaw): 0 in the taught image."""
+    nx, ny, nyaw = lap.node_pose[node]
+    px, py = nx + 10.0 * math.cos(nyaw), ny + 10.0 * math.sin(nyaw)
+    bearing = math.atan2(py - y, px - x) - yaw
+    bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
+    return FX * math.tan(bearing)
+
+
+def test_closed_loop_repeat_follows_the_taught_path_and_hovers_at_its_end():
+    from tnr_air.config import LocalizeConfig, SafetyConfig
+    from tnr_air.control import RouteCorridor, SafetyAction, SafetyInputs, SafetyLayer
+    from tnr_air.localize import LocalizationMode, ParticleFilter
+    from tnr_air.vehicles.base import Telemetry
+
+    dt = 0.1
+    lap = TaughtLap(dt)
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(lap.node_d, LocalizeConfig(), np.random.default_rng(1))
+    ctrl = Controller(TaughtProfile(lap.command_d, lap.command_t, lap.command_v, lap.node_d), FX, FY,
+                      ControlConfig(yaw_gain_per_s=1.0))
+    safety = SafetyLayer(SafetyConfig(geofence_m=3.0, max_forward_m_s=1.5), corridor=RouteCorridor(
+        lap.node_pose[:, :2]), route_end_m=float(lap.node_d[-1]))
+    x, y, yaw = 0.0, 0.5, math.radians(15)  # half a metre right of the start, yawed 15 deg right
+    worst_off_m, flying_s, actions = 0.0, 0.0, []
+    for k in range(1200):
+        now = k * dt
+        s_true, off_m = lap.project(x, y)
+        cands = pf.candidate_nodes()
+        if cands is None:  # stage 1: the true neighbourhood and distractors
+            cands = list(np.argsort(np.abs(lap.node_d - s_true))[:6]) + list(rng.integers(0, lap.node_d.size, 4))
+        scores = {int(i): float(np.exp(-0.5 * (lap.node_d[i] - s_true) ** 2) + rng.uniform(0, 0.2)) for i in cands}
+        est = pf.update(scores)
+        dx = view_shift_px(lap, est.node_index, x, y, yaw) + rng.normal(0, 3)
+        out = ctrl.command(est.distance_m, est.confidence, est.node_index, dx, 0.0)
+        tracking = est.mode is LocalizationMode.TRACKING
+        decision = safety.step(SafetyInputs(
+            now_s=now, command=out.command, telemetry=Telemetry(stamp=now, battery_pct=90, altitude_m=2.0),
+            frame_stamp_s=now, decision_stamp_s=now, localization_lost=not tracking,
+            distance_m=est.distance_m if tracking else None, position_xy_m=(x, y)))
+        actions.append(decision.action)
+        if decision.action is SafetyAction.HOVER and any("end of the route" in r for r in decision.reasons):
+            break
+        cmd = decision.command if decision.sends_command else VelocityCommand.zero()
+        # the vehicle: unicycle kinematics; odometry reports the distance flown 5 % long
+        step_m = cmd.forward_m_s * dt
+        x += step_m * math.cos(yaw)
+        y += step_m * math.sin(yaw)
+        yaw += cmd.yaw_rate_rad_s * dt
+        pf.predict(step_m * 1.05)
+        if decision.action is SafetyAction.FLY:
+            flying_s += dt
+            worst_off_m = max(worst_off_m, off_m)
+    else:
+        pytest.fail("the route end was never reached")
+    assert SafetyAction.LAND not in actions
+    assert actions[0] is SafetyAction.HOVER  # not localised at the start: no flying blind
+    assert lap.project(x, y)[0] > lap.length_m - 2.0
+    assert worst_off_m < 1.5
+    assert abs(math.degrees(yaw) - 90.0) < 10.0  # came out of the right turn heading east

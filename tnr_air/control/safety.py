@@ -180,7 +180,7 @@ class SafetyLayer:
         if action is not SafetyAction.FLY:
             return self._stop(action, reasons)
         command, clamped = self._limit(inputs.command, tel, reasons)
-        return SafetyDecision(command, SafetyAction.FLY, reasons, clamped)
+        return SafetyDecision(command, SafetyAction.FLY, list(dict.fromkeys(reasons)), clamped)
 
     # -- rules -------------------------------------------------------------------------------------------------
     def _clock(self, now_s) -> tuple[Optional[float], Optional[str]]:
@@ -280,7 +280,7 @@ class SafetyLayer:
     def _stop(self, action: SafetyAction, reasons: list[str]) -> SafetyDecision:
         if self.kind == "ground" and action in (SafetyAction.HOVER, SafetyAction.LAND):
             action = SafetyAction.STOP
-        return SafetyDecision(VelocityCommand.zero(), action, reasons, False)
+        return SafetyDecision(VelocityCommand.zero(), action, list(dict.fromkeys(reasons)), False)  # each once
 
     def _limit(self, cmd: VelocityCommand, tel: Optional[Telemetry],
                reasons: list[str]) -> tuple[VelocityCommand, bool]:

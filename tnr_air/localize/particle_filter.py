@@ -40,6 +40,7 @@ never builds an array as long as the route, so tracking costs the same on any ro
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import operator
@@ -305,7 +306,8 @@ class ParticleFilter:
             if self._streak >= cfg.tracking_after_updates:
                 self._mode = LocalizationMode.TRACKING
                 self._streak = 0
-        self._cached = None
+        if self._cached is not None:  # a re-seed above cleared it; else only the mode changed
+            self._cached = dataclasses.replace(self._cached, mode=self._mode)
 
     # -- estimate ----------------------------------------------------------------------------------------------
     def _compute_estimate(self) -> Estimate:
