@@ -149,9 +149,20 @@ def blur_kernel(du_px: float, dv_px: float) -> Optional[np.ndarray]:
     return k / k.sum()
 
 
+NOISE_MARGIN_PX = 32
+
+
+def noise_bank(height: int, width: int, seed: int = 0) -> np.ndarray:
+    """Standard normal noise a little larger than a frame; each frame uses a random crop of it, which is
+    ten times cheaper than drawing fresh noise and looks the same to a feature detector."""
+    rng = np.random.default_rng(seed)
+    return rng.standard_normal((height + NOISE_MARGIN_PX, width + NOISE_MARGIN_PX, 3), dtype=np.float32)
+
+
 def finish(image: np.ndarray, look: Look, lighting: Lighting, t_s: float, rng: np.random.Generator,
-           image_motion_px: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-    """Exposure, motion blur and sensor noise on a rendered uint8 RGB image (returns a new image)."""
+           image_motion_px: tuple[float, float] = (0.0, 0.0), bank: Optional[np.ndarray] = None) -> np.ndarray:
+    """Exposure, motion blur and sensor noise on a rendered uint8 RGB image (returns a new image).
+    `bank` (from `noise_bank`) supplies the noise; without it fresh noise is drawn from `rng`."""
     img = image
     if lighting.motion_blur:
         k = blur_kernel(image_motion_px[0] * lighting.shutter_s, image_motion_px[1] * lighting.shutter_s)
@@ -161,9 +172,19 @@ def finish(image: np.ndarray, look: Look, lighting: Lighting, t_s: float, rng: n
     noise_std = look.noise_std if lighting.noise_std is None else lighting.noise_std
     if noise_std <= 0 and abs(gain - 1.0) < 1e-6:
         return img if img is not image else image.copy()
-    f = img.astype(np.float32) * gain
+    f = img.astype(np.float32)
+    if abs(gain - 1.0) > 1e-6:
+        f *= gain
     if noise_std > 0:
+        h, w = f.shape[:2]
+        if bank is not None and bank.shape[0] >= h + NOISE_MARGIN_PX and bank.shape[1] >= w + NOISE_MARGIN_PX:
+            oy, ox = (int(v) for v in rng.integers(0, NOISE_MARGIN_PX, 2))
+            noise = bank[oy:oy + h, ox:ox + w]
+        else:
+            noise = rng.standard_normal(f.shape, dtype=np.float32)
         # read noise plus shot noise that grows with brightness; a dark, gained-up image is grainier
-        shot = np.sqrt(np.maximum(f, 0.0) / 255.0) * noise_std * 0.7
-        f += rng.standard_normal(f.shape, dtype=np.float32) * (noise_std * 0.7 + shot)
+        std = cv2.sqrt(np.maximum(f, 0.0) * (1.0 / 255.0))
+        std *= noise_std * 0.7
+        std += noise_std * 0.7
+        f += noise * std
     return np.clip(f, 0, 255).astype(np.uint8)

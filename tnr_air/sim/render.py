@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from tnr_air.sim.geometry import PinholeCamera, Pose, cam_from_world
-from tnr_air.sim.lighting import Lighting, Look, corner_light, finish, fog_amount, look_for
+from tnr_air.sim.lighting import Lighting, Look, corner_light, finish, fog_amount, look_for, noise_bank
 from tnr_air.sim.world import Quad, World
 
 NEAR_M = 0.05
@@ -61,6 +61,7 @@ class Renderer:
         self._frame = np.zeros((camera.height, camera.width, 3), np.uint8)
         self._light = np.ones((camera.height, camera.width, 3), np.float32)
         self._mask = np.zeros((camera.height, camera.width), np.uint8)
+        self._noise = noise_bank(camera.height, camera.width)
         self._xs = np.arange(camera.width, dtype=np.float32)
         self._ys = np.arange(camera.height, dtype=np.float32)
 
@@ -75,7 +76,7 @@ class Renderer:
         raw = self.render_raw(pose, look, lighting)
         motion = self._image_motion_px(body_velocity) if body_velocity is not None else (0.0, 0.0)
         rng = np.random.default_rng((lighting.seed, int(round(t_s * 1000)) & 0xFFFFFFFF))
-        return finish(raw, look, lighting, t_s, rng, motion)
+        return finish(raw, look, lighting, t_s, rng, motion, self._noise)
 
     def render_raw(self, pose: Pose, look: Look, lighting: Lighting) -> np.ndarray:
         """The image before exposure, blur and noise (a new array)."""

@@ -17,7 +17,7 @@ from tnr_air.config import ConfigError
 from tnr_air.sim import textures as tx
 from tnr_air.sim.sky import build_skybox
 from tnr_air.sim.textures import PhotoLibrary, Texture
-from tnr_air.sim.world import (LAYER_GROUND, PointLight, Quad, World, billboard_cross, facing_wall, horizontal,
+from tnr_air.sim.world import (LAYER_OBJECT, PointLight, Quad, World, billboard_cross, facing_wall, horizontal,
                                wall)
 
 
@@ -67,6 +67,19 @@ def distance_to_path(points_xy: np.ndarray, path: np.ndarray) -> np.ndarray:
     return d.min(axis=1)
 
 
+def _extended(path: np.ndarray, length_m: float) -> np.ndarray:
+    """The path continued straight for `length_m` beyond both ends (the heading of its last metre)."""
+    def beyond(pts: np.ndarray) -> np.ndarray:
+        d = np.linalg.norm(pts[:, :2] - pts[0, :2], axis=1)
+        far = np.nonzero(d > 1.0)[0]
+        if not len(far):
+            return pts[:1]
+        step = pts[0] - pts[far[0]]
+        return pts[:1] + step / np.linalg.norm(step[:2]) * length_m
+
+    return np.vstack([beyond(path), path, beyond(path[::-1])])
+
+
 def _resample(path: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Points every `step_m` along the path and the unit horizontal tangent at each."""
     seg = np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1)
@@ -101,13 +114,33 @@ def _ground_variants(rng, photos: PhotoLibrary, kind: str, n: int, size_px: int)
     return out
 
 
+PATH_HALF_WIDTH_M = 1.5
+
+
+def _path_tile(grass: Texture, gravel: Texture, x0: float, y0: float, size_m: float, path_pts: np.ndarray) -> Texture:
+    """A grass tile with the gravel path painted in where it crosses, with a soft edge: the path keeps its
+    curved outline at every level of detail instead of following the tile grid."""
+    g, p = grass.levels[0], gravel.levels[0]
+    n = g.shape[0]
+    coarse = 48  # distance to the path on a coarse grid, resized: it varies smoothly
+    t = (np.arange(coarse) + 0.5) / coarse * size_m
+    gx, gy = np.meshgrid(x0 + t, y0 + t, indexing="ij")  # texture columns run along x (u), rows along y (v)
+    d = distance_to_path(np.stack([gx.ravel(), gy.ravel()], 1), path_pts).reshape(coarse, coarse).T
+    d = cv2.resize(d.astype(np.float32), (n, n), interpolation=cv2.INTER_LINEAR)
+    w = np.clip((PATH_HALF_WIDTH_M + 0.08 - d) / 0.16, 0, 1)[..., None]
+    gravel_img = cv2.resize(p, (n, n)) if p.shape[0] != n else p
+    return Texture.from_image((g * (1 - w) + gravel_img * w).astype(np.uint8))
+
+
 def _ground(rng, photos: PhotoLibrary, path: np.ndarray, margin_m: float) -> list[Quad]:
-    """A three-level grid: 32 m tiles far away, 8 m in the middle distance, 2 m near the path."""
+    """A three-level grid: 32 m tiles far away, 8 m in the middle distance, 2 m near the path. Tiles the
+    path crosses get their own texture with the path painted in."""
     lo = path[:, :2].min(axis=0) - margin_m
     hi = path[:, :2].max(axis=0) + margin_m
-    sizes, open_m = (32.0, 8.0, 2.0), (64.0, 18.0)
+    sizes, open_m = (32.0, 8.0, 2.0), (64.0, 12.0)
     grass = {s: _ground_variants(rng, photos, "grass", 12, 256 if s == 2.0 else 192) for s in sizes}
-    gravel = _ground_variants(rng, photos, "path", 12, 256)
+    gravel = {s: _ground_variants(rng, photos, "path", 4, 256 if s == 2.0 else 192) for s in sizes}
+    path_pts, _ = _resample(path, 1.0)
     quads: list[Quad] = []
     lo = np.floor(lo / 32.0) * 32.0
     n = np.ceil((hi - lo) / 32.0).astype(int)
@@ -115,10 +148,11 @@ def _ground(rng, photos: PhotoLibrary, path: np.ndarray, margin_m: float) -> lis
     def add(x0, y0, level, parent_center, parent_open):
         s = sizes[level]
         center = np.array([x0 + s / 2, y0 + s / 2, 0.0])
-        near = distance_to_path(center[None, :2], path)[0] - s * 0.71
-        can_open = level < 2 and near < (12.0 if level == 1 else 40.0)
-        on_path = level == 2 and distance_to_path(center[None, :2], path)[0] < 1.6
-        tex = gravel[rng.integers(len(gravel))] if on_path else grass[s][rng.integers(len(grass[s]))]
+        d_center = distance_to_path(center[None, :2], path_pts)[0]
+        can_open = level < 2 and d_center - s * 0.71 < (10.0 if level == 1 else 40.0)
+        tex = grass[s][rng.integers(len(grass[s]))]
+        if d_center < s * 0.71 + PATH_HALF_WIDTH_M + 0.1:
+            tex = _path_tile(tex, gravel[s][rng.integers(len(gravel[s]))], x0, y0, s, path_pts)
         q = horizontal(x0, y0, s, s, 0.0, tex)
         q.lod_open_m = open_m[level] if can_open else 0.0
         q.lod_parent_center = parent_center
@@ -204,7 +238,7 @@ def _lamp(rng, x, y) -> tuple[list[Quad], PointLight]:
     quads = billboard_cross(x, y, 0.0, 0.14, h, Texture.from_image(metal), rng.uniform(0, np.pi))
     head = np.full((16, 32, 3), (255, 240, 200), np.uint8)
     lamp = horizontal(x - 0.25, y - 0.15, 0.5, 0.3, -h + 0.05, Texture.from_image(head), from_above=False)
-    lamp.layer = 1
+    lamp.layer = LAYER_OBJECT  # a lamp head, depth-sorted with the objects
     lamp.self_lit = True
     quads.append(lamp)
     for q in quads:
@@ -308,7 +342,8 @@ def outdoor_world(path: np.ndarray, seed: int = 1, density: float = 1.0) -> Worl
             return False
         return all(np.linalg.norm(c - pc) > r + pr + 0.3 for pc, pr in placed)
 
-    pts, tang = _resample(path, 3.0 / density)
+    # objects also stand beyond both ends of the route, so that its first and last views are not empty
+    pts, tang = _resample(_extended(path, 20.0), 3.0 / density)
     for k, (p, t) in enumerate(zip(pts, tang)):
         n = np.array([-t[1], t[0]])
         for side in (-1, 1):
@@ -363,7 +398,8 @@ def _corridor_panel(rng, photos, section_rgb, kind: str, label: str, height_m: f
             x, y = int(rng.integers(8, w - 40)), int(rng.integers(y0 + 4, y0 + int(0.5 * px)))
             cv2.rectangle(img, (x, y), (x + 30, y + 22), (245, 245, 240), -1)
             for li in range(3):
-                cv2.line(img, (x + 3, y + 5 + 6 * li), (x + 27 - int(rng.integers(0, 10)), y + 5 + 6 * li), (40, 40, 40), 1)
+                ly = y + 5 + 6 * li
+                cv2.line(img, (x + 3, ly), (x + 27 - int(rng.integers(0, 10)), ly), (40, 40, 40), 1)
     elif kind == "radiator":
         y0, y1 = int(h - 0.75 * px), int(h - 0.2 * px)
         cv2.rectangle(img, (8, y0), (w - 8, y1), (225, 225, 220), -1)
@@ -416,7 +452,7 @@ def corridor_world(path: np.ndarray, seed: int = 1, width_m: float = 2.0, height
             quads.append(horizontal(x0, y0, 1.0, 1.0, z_ceiling, ceil_tex, from_above=False))
             if (i + j) % 3 == 0:  # a ceiling lamp every few cells: repeated structure
                 lamp = horizontal(x0 + 0.35, y0 + 0.1, 0.3, 0.8, z_ceiling + 0.03, lamp_tex, from_above=False)
-                lamp.layer = 1
+                lamp.layer = LAYER_OBJECT  # a fixture hangs below the ceiling: depth-sorted, not ground
                 lamp.self_lit = True
                 quads.append(lamp)
                 lights.append(PointLight(np.array([x0 + 0.5, y0 + 0.5, z_ceiling + 0.2]), (1.0, 0.97, 0.9),

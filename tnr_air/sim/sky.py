@@ -32,12 +32,22 @@ _COLOURS = {  # horizon, zenith, cloud, hills, ground below the horizon
 }
 
 
+def _seamless(noise: np.ndarray) -> np.ndarray:
+    """Make a noise field wrap around in azimuth (axis 1): blend it with itself shifted by half a turn,
+    weighted so that the seam of each copy falls where that copy has no weight."""
+    w = noise.shape[1]
+    wgt = (0.5 - 0.5 * np.cos(2 * np.pi * (np.arange(w) + 0.5) / w)).astype(np.float32)
+    out = noise * wgt + np.roll(noise, w // 2, axis=1) * (1 - wgt)
+    lo, hi = float(out.min()), float(out.max())
+    return (out - lo) / max(hi - lo, 1e-6)
+
+
 def _panorama(rng: np.random.Generator, condition: str) -> np.ndarray:
     horizon, zenith, cloud, hills, ground = (np.asarray(c, np.float32) for c in _COLOURS[condition])
     el = np.linspace(90, -90, PANO_H, dtype=np.float32)[:, None]  # degrees, row 0 = zenith
     up = np.clip(el / 90.0, 0, 1) ** 0.6
     img = (horizon + up[..., None] * (zenith - horizon)) * np.ones((1, PANO_W, 1), np.float32)
-    clouds = fractal_noise(rng, PANO_H // 2, PANO_W // 2, octaves=7, base_cells=6, periodic=True)
+    clouds = _seamless(fractal_noise(rng, PANO_H // 2, PANO_W // 2, octaves=7, base_cells=6))
     clouds = cv2.resize(clouds, (PANO_W, PANO_H))
     cover = np.clip((clouds - 0.5) * 3.0, 0, 1) * (el > 1.0)
     img += cover[..., None] * (cloud - img) * 0.9
@@ -49,9 +59,9 @@ def _panorama(rng: np.random.Generator, condition: str) -> np.ndarray:
         img[r, c] = b
         img[r, c + 1] = b * 0.6  # two pixels wide, so that a star survives the warp's interpolation
     # the hill ridge: periodic noise in azimuth gives its elevation, 0.5 to 6 degrees
-    ridge = fractal_noise(rng, 1, PANO_W, octaves=7, base_cells=5, periodic=True)[0]
+    ridge = _seamless(fractal_noise(rng, 1, PANO_W, octaves=7, base_cells=5))[0]
     ridge_el = 0.5 + 5.5 * ridge
-    texture = fractal_noise(rng, PANO_H // 4, PANO_W // 4, octaves=5, base_cells=40)
+    texture = _seamless(fractal_noise(rng, PANO_H // 4, PANO_W // 4, octaves=5, base_cells=40))
     texture = cv2.resize(texture, (PANO_W, PANO_H))[..., None]
     hill = np.broadcast_to(el < ridge_el[None, :], (PANO_H, PANO_W))
     img[hill] = hills * (0.75 + 0.5 * texture[hill])

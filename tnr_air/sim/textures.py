@@ -93,8 +93,8 @@ class PhotoLibrary:
 # --- procedural patterns --------------------------------------------------------------------------------------
 
 def fractal_noise(rng: np.random.Generator, height: int, width: int, octaves: int = 5,
-                  base_cells: int = 4, persistence: float = 0.55, periodic: bool = False) -> np.ndarray:
-    """Value noise in [0, 1], summed over octaves (float32 (H, W)). `periodic` wraps left-right."""
+                  base_cells: int = 4, persistence: float = 0.55) -> np.ndarray:
+    """Value noise in [0, 1], summed over octaves (float32 (H, W))."""
     out = np.zeros((height, width), np.float32)
     amp, total = 1.0, 0.0
     for o in range(octaves):
@@ -102,8 +102,6 @@ def fractal_noise(rng: np.random.Generator, height: int, width: int, octaves: in
         gh = max(2, int(round(cells * height / max(width, height))) + 1)
         gw = max(2, cells + 1)
         grid = rng.random((gh, gw)).astype(np.float32)
-        if periodic:
-            grid[:, -1] = grid[:, 0]
         out += amp * cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC)
         total += amp
         amp *= persistence
