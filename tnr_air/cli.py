@@ -15,7 +15,7 @@ import sys  # noqa: E402
 from tnr_air import __version__  # noqa: E402
 
 # module names under tnr_air.commands; each has `register(subparsers)` that sets `func` on its parser
-COMMANDS = ["demo", "eval", "route", "dataset", "vehicle"]
+COMMANDS = ["demo", "fly", "eval", "route", "dataset", "vehicle"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,10 +48,13 @@ def main(argv: list[str] | None = None) -> int:
     from tnr_air.config import ConfigError
     from tnr_air.eval.datasets import DatasetError
     from tnr_air.features import FeatureError
+    from tnr_air.route import RouteError
+    from tnr_air.vehicles.base import VehicleError
 
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, FeatureError, DatasetError, FileNotFoundError) as exc:
+    except (ConfigError, FeatureError, DatasetError, RouteError, VehicleError, FileNotFoundError,
+            FileExistsError) as exc:
         print(f"tnr-air: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

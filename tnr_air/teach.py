@@ -93,13 +93,15 @@ def _clock(vehicle: Vehicle) -> Callable[[], float]:
 
 
 def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, period_s: float = 0.05,
-          store_node_shifts: bool = True, takeoff: bool = True, max_seconds: Optional[float] = None,
+          store_node_shifts: bool = True, takeoff: bool = True, passive: bool = False,
+          max_seconds: Optional[float] = None,
           on_status: Optional[Callable[[TeachStatus], None]] = None,
           on_node: Optional[Callable[[int, object], None]] = None) -> TeachResult:
     """Fly `pilot`'s commands on a connected `vehicle` and record the route at `route_path`.
 
-    The vehicle takes off first (unless `takeoff=False`, e.g. a MAVLink vehicle the pilot flies with the RC
-    transmitter), and lands at the end. Simulated vehicles (with a `clock()`) run as fast as they can; real
+    The vehicle takes off first and lands at the end. `passive=True` (a MAVLink vehicle the pilot flies with
+    the RC transmitter) sends nothing to the vehicle at all: no takeoff, no setpoints, no landing; tnr-air
+    only records, with odometry from the vehicle's telemetry. Simulated vehicles (with a `clock()`) run as fast as they can; real
     ones are paced at `period_s`."""
     extractor = create_extractor(cfg.features)
     odometry = create_odometry(cfg.odometry)
@@ -117,7 +119,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     prev_feats = None
     writer = RouteWriter.create(route_path, meta, cfg.route.storage)
     try:
-        if takeoff:
+        if takeoff and not passive:
             vehicle.takeoff()
         t_start = clock()
         while True:
@@ -135,7 +137,8 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
                 reason = "emergency stop"
                 break
             cmd = clamp_command(pc.velocity, cfg)
-            vehicle.send_velocity(cmd)
+            if not passive:
+                vehicle.send_velocity(cmd)
             tel = vehicle.telemetry()
             est = odometry.update(clock(), cmd, tel)
             writer.add_command(est.stamp_s - t0, est.distance_m, cmd)
@@ -172,9 +175,10 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
         completed = True  # what was recorded is a valid, shorter route
     finally:
         try:
-            vehicle.hover()
-            if vehicle.telemetry().flying:
-                vehicle.land()
+            if not passive:
+                vehicle.hover()
+                if vehicle.telemetry().flying:
+                    vehicle.land()
         except Exception:  # landing must not hide the original error nor lose the route
             log.exception("teach: stopping the vehicle failed")
         writer.close(complete=completed and len(writer) >= 2)

@@ -116,31 +116,10 @@ def print_report(report: Report, out=sys.stdout) -> None:
 
 def make_vehicle(kind: str, config_path: Optional[Path], connect: Optional[str],
                  camera: Optional[str]) -> Vehicle:
-    from tnr_air.config import load_config, replace
+    from tnr_air.config import load_config
+    from tnr_air.vehicles import create_vehicle
 
-    cfg = load_config(config_path)
-    if kind == "tello":
-        from tnr_air.vehicles.tello import TelloVehicle
-
-        tello = cfg.tello
-        if connect:
-            host, _, port = connect.partition(":")
-            if port and not port.isdigit():
-                raise VehicleError(f"--connect {connect!r}: expected HOST or HOST:PORT for a Tello")
-            tello = replace(tello, host=host, **({"command_port": int(port)} if port else {}))
-        return TelloVehicle(tello)
-    if kind == "mavlink":
-        from tnr_air.vehicles.mavlink import MavlinkVehicle
-
-        mav = cfg.mavlink
-        if connect:
-            mav = replace(mav, connect=connect)
-        if camera is not None:
-            mav = replace(mav, camera=camera)
-        return MavlinkVehicle(mav)
-    from tnr_air.vehicles.sim import SimVehicle
-
-    return SimVehicle("default")
+    return create_vehicle(kind, load_config(config_path), connect, camera)
 
 
 def describe(vehicle: Vehicle) -> dict:

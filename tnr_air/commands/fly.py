@@ -1,0 +1,134 @@
+"""`tnr-air teach` and `tnr-air repeat`: the two flights, on any vehicle backend."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def _vehicle_args(p) -> None:
+    p.add_argument("--vehicle", choices=["sim", "tello", "mavlink"], default="sim", help="backend (default: sim)")
+    p.add_argument("--config", type=Path, help="platform config YAML (configs/PLATFORM.yaml)")
+    p.add_argument("--route", type=Path, required=True, help="route map file (SQLite, e.g. routes/NAME.db)")
+    p.add_argument("--connect", help="Tello HOST[:PORT] or a MAVLink connection string (overrides the config)")
+    p.add_argument("--camera", help="MAVLink camera: sim, a device index, a file or an RTSP/GStreamer URL")
+    p.add_argument("--scenario", default="default", help="sim: scenario name or YAML file (default: default)")
+    p.add_argument("--max-seconds", type=float, help="stop after this long")
+
+
+def register(sub) -> None:
+    t = sub.add_parser("teach", help="fly a route once (joystick, keyboard, RC or a scenario) and record it",
+                       description="Records a route map while a pilot flies. With --vehicle sim the scenario's "
+                                   "scripted pilot flies; otherwise --input chooses the pilot.")
+    _vehicle_args(t)
+    t.add_argument("--input", choices=["auto", "gamepad", "keyboard", "rc", "scenario"], default="auto",
+                   help="pilot input: auto = scenario for sim, else a gamepad if one is connected, else the "
+                        "keyboard; rc = passive (MAVLink: the pilot flies with the transmitter, tnr-air records)")
+    t.add_argument("--overwrite", action="store_true", help="replace an existing route file")
+    t.set_defaults(func=run_teach)
+
+    r = sub.add_parser("repeat", help="fly a taught route again from what the camera sees",
+                       description="Localises along the route (particle filter over visual place recognition "
+                                   "and odometry) and steers by the image shift against the taught images.")
+    _vehicle_args(r)
+    r.add_argument("--start", choices=["teach", "repeat"], default="repeat",
+                   help="sim: start where the teach started, or at the scenario's repeat start (default)")
+    r.add_argument("--log", type=Path, help="flight log (MCAP; default: ROUTE with .repeat-TIME.mcap)")
+    r.set_defaults(func=run_repeat)
+
+
+def _setup(args, start="teach"):
+    from tnr_air.config import load_config
+    from tnr_air.vehicles import create_vehicle
+
+    cfg = load_config(args.config)
+    scenario = None
+    if args.vehicle == "sim":
+        from tnr_air.demo import sim_config
+        from tnr_air.sim.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        cfg = sim_config(scenario, cfg)
+    vehicle = create_vehicle(args.vehicle, cfg, args.connect, args.camera, scenario=scenario, start=start)
+    return cfg, scenario, vehicle
+
+
+def _status(text: str) -> None:
+    if sys.stderr.isatty():
+        sys.stderr.write("\r" + text[:160].ljust(160))
+        sys.stderr.flush()
+
+
+def run_teach(args) -> int:
+    from tnr_air.pilot_input import KEY_HELP, GamepadPilot, KeyboardPilot, PassivePilot
+    from tnr_air.teach import ScriptedPilot, teach
+
+    if args.route.exists() and not args.overwrite:
+        raise FileExistsError(f"{args.route}: exists; choose another name or pass --overwrite")
+    if args.route.exists():
+        args.route.unlink()
+    args.route.parent.mkdir(parents=True, exist_ok=True)
+    cfg, scenario, vehicle = _setup(args)
+    kind = args.input
+    if kind == "auto":
+        kind = "scenario" if scenario is not None else "gamepad"
+    pilot, passive = None, False
+    if kind == "scenario":
+        if scenario is None:
+            raise FileNotFoundError("--input scenario needs --vehicle sim")
+        pilot = ScriptedPilot(scenario.pilot())
+    elif kind == "rc":
+        pilot, passive = PassivePilot(), True
+    elif kind == "gamepad":
+        try:
+            pilot = GamepadPilot(cfg)
+            print(f"gamepad: {pilot.name} (A: land and finish, B: emergency stop)")
+        except RuntimeError as exc:
+            if args.input == "gamepad":
+                raise
+            print(f"{exc}; using the keyboard")
+            kind = "keyboard"
+    if kind == "keyboard":
+        pilot = KeyboardPilot(cfg).start()
+        print(KEY_HELP)
+
+    def status(s):
+        bat = f"{s.battery_pct:.0f}%" if s.battery_pct is not None else "-"
+        _status(f"teach: {s.nodes} nodes, {s.distance_m:6.1f} m, {s.seconds:6.1f} s, {s.loop_hz:5.1f} Hz, "
+                f"battery {bat}, last spacing {s.last_spacing_m:.2f} m")
+
+    try:
+        with vehicle:
+            result = teach(vehicle, cfg, args.route, pilot, passive=passive, max_seconds=args.max_seconds,
+                           on_status=status)
+    finally:
+        if hasattr(pilot, "close"):
+            pilot.close()
+    print(f"\nroute {result.route}: {result.nodes} nodes, {result.length_m:.1f} m, {result.seconds:.0f} s "
+          f"({result.reason})")
+    return 0 if result.nodes >= 2 else 1
+
+
+def run_repeat(args) -> int:
+    import time
+
+    from tnr_air.repeat import repeat
+    from tnr_air.route import RouteMap
+
+    cfg, _scenario, vehicle = _setup(args, start=args.start)
+    log_path = args.log or args.route.with_suffix(f".repeat-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+
+    def status(i):
+        dx = f"{i.dx_px:+6.1f}" if i.dx_px is not None else "  -   "
+        dy = f"{i.dy_px:+6.1f}" if i.dy_px is not None else "  -   "
+        c = i.command
+        _status(f"{i.mode:12s} {i.distance_m:6.1f} m conf {i.confidence:.2f} node {i.node:4d} dx {dx} dy {dy} "
+                f"fwd {c.forward_m_s:+.2f} yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}")
+
+    with RouteMap.open(args.route) as route, vehicle:
+        result = repeat(vehicle, cfg, route, log_path=log_path, max_seconds=args.max_seconds,
+                        backend=args.vehicle, on_step=status)
+    print(f"\n{'completed' if result.completed else 'stopped'}: {result.reason}; "
+          f"{result.final_distance_m:.1f} of {result.route_length_m:.1f} m, {result.loop_hz:.1f} Hz; log {log_path}")
+    return 0 if result.completed else 1
+
