@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tnr_air.config import ConfigError, LocalizeConfig, from_dict
 from tnr_air.localize import LocalizationMode, ParticleFilter
@@ -322,3 +324,24 @@ def test_config_rejects_bad_values_naming_the_key():
         from_dict(LocalizeConfig, {"score_floor": 0.0}, "localize")
     with pytest.raises(ConfigError, match="localize.resampler"):
         from_dict(LocalizeConfig, {"resampler": "multinomial"}, "localize")
+
+
+@settings(max_examples=150, deadline=None)
+@given(frames=st.lists(st.tuples(
+    st.floats(-50, 50),
+    st.dictionaries(st.integers(0, 39), st.floats(allow_nan=True, allow_infinity=True), max_size=12)),
+    min_size=1, max_size=30))
+def test_any_scores_keep_the_filter_finite_and_on_the_route(frames):
+    d = np.concatenate((np.arange(20) * 1.5, 30 + np.arange(20) * 0.5))
+    pf = ParticleFilter(d, LocalizeConfig(particles=200), np.random.default_rng(0))
+    for delta, scores in frames:
+        pf.predict(delta)
+        est = pf.update(scores)
+        assert math.isfinite(est.distance_m) and d[0] <= est.distance_m <= d[-1]
+        assert 0.0 <= est.confidence <= 1.0 and math.isfinite(est.spread_m)
+        assert 0 <= est.node_index < d.size
+        assert np.isfinite(pf.weights).all() and pf.weights.min() > 0
+        assert pf.weights.sum() == pytest.approx(1.0)
+        assert pf.particles.min() >= d[0] and pf.particles.max() <= d[-1]
+        cands = pf.candidate_nodes()
+        assert cands is None or 0 < len(cands) <= pf.cfg.candidate_max_nodes

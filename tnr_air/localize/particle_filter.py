@@ -322,6 +322,7 @@ class ParticleFilter:
         a, b = int(lo[best]), int(hi[best])
         mass = ws[a:b].sum()
         distance = float(np.dot(ws[a:b], xs[a:b]) / mass) if mass > 0 else float(xs[best])
+        distance = min(self._end_m, max(self._start_m, distance))  # a mean can round past the route's end
         cw = self.cfg.confidence_window_m
         c_lo = int(np.searchsorted(xs, distance - cw, side="left"))
         c_hi = int(np.searchsorted(xs, distance + cw, side="right"))
