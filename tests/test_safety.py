@@ -4,13 +4,14 @@ inputs, and a property test over arbitrary input sequences."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from tnr_air.config import ConfigError, SafetyConfig, from_dict
+from tnr_air.config import ConfigError, SafetyConfig, from_dict, load_config
 from tnr_air.control import RouteCorridor, SafetyAction, SafetyInputs, SafetyLayer
 from tnr_air.route.store import RouteMap
 from tnr_air.route.synthetic import write_synthetic_route
@@ -125,6 +126,24 @@ def test_low_battery_hands_back_with_a_mavlink_config():
     d = s.step(fresh(1.0, telemetry=telemetry(1.0, battery_pct=19.0)))
     assert d.action is SafetyAction.HAND_BACK and not d.sends_command
     assert s.step(fresh(2.0)).action is SafetyAction.HAND_BACK
+
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.mark.parametrize("name, backend, expected", [
+    ("tello.yaml", "tello", SafetyAction.LAND),
+    ("px4.yaml", "mavlink", SafetyAction.HAND_BACK),
+    ("ardupilot.yaml", "mavlink", SafetyAction.HAND_BACK),
+])
+def test_low_battery_with_the_shipped_platform_configs(name, backend, expected):
+    cfg = load_config(CONFIGS / name)
+    s = SafetyLayer(cfg.safety, kind=cfg.platform.kind, backend=backend, corridor=RouteCorridor(PATH_XY),
+                    route_end_m=100.0)
+    healthy = telemetry(1.0, altitude_m=2.0)
+    assert s.step(fresh(1.0, VelocityCommand(0.5, 0, 0, 0), telemetry=healthy)).action is SafetyAction.FLY
+    low = telemetry(1.1, battery_pct=cfg.safety.low_battery_pct - 1, altitude_m=2.0)
+    assert s.step(fresh(1.1, telemetry=low)).action is expected
 
 
 def test_low_battery_action_is_configurable():
