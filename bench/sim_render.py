@@ -1,7 +1,8 @@
 """Render speed of the simulator: frames per second per scene x lighting condition x resolution.
 
 Poses follow the taught path of the `default` (outdoor) and `corridor` scenarios, with a slow yaw sway, so
-every frame sees a different part of the world. One process, one thread of Python; OpenCV may use both cores.
+every frame sees a different part of the world. fps = 1 / median frame time. One Python thread; OpenCV may
+use both cores.
 
     python bench/sim_render.py              # about a minute on a 2-core CPU
     python bench/sim_render.py --frames 20  # quicker
@@ -50,10 +51,12 @@ def main() -> int:
             r = Renderer(world, PinholeCamera.from_fov(w, h, sc.camera.hfov_deg))
             for cond_name, lighting in CONDITIONS:
                 r.render(poses[0], lighting)  # the first frame of a condition builds its sky
-                t0 = time.perf_counter()
+                times = []
                 for k, p in enumerate(poses):
+                    t0 = time.perf_counter()
                     r.render(p, lighting, t_s=k * 0.05, body_velocity=(1.0, 0.0, 0.0, 0.5))
-                dt = (time.perf_counter() - t0) / len(poses)
+                    times.append(time.perf_counter() - t0)
+                dt = sorted(times)[len(times) // 2]  # the median resists other processes' bursts
                 print(f"{scene_name:10s} {cond_name:18s} {f'{w}x{h}':>10s} {1 / dt:7.1f} {dt * 1000:9.1f}",
                       flush=True)
         print(f"{scene_name:10s} world: {len(world.quads)} quads, built in {build_s:.1f} s")

@@ -60,6 +60,7 @@ class Renderer:
         self._lamp_radius = np.array([lt.radius_m for lt in world.lights], float)
         self._frame = np.zeros((camera.height, camera.width, 3), np.uint8)
         self._light = np.ones((camera.height, camera.width, 3), np.float32)
+        self._ones = np.ones((camera.height, camera.width, 3), np.float32)
         self._mask = np.zeros((camera.height, camera.width), np.uint8)
         self._noise = noise_bank(camera.height, camera.width)
         self._xs = np.arange(camera.width, dtype=np.float32)
@@ -188,16 +189,16 @@ class Renderer:
             k = int(sel[j])
             night_tex = look.night_textures and q.texture.night_levels is not None
             corner = ones if (q.self_lit or night_tex) else light[j]
-            if lightmap:
+            if lightmap and np.ptp(corner, axis=0).max() > 0.03:
                 self._draw(q, outlines[k], areas[k], inv_h[j], None, None, light_map=corner, night=night_tex)
-            else:
+            else:  # light even across the quad: one gain, and (with a light buffer) light 1 under it
                 gain = corner.mean(axis=0) * (1.0 - fog[j])
                 self._draw(q, outlines[k], areas[k], inv_h[j], gain, fog_rgb * fog[j], light_map=None,
-                           night=night_tex)
+                           night=night_tex, reset_light=lightmap)
 
     def _draw(self, q: Quad, uv: np.ndarray, area_px: float, inv_h: np.ndarray, gain: Optional[np.ndarray],
               offset: Optional[np.ndarray], light_map: Optional[np.ndarray], night: bool = False,
-              level: Optional[int] = None) -> None:
+              level: Optional[int] = None, reset_light: bool = False) -> None:
         cam = self.camera
         x0, y0 = max(int(uv[:, 0].min()), 0), max(int(uv[:, 1].min()), 0)
         x1, y1 = min(int(uv[:, 0].max()) + 2, cam.width), min(int(uv[:, 1].max()) + 2, cam.height)
@@ -225,6 +226,8 @@ class Renderer:
                 m[:, 3] = offset
             patch = cv2.transform(patch, m)
         cv2.copyTo(patch, mask, self._frame[y0:y1, x0:x1])
+        if reset_light:
+            cv2.copyTo(self._ones[:rh, :rw], mask, self._light[y0:y1, x0:x1])
         if light_map is not None:
             grid = _light_grid(light_map)
             lx, ly = self._maps(inv_h, grid.shape[1], grid.shape[0], x0, y0, rw, rh, True)
