@@ -188,3 +188,14 @@ def test_ground_robot_drives_and_stops_on_exit(world):
         assert v.true_pose.z_m == pytest.approx(-0.3)
         assert v.latest_frame() is not None
     assert np.allclose(v.model.state.velocity_body, 0.0, atol=0.5)
+
+
+def test_explicit_clock_without_auto_step(world):
+    with SimVehicle(scenario(), world=world, auto_step=False) as v:
+        v.takeoff()
+        t0, x0 = v.clock(), v.true_pose.x_m
+        v.send_velocity(VelocityCommand(forward_m_s=0.5))
+        assert v.clock() == t0 and v.true_pose.x_m == x0  # nothing moves until step()
+        v.step(2.0)
+        assert v.clock() == pytest.approx(t0 + 2.0)
+        assert v.true_pose.x_m > x0 + 0.5

@@ -111,3 +111,11 @@ def test_corridor_renders_walls_floor_and_ceiling():
     bg = np.all(img == 30, axis=2).mean()  # the corridor is closed: no background shows
     assert bg < 0.01
     assert img[:40].mean() > img[-40:].mean()  # lit white ceiling above a darker floor
+
+
+def test_exposure_drift_changes_brightness_over_time(outdoor):
+    pose = Pose(12.0, 0.0, -1.5, 0.0)
+    light = Lighting(noise_std=0.0, exposure_drift=0.3, exposure_period_s=4.0)
+    bright = outdoor.render(pose, light, t_s=1.0).mean()  # sin = +1
+    dark = outdoor.render(pose, light, t_s=3.0).mean()  # sin = -1
+    assert bright > 1.4 * dark

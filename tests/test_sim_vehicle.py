@@ -137,3 +137,12 @@ def test_ideal_path_and_pose_along():
     mid = pose_along(path, yaws, 0.75, lateral_m=0.3)
     assert (mid.x_m, mid.y_m) == pytest.approx((9.7, 5.0), abs=1e-6)  # right of east-bound = south (-x)
     assert math.degrees(mid.yaw_rad) == pytest.approx(90.0)
+
+
+def test_tilt_with_acceleration_pitches_the_nose_down():
+    dyn = Dynamics(time_constant_s=0.5, tilt_with_acceleration=True)
+    m = VehicleModel(dyn, Pose(0, 0, -2.0))
+    m.step(VelocityCommand(forward_m_s=2.0), 0.05)
+    assert m.pose.pitch_rad < -0.1  # accelerating forward: nose down
+    fly(m, VelocityCommand(forward_m_s=2.0), 10.0, 0.05)
+    assert abs(m.pose.pitch_rad) < 1e-3  # steady speed: level again
