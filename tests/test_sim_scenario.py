@@ -23,7 +23,7 @@ def with_(**changes):
 
 def test_packaged_scenarios_load():
     names = scenario_names()
-    assert {"default", "curved", "corridor"} <= set(names)
+    assert {"default", "curved", "corridor", "long"} <= set(names)
     for n in names:
         s = load_scenario(n)
         assert s.name == n and s.route

@@ -122,6 +122,13 @@ def _path_tile(grass: Texture, gravel: Texture, x0: float, y0: float, size_m: fl
     curved outline at every level of detail instead of following the tile grid."""
     g, p = grass.levels[0], gravel.levels[0]
     n = g.shape[0]
+    # only the stretch of path near this tile matters (segments keep both ends when either is near)
+    centre = np.array([x0 + size_m / 2, y0 + size_m / 2])
+    near = np.linalg.norm(path_pts[:, :2] - centre, axis=1) < size_m + 4.0
+    near = near | np.roll(near, 1) | np.roll(near, -1)
+    if near.sum() >= 2:
+        idx = np.nonzero(near)[0]
+        path_pts = path_pts[idx[0]:idx[-1] + 1]
     coarse = 48  # distance to the path on a coarse grid, resized: it varies smoothly
     t = (np.arange(coarse) + 0.5) / coarse * size_m
     gx, gy = np.meshgrid(x0 + t, y0 + t, indexing="ij")  # texture columns run along x (u), rows along y (v)
@@ -188,10 +195,9 @@ def _panels(a, b, z_top: float, z_bottom: float, image: np.ndarray, viewer_xy, m
     return out
 
 
-def _building(rng, photos, center, tangent, side: int, label: str) -> tuple[list[Quad], float]:
-    width = rng.uniform(6, 12)
-    depth = rng.uniform(5, 9)
-    height = rng.uniform(4, 12)
+def _building(rng, photos, center, tangent, side: int, label: str, width: float, depth: float,
+              height: float) -> list[Quad]:
+    """A box building whose front (towards the path) is centred on `center`."""
     t = tangent / np.linalg.norm(tangent)
     n = np.array([-t[1], t[0]]) * side  # away from the path
     c = center + n * depth / 2
@@ -215,7 +221,7 @@ def _building(rng, photos, center, tangent, side: int, label: str) -> tuple[list
     x1, y1 = np.max(corners, axis=0)
     quads.append(horizontal(x0 + 0.3, y0 + 0.3, max(x1 - x0 - 0.6, 0.5), max(y1 - y0 - 0.6, 0.5), -height,
                             Texture.from_image(roof)))
-    return quads, max(width, depth) / 2 + 0.5
+    return quads
 
 
 def _tree(rng, x, y) -> list[Quad]:
@@ -292,11 +298,12 @@ def _place(rng, photos, k, p, t, n, side, free, placed, quads, lights) -> bool:
         off = rng.uniform(6.5, 11)
         c = p[:2] + n * side * off
         label = f"{chr(65 + k % 26)}{k}{'LR'[side > 0]}"
-        qs, r = _building(rng, photos, c, t, side, label)
+        width, depth, height = rng.uniform(6, 12), rng.uniform(5, 9), rng.uniform(4, 12)
+        r = max(width, depth) / 2 + 0.5
         cc = c + n * side * r * 0.5
-        if not free(cc, r, clearance=5.0):
+        if not free(cc, r, clearance=5.0):  # checked before the (costly) facades are made
             return False
-        quads += qs
+        quads += _building(rng, photos, c, t, side, label, width, depth, height)
         placed.append((cc, r))
     elif roll < 0.5:
         c = p[:2] + n * side * rng.uniform(3, 7) + t * rng.uniform(-1, 1)
