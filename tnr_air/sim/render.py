@@ -15,7 +15,8 @@ import cv2
 import numpy as np
 
 from tnr_air.sim.geometry import PinholeCamera, Pose, cam_from_world
-from tnr_air.sim.lighting import Lighting, Look, corner_light, finish, fog_amount, look_for, noise_bank
+from tnr_air.sim.lighting import (Lighting, Look, corner_light, finish, fog_amount, headlight_on, look_for,
+                                  noise_bank)
 from tnr_air.sim.world import Quad, World
 
 NEAR_M = 0.05
@@ -49,7 +50,8 @@ def _light_grid(corner_light: np.ndarray) -> np.ndarray:
 
 
 class Renderer:
-    """Draws one world through one camera. Reuse it across frames: it keeps its work buffers."""
+    """Draws one world through one camera. Reuse it across frames: it keeps its work buffers (so one
+    renderer serves one thread; make one per thread)."""
 
     def __init__(self, world: World, camera: PinholeCamera, near_m: float = NEAR_M) -> None:
         self.world = world
@@ -87,8 +89,7 @@ class Renderer:
         cam_pos = pose.position
         # spatially varying light (lamps, headlight) needs a per-pixel light buffer; daylight is one
         # gain per quad, applied while drawing
-        lightmap = look.lamps > 0 or (lighting.headlight if lighting.headlight is not None
-                                      else lighting.condition == "night")
+        lightmap = look.lamps > 0 or (headlight_on(lighting) and look.headlight > 0)
         if lightmap:
             self._light[:] = 1.0
         if self.world.sky is not None and look.sky != "none":
