@@ -492,7 +492,7 @@ class ControlConfig:
     turn_speed_factor: float = 0.4
     confidence_slow: float = 0.3  # at or below this confidence: low_confidence_speed_factor ...
     confidence_full_speed: float = 0.6  # ... ramping linearly to full speed at this confidence
-    low_confidence_speed_factor: float = 0.0
+    low_confidence_speed_factor: float = 0.3  # creep on at low confidence: the next node is what restores it
     no_shift_yaw: Literal["feedforward", "zero"] = "feedforward"  # yaw rate when no shift is available
     no_shift_speed_factor: float = 0.5  # forward speed factor when no shift is available
 

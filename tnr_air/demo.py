@@ -133,7 +133,7 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
     modes = series["mode"]
     first = next((i for i, m in enumerate(modes) if m == "tracking"), len(modes))
     dev = np.array(series["dev_m"][first:]) if first < len(modes) else np.array([np.nan])
-    completed = bool(result.completed and end_err < 1.5)
+    completed = bool(result.completed and end_err < 1.5)  # it got there for real, not only by its estimate
     return {"scenario": case.name, "method": "tnr-air", "completed": completed,
             "mean_dev_cm": float(np.nanmean(dev) * 100), "max_dev_cm": float(np.nanmax(dev) * 100),
             "final_error_cm": end_err * 100, "loop_hz": result.steps / max(wall, 1e-9),

@@ -118,6 +118,30 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     wall0 = time.monotonic()
     prev_feats = None
     writer = RouteWriter.create(route_path, meta, cfg.route.storage)
+    last_est = None
+
+    def capture(sample, est, cmd) -> bool:
+        """Store the current frame as the next node; False when there is no frame."""
+        nonlocal prev_feats
+        frame = vehicle.latest_frame()
+        if frame is None:
+            return False
+        feats = extractor.extract(frame.image)
+        shift = None
+        if hos is not None and prev_feats is not None:
+            r = hos.compare(feats, [prev_feats])[0]
+            if r.has_shift:
+                shift = NodeShift(r.dx, r.dy, r.similarity)
+        idx = writer.add_node(distance_m=est.distance_m, time_s=est.stamp_s - t0, pose=Pose(*est.pose.as_tuple()),
+                              command=cmd, image=frame.image, features=feats,
+                              global_descriptor=pooled_descriptor(feats), shift_from_previous=shift)
+        status.last_spacing_m = est.distance_m - (node_distances[-1] if node_distances else 0.0)
+        node_distances.append(est.distance_m)
+        prev_feats = feats
+        if on_node is not None:
+            on_node(idx, frame)
+        return True
+
     try:
         if takeoff and not passive:
             vehicle.takeoff()
@@ -140,28 +164,11 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             if not passive:
                 vehicle.send_velocity(cmd)
             tel = vehicle.telemetry()
-            est = odometry.update(clock(), cmd, tel)
+            est = last_est = odometry.update(clock(), cmd, tel)
             writer.add_command(est.stamp_s - t0, est.distance_m, cmd)
             sample = CaptureSample(est.distance_m, est.pose.yaw_rad, est.stamp_s)
-            if policy.decide(sample).capture:
-                frame = vehicle.latest_frame()
-                if frame is not None:
-                    feats = extractor.extract(frame.image)
-                    shift = None
-                    if hos is not None and prev_feats is not None:
-                        r = hos.compare(feats, [prev_feats])[0]
-                        if r.has_shift:
-                            shift = NodeShift(r.dx, r.dy, r.similarity)
-                    idx = writer.add_node(distance_m=est.distance_m, time_s=est.stamp_s - t0,
-                                          pose=Pose(*est.pose.as_tuple()), command=cmd, image=frame.image,
-                                          features=feats, global_descriptor=pooled_descriptor(feats),
-                                          shift_from_previous=shift)
-                    policy.mark_captured(sample)
-                    status.last_spacing_m = est.distance_m - (node_distances[-1] if node_distances else 0.0)
-                    node_distances.append(est.distance_m)
-                    prev_feats = feats
-                    if on_node is not None:
-                        on_node(idx, frame)
+            if policy.decide(sample).capture and capture(sample, est, cmd):
+                policy.mark_captured(sample)
             ticks += 1
             status.nodes, status.distance_m, status.seconds = len(writer), est.distance_m, now - t_start
             status.battery_pct = tel.battery_pct
@@ -170,6 +177,11 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
                 on_status(status)
             if not simulated:
                 time.sleep(max(0.0, period_s - (clock() - now)))
+        # the route ends where the flight ended, not at the last spacing-driven node
+        if completed and last_est is not None and node_distances and \
+                last_est.distance_m - node_distances[-1] >= 0.25 * cfg.route.capture.min_spacing_m:
+            capture(CaptureSample(last_est.distance_m, last_est.pose.yaw_rad, last_est.stamp_s), last_est,
+                    VelocityCommand.zero())
     except KeyboardInterrupt:
         reason = "interrupted (Ctrl-C)"
         completed = True  # what was recorded is a valid, shorter route

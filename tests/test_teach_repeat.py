@@ -1,0 +1,118 @@
+"""Teach and repeat end to end in the simulator, through the real loops, route file and flight log."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tnr_air.cli import main
+from tnr_air.config import load_config, replace
+from tnr_air.demo import RepeatCase, repeat_case, sim_config, teach_route
+from tnr_air.flightlog import read_flight_log
+from tnr_air.route import RouteError, RouteMap, RouteMetadata
+from tnr_air.sim.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def short_scenario():
+    sc = load_scenario("default")
+    return dataclasses.replace(sc, route=sc.route[:3], control_period_s=0.1)  # 15 m straight, 90 deg turn
+
+
+@pytest.fixture(scope="module")
+def taught(tmp_path_factory, short_scenario):
+    cfg = sim_config(short_scenario)
+    path = tmp_path_factory.mktemp("teach") / "route.db"
+    xy, info = teach_route(short_scenario, cfg, path)
+    return cfg, path, xy, info
+
+
+def test_teach_records_a_complete_route_denser_in_turns(taught):
+    cfg, path, xy, info = taught
+    assert info["completed"]
+    with RouteMap.open(path) as route:
+        assert route.complete and len(route) == info["nodes"] >= 8
+        d = route.distances
+        spacing = np.diff(d)
+        yaw = route.poses()[:, 3]
+        turning = np.abs(np.diff(np.unwrap(yaw))) > 0.05
+        assert spacing[turning].mean() < 0.6 * spacing[~turning].mean()
+        assert abs(d[-1] - info["length_m"]) < 1e-6
+        assert len(route.commands()) > 100
+        f = route.features(0)
+        assert len(f) > 100 and f.dim == 64
+    # the route ends where the flight ended (a final node), not at the last spaced node
+    assert np.linalg.norm(xy[-1] - xy[-2]) < 0.2
+
+
+def test_repeat_follows_the_taught_path(taught, short_scenario, tmp_path):
+    cfg, path, xy, _ = taught
+    log = tmp_path / "repeat.mcap"
+    row = repeat_case(short_scenario, cfg, path, xy, RepeatCase("shifted", lateral_m=0.3), log_path=log)
+    assert row["completed"], row["reason"]
+    assert row["mean_dev_cm"] < 25 and row["max_dev_cm"] < 45
+    data = read_flight_log(log)
+    modes = [s["mode"] for s in data["steps"]]
+    assert "tracking" in modes and data["route"] is not None
+    assert len(data["images"]) > 5
+    assert main(["report", str(log), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "repeat_report.png").stat().st_size > 10_000
+
+
+def test_route_from_another_extractor_is_refused(taught):
+    cfg, path, _, _ = taught
+    from tnr_air.features import create_extractor
+
+    other = replace(cfg, features=replace(cfg.features, extractor="sift"))
+    with pytest.raises(RouteError, match="extractor"):
+        RouteMap.open(path, expect=RouteMetadata.from_setup(other, create_extractor(other.features)))
+
+
+def test_killed_teaching_process_leaves_a_readable_route(tmp_path):
+    route = tmp_path / "killed.db"
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE")
+    proc = subprocess.Popen([sys.executable, "-m", "tnr_air.cli", "teach", "--vehicle", "sim", "--route", str(route)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.monotonic() + 90
+        nodes = 0
+        while time.monotonic() < deadline and nodes < 4:
+            time.sleep(0.5)
+            if route.exists():
+                try:
+                    with RouteMap.open(route) as m:
+                        nodes = len(m)
+                except RouteError:
+                    pass
+        assert nodes >= 4, "teaching did not record 4 nodes in time"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with RouteMap.open(route) as m:
+        assert len(m) >= nodes and not m.complete
+        for i in range(len(m)):
+            assert len(m.features(i)) > 0
+    assert main(["route", "verify", str(route)]) == 0
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo"
+    rc = main(["demo", "--quick", "--out", str(out), "--json", str(tmp_path / "demo.json")])
+    text = capsys.readouterr().out
+    assert "mean dev cm" in text
+    rows = json.loads((tmp_path / "demo.json").read_text())
+    assert [r["scenario"] for r in rows] == ["normal start", "0.3 m shifted start", "start in the middle", "night"]
+    assert set(rows[0]) == {"scenario", "method", "completed", "mean_dev_cm", "max_dev_cm", "loop_hz"}
+    assert all(r["completed"] for r in rows), rows
+    assert rc == 0
+    for name in ("top_view.png", "deviation.png", "localisation.png"):
+        assert (out / name).stat().st_size > 10_000
+    assert "| night | yes |" in (out / "report.md").read_text()
