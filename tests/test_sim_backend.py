@@ -36,6 +36,7 @@ def test_context_manager_takes_off_and_lands_on_exception(world):
     v = SimVehicle(scenario(), world=world)
     with pytest.raises(RuntimeError, match="boom"):
         with v:
+            assert v.latest_frame().image.shape == (120, 160, 3)  # on the ground, camera at floor level
             v.takeoff()
             t = v.telemetry()
             assert t.flying and t.armed

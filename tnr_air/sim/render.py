@@ -146,7 +146,10 @@ class Renderer:
         if not w.quads:
             return
         dist = np.linalg.norm(w.centroids - cam_pos, axis=1)
-        facing = w.two_sided | (np.einsum("nd,nd->n", w.normals, cam_pos - w.corners[:, 0]) < 0)
+        # signed distance of the camera from each quad's plane, negative on the front side; a camera in
+        # the plane sees the quad edge-on (nothing to draw, and a singular homography)
+        plane_m = np.einsum("nd,nd->n", w.normals, cam_pos - w.corners[:, 0])
+        facing = np.where(w.two_sided, np.abs(plane_m) > 1e-6, plane_m < -1e-6)
         in_range = (dist - w.radii < np.minimum(w.draw_distance_m, w.max_distance))
         lod = ((np.linalg.norm(w.lod_parent_center - cam_pos, axis=1) < w.lod_parent_open)
                & (dist >= w.lod_open))
