@@ -129,7 +129,7 @@ class HosConfig:
 class VprConfig:
     """Two-stage place recognition."""
 
-    top_k: int = 25
+    top_k: int = 50
     global_descriptor: Literal["pooled"] = "pooled"
     exact_search_max: int = 20000  # above this many nodes, stage 1 uses an approximate (HNSW) index
 
