@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tnr_air.cli import main
-from tnr_air.config import load_config, replace
+from tnr_air.config import replace
 from tnr_air.demo import RepeatCase, repeat_case, sim_config, teach_route
 from tnr_air.flightlog import read_flight_log
 from tnr_air.route import RouteError, RouteMap, RouteMetadata

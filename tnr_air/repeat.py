@@ -8,7 +8,6 @@ safety layer -> vehicle, and one record in the flight log. Written against inter
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +25,7 @@ from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
-from tnr_air.vehicles.base import Vehicle, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
 from tnr_air.vpr.recognizer import PlaceRecognizer
 
 log = logging.getLogger(__name__)
@@ -82,10 +81,6 @@ class RepeatResult:
     true_path: list = field(default_factory=list)  # simulator only: (x, y) per step
 
 
-def _clock(vehicle: Vehicle) -> Callable[[], float]:
-    sim_clock = getattr(vehicle, "clock", None)
-    return sim_clock if callable(sim_clock) else time.monotonic
-
 
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
@@ -102,8 +97,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
     # the geofence needs a position in the taught frame, which dead reckoning from an arbitrary start lacks
     odometry = create_odometry(cfg.odometry)
-    clock = _clock(vehicle)
-    simulated = clock is not time.monotonic
+    clock, simulated = vehicle_clock(vehicle)
     flight_log = FlightLogWriter(log_path) if log_path else None
     if flight_log:
         flight_log.route(route.distances, route.poses()[:, :2])

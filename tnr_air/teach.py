@@ -19,7 +19,7 @@ from tnr_air.features import create_extractor
 from tnr_air.odometry import create_odometry
 from tnr_air.odometry.base import Pose
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
-from tnr_air.vehicles.base import Vehicle, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
 from tnr_air.vpr.global_descriptor import pooled_descriptor
 from tnr_air.vpr.hos import HistogramOfShifts
 
@@ -87,10 +87,6 @@ def clamp_command(cmd: VelocityCommand, cfg: Config) -> VelocityCommand:
                            c(cmd.yaw_rate_rad_s, -yaw, yaw))
 
 
-def _clock(vehicle: Vehicle) -> Callable[[], float]:
-    sim_clock = getattr(vehicle, "clock", None)
-    return sim_clock if callable(sim_clock) else time.monotonic
-
 
 def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, period_s: float = 0.05,
           store_node_shifts: bool = True, takeoff: bool = True, passive: bool = False,
@@ -107,8 +103,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     odometry = create_odometry(cfg.odometry)
     policy = CapturePolicy(cfg.route.capture)
     hos = HistogramOfShifts(cfg.hos) if store_node_shifts else None
-    clock = _clock(vehicle)
-    simulated = clock is not time.monotonic
+    clock, simulated = vehicle_clock(vehicle)
     meta = RouteMetadata.from_setup(cfg, extractor, odometry_source=cfg.odometry.source)
     status = TeachStatus()
     completed, reason = False, ""

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import abc
 import logging
+import time
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -120,3 +121,12 @@ class Vehicle(abc.ABC):
             log.exception("%s: landing on exit failed", self.name)
         finally:
             self.close()
+
+
+def vehicle_clock(vehicle: Vehicle) -> tuple[Callable[[], float], bool]:
+    """The clock a loop should run on and whether it is simulated: a simulated vehicle's `clock()` (the loop
+    then runs as fast as it can, nothing sleeps), else time.monotonic (the loop paces itself)."""
+    sim_clock = getattr(vehicle, "clock", None)
+    if callable(sim_clock):
+        return sim_clock, True
+    return time.monotonic, False
