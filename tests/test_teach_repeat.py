@@ -116,3 +116,19 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     for name in ("top_view.png", "deviation.png", "localisation.png"):
         assert (out / name).stat().st_size > 10_000
     assert "| night | yes |" in (out / "report.md").read_text()
+
+
+def test_odometry_alignment_pins_odometry_to_the_matched_node():
+    import math
+
+    from tnr_air.odometry.base import Pose
+    from tnr_air.repeat import OdometryAlignment
+
+    nodes = np.array([[0.0, 0.0, -1.5, 0.0], [10.0, 5.0, -1.5, math.pi / 2]])  # node 1 heads east
+    align = OdometryAlignment(nodes)
+    assert align.position(False, 1, Pose(3.0, 4.0, 0.0, 0.0)) is None  # not tracking: no position
+    assert align.position(True, 1, Pose(3.0, 4.0, 0.0, 0.0)) == pytest.approx((10.0, 5.0))
+    # 2 m straight ahead in odometry (north there) is 2 m east along the route
+    assert align.position(True, 0, Pose(5.0, 4.0, 0.0, 0.0)) == pytest.approx((10.0, 7.0))
+    align.position(False, 0, Pose(5.0, 4.0, 0.0, 0.0))  # lost: the next tracking re-anchors
+    assert align.position(True, 0, Pose(6.0, 4.0, 0.0, 0.0)) == pytest.approx((0.0, 0.0))

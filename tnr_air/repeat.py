@@ -8,6 +8,7 @@ safety layer -> vehicle, and one record in the flight log. Written against inter
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,7 @@ import numpy as np
 from tnr_air.config import Config
 from tnr_air.control.controller import Controller
 from tnr_air.control.profile import TaughtProfile
-from tnr_air.control.safety import SafetyAction, SafetyInputs, SafetyLayer
+from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
 from tnr_air.features import create_extractor
 from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
@@ -31,6 +32,33 @@ from tnr_air.vpr.recognizer import PlaceRecognizer
 log = logging.getLogger(__name__)
 
 TERMINAL = {SafetyAction.LAND, SafetyAction.HAND_BACK, SafetyAction.PILOT}
+
+
+def _with_request(decision: SafetyDecision, request) -> tuple[SafetyDecision, bool]:
+    """A pilot request from the console (tnr_air.console.PilotRequests) joins the safety decision as one more
+    rule: LAND ("land") or PILOT ("take_over"), and the more severe action wins, as among the layer's rules.
+    Returns the decision and whether the request changed it."""
+    wanted = {"land": SafetyAction.LAND, "take_over": SafetyAction.PILOT}.get(getattr(request, "value", request))
+    if wanted is None or decision.action is SafetyAction.PILOT or \
+            (wanted is SafetyAction.LAND and decision.action in TERMINAL):
+        return decision, False
+    why = "console: land" if wanted is SafetyAction.LAND else "console: pilot takes over"
+    return SafetyDecision(VelocityCommand.zero(), wanted, decision.reasons + [why]), True
+
+
+def _outcome(vehicle: Vehicle, action: Optional[SafetyAction], took_over: bool) -> str:
+    """What the vehicle did after a console request, in words (from its telemetry)."""
+    try:
+        tel = vehicle.telemetry()
+        alt = f", altitude {tel.altitude_m:.1f} m" if tel.altitude_m is not None else ""
+        state = "on the ground" if not tel.flying else "flying"
+    except Exception as exc:  # the report must not fail the stop
+        alt, state = "", f"telemetry unavailable ({exc})"
+    if took_over:
+        return f"hover sent once, tnr-air stopped commanding; {state}{alt}"
+    if action is SafetyAction.LAND:
+        return f"landed: {state}{alt}"
+    return f"{action.value if action else 'stopped'}: tnr-air stopped commanding; {state}{alt}"
 
 
 @dataclass
@@ -82,12 +110,44 @@ class RepeatResult:
 
 
 
+class OdometryAlignment:
+    """Odometry positions in the taught route's frame, for the geofence.
+
+    The repeat may start anywhere, so odometry's origin is not the route's. Each time the filter starts
+    tracking, the odometry pose is pinned to the taught pose of the node it matched (position and heading);
+    until then (and while not tracking) there is no position and the geofence is not checked."""
+
+    def __init__(self, node_poses: np.ndarray):
+        self.nodes = node_poses  # (N, 4): x, y, z, yaw of the taught nodes
+        self._anchor = None  # (odometry xy, odometry yaw, route xy, route yaw)
+        self._was_tracking = False
+
+    def position(self, tracking: bool, node: int, odo_pose) -> Optional[tuple[float, float]]:
+        if not tracking:
+            self._was_tracking = False
+            return None
+        if not self._was_tracking:
+            n = self.nodes[node]
+            self._anchor = (np.array([odo_pose.x_m, odo_pose.y_m]), odo_pose.yaw_rad, n[:2].copy(), float(n[3]))
+            self._was_tracking = True
+        odo_xy, odo_yaw, route_xy, route_yaw = self._anchor
+        a = route_yaw - odo_yaw
+        c, s = math.cos(a), math.sin(a)
+        d = np.array([odo_pose.x_m, odo_pose.y_m]) - odo_xy
+        p = route_xy + np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
+        return float(p[0]), float(p[1])
+
+
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
            backend: str = "sim", rng: Optional[np.random.Generator] = None,
-           on_step: Optional[Callable[[StepInfo], None]] = None) -> RepeatResult:
+           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None) -> RepeatResult:
     """Repeat `route` on a connected `vehicle`. Stops at the end of the route, on a terminal safety action
-    (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`."""
+    (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`.
+
+    `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every step; "land" lands and
+    ends the flight, "take_over" sends hover once and stops commanding (no landing); `done(request, outcome)`
+    reports what the vehicle did."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
     recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos)
@@ -103,6 +163,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         flight_log.route(route.distances, route.poses()[:, :2])
 
     route_length = float(route.distances[-1] - route.distances[0])
+    frame_align = OdometryAlignment(route.poses())
     last_cmd = VelocityCommand.zero()
     last_seq = None
     prev_odo = None
@@ -113,6 +174,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     true_path = []
     t_start = None
     last_action: Optional[SafetyAction] = None
+    acted_on = None  # the console request pending when the flight ended
+    took_over = False  # the console's PILOT TAKES OVER (not the RC override) ended it
     try:
         if takeoff:
             vehicle.takeoff()
@@ -151,11 +214,19 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 est = pf.estimate()
             t4 = time.perf_counter()
             tracking = est.mode is LocalizationMode.TRACKING
+            position_xy = frame_align.position(tracking, est.node_index, odo.pose) if cfg.safety.geofence_m else None
             ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy)
             decision = safety.step(SafetyInputs(
                 now_s=now, command=ctrl.command, telemetry=tel,
                 frame_stamp_s=frame.stamp if frame is not None else None, decision_stamp_s=now,
-                localization_lost=not tracking, distance_m=est.distance_m if tracking else None))
+                localization_lost=not tracking, distance_m=est.distance_m if tracking else None,
+                position_xy_m=position_xy))
+            request = requests.pending() if requests is not None else None
+            if request is not None:
+                decision, applied = _with_request(decision, request)
+                if decision.action in TERMINAL:
+                    acted_on = request
+                    took_over = applied and decision.action is SafetyAction.PILOT
             stage_ms["control"] = 1e3 * (time.perf_counter() - t4)
             last_action = decision.action
             if decision.sends_command:
@@ -197,8 +268,12 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 vehicle.hover()
                 if vehicle.telemetry().flying and (reason != "end of the route" or cfg.safety.end_action == "land"):
                     vehicle.land()
+            elif took_over:
+                vehicle.hover()  # once, so that the vehicle holds still while the pilot takes the sticks
         except Exception:
             log.exception("repeat: stopping the vehicle failed")
+        if acted_on is not None:
+            requests.done(acted_on, _outcome(vehicle, last_action, took_over))
         if flight_log:
             flight_log.close()
     seconds = (clock() - t_start) if t_start is not None else 0.0
