@@ -1,7 +1,7 @@
 """Closed-loop teach and repeat in the simulator: tnr-air against two baselines, side by side.
 
 Routes: `default` (basic) and `curved`. Scenarios: normal start, 0.3 m shifted start, start in the middle,
-night. Methods: tnr-air; `replay` (the taught commands played back, dead reckoning only); `bearnav` (replay plus
+night, each in wind (1.1 m/s mean, 0.6 m/s gusts) with a noisy velocity response. Methods: tnr-air; `replay` (the taught commands played back, dead reckoning only); `bearnav` (replay plus
 SIFT shift yaw correction against the node at the odometry distance, no localisation).
 
     python bench/closed_loop.py [--routes default curved] [--json FILE]
@@ -24,6 +24,14 @@ from tnr_air.sim.pilot import pose_along
 from tnr_air.sim.scenario import load_scenario
 from tnr_air.table import format_table
 from tnr_air.vehicles.sim import SimVehicle
+
+
+def disturbed(scenario, seed: int):
+    """The repeat flights fly in wind with gusts and a noisy velocity response (the teach flight was calm):
+    without disturbances a replay of the taught commands would be exact in a simulator, as it never is outdoors."""
+    wind = dataclasses.replace(scenario.wind, north_m_s=0.5, east_m_s=1.0, gust_std_m_s=0.6, seed=100 + seed)
+    vehicle = dataclasses.replace(scenario.vehicle, velocity_noise_m_s=0.05, yaw_rate_noise_deg_s=2.0, seed=200 + seed)
+    return dataclasses.replace(scenario, wind=wind, vehicle=vehicle)
 
 
 def run_baseline(scenario, cfg, route_path, taught_xy, case, method, world):
@@ -65,12 +73,13 @@ def main() -> None:
         print(f"{name}: taught {info['nodes']} nodes, {info['length_m']:.1f} m", flush=True)
         world = scenario.build_world()
         for i, case in enumerate(CASES):
-            r = repeat_case(scenario, cfg, route_path, taught_xy, case, world=world, seed=i)
+            windy = disturbed(scenario, i)
+            r = repeat_case(windy, cfg, route_path, taught_xy, case, world=world, seed=i)
             r.pop("series")
             r.pop("reason")
             rows.append({"route": name, **r})
             for method in ("replay", "bearnav"):
-                rows.append(run_baseline(scenario, cfg, route_path, taught_xy, case, method, world))
+                rows.append(run_baseline(windy, cfg, route_path, taught_xy, case, method, world))
             for r in rows[-3:]:
                 print(f"  {case.name:20s} {r['method']:8s} completed={r['completed']} mean {r['mean_dev_cm']:.0f} cm "
                       f"max {r['max_dev_cm']:.0f} cm final {r['final_error_cm']:.0f} cm", flush=True)
