@@ -15,7 +15,7 @@ import sys  # noqa: E402
 from tnr_air import __version__  # noqa: E402
 
 # module names under tnr_air.commands; each has `register(subparsers)` that sets `func` on its parser
-COMMANDS = ["demo", "fly", "eval", "route", "dataset", "vehicle"]
+COMMANDS = ["demo", "fly", "eval", "route", "dataset", "vehicle", "console"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -85,22 +85,30 @@ class _RecordingPilot(ScriptedPilot):
         return super().next_command(now_s)
 
 
-def teach_route(scenario: Scenario, cfg: Config, route_path: Path) -> tuple[np.ndarray, dict]:
-    """Teach the scenario's route; returns the true taught path (N, 2) and a summary."""
+def teach_route(scenario: Scenario, cfg: Config, route_path: Path, console=None) -> tuple[np.ndarray, dict]:
+    """Teach the scenario's route; returns the true taught path (N, 2) and a summary. `console`: a
+    tnr_air.console.LiveConsole to show the flight on (and take LAND / PILOT TAKES OVER from)."""
     route_path.unlink(missing_ok=True)
     vehicle = SimVehicle(scenario, start="teach")
     t0 = time.monotonic()
     with vehicle:
         pilot = _RecordingPilot(scenario, vehicle)
-        result = teach(vehicle, cfg, route_path, pilot)
+        if console is None:
+            result = teach(vehicle, cfg, route_path, pilot)
+        else:
+            console.set_phase("teach")
+            on_status, on_node = console.teach_callbacks(vehicle)
+            result = teach(vehicle, cfg, route_path, pilot, on_status=on_status, on_node=on_node,
+                           requests=console.requests)
     return np.array(pilot.path), {"nodes": result.nodes, "length_m": result.length_m,
                                   "wall_s": time.monotonic() - t0, "completed": result.completed}
 
 
 def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np.ndarray, case: RepeatCase,
                 log_path: Optional[Path] = None, world=None, seed: int = 0,
-                on_step: Optional[Callable] = None) -> dict:
-    """Repeat the taught route from the case's start; deviation and localisation against ground truth."""
+                on_step: Optional[Callable] = None, console=None) -> dict:
+    """Repeat the taught route from the case's start; deviation and localisation against ground truth.
+    `console`: a tnr_air.console.LiveConsole to show the flight on (and take LAND / PILOT TAKES OVER from)."""
     from tnr_air.repeat import repeat
 
     path, yaws = scenario.taught_path()
@@ -122,11 +130,16 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
             series["xy"].append(info.true_pose[:2])
         if on_step is not None:
             on_step(info)
+        if console is not None:
+            console.publish(info)
 
     with RouteMap.open(route_path) as route, vehicle:
+        if console is not None:
+            console.show_route(route)
         t0 = time.monotonic()
         result = repeat(vehicle, cfg, route, log_path=log_path, on_step=record,
-                        max_seconds=3.0 * scenario.route_seconds() + 30.0, rng=np.random.default_rng(seed))
+                        max_seconds=3.0 * scenario.route_seconds() + 30.0, rng=np.random.default_rng(seed),
+                        requests=console.requests if console is not None else None)
         wall = time.monotonic() - t0
         end_err = float(np.linalg.norm(np.asarray(vehicle.true_pose.position[:2]) - ref.xy[-1]))
     # deviation while following the route: from the first tracking step on (the start may be off the path)
@@ -141,8 +154,10 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
 
 
 def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,
-             cases=CASES, progress: Callable[[str], None] = print, config_path: Optional[Path] = None) -> dict:
-    """Teach, repeat every case, write the report; returns {'teach': ..., 'rows': [...]}."""
+             cases=CASES, progress: Callable[[str], None] = print, config_path: Optional[Path] = None,
+             console=None) -> dict:
+    """Teach, repeat every case, write the report; returns {'teach': ..., 'rows': [...]}. `console`: a
+    LiveConsole showing each flight; after its LAND or PILOT TAKES OVER the demo flies no further case."""
     out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_name)
     if quick:  # the first straight and turn only: the test suite's end-to-end run
@@ -152,22 +167,26 @@ def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,
     cfg = sim_config(scenario, load_config(config_path) if config_path else None)
     route_path = out_dir / "route.db"
     progress(f"teaching '{scenario.name}' ({scenario.route_seconds():.0f} s of flight) ...")
-    taught_xy, teach_info = teach_route(scenario, cfg, route_path)
+    taught_xy, teach_info = teach_route(scenario, cfg, route_path, console=console)
     progress(f"  taught {teach_info['nodes']} nodes over {teach_info['length_m']:.1f} m "
              f"in {teach_info['wall_s']:.1f} s")
     world = scenario.build_world()
     rows = []
     for i, case in enumerate(cases):
+        if console is not None and console.requests.outcomes():
+            progress("the pilot stopped the demo from the console: no further flights")
+            break
         progress(f"repeat {i + 1}/{len(cases)}: {case.name} ...")
         row = repeat_case(scenario, cfg, route_path, taught_xy, case, log_path=out_dir / f"repeat_{i + 1}.mcap",
-                          world=world, seed=i)
+                          world=world, seed=i, console=console)
         rows.append(row)
         progress(f"  {'completed' if row['completed'] else 'NOT completed'}: mean deviation "
                  f"{row['mean_dev_cm']:.0f} cm, max {row['max_dev_cm']:.0f} cm, {row['loop_hz']:.1f} Hz"
                  f" ({row['reason']})")
     from tnr_air.report import demo_report
 
-    demo_report(out_dir, taught_xy, rows)
+    if rows:  # none when the pilot stopped the demo during teach
+        demo_report(out_dir, taught_xy, rows)
     return {"teach": teach_info, "rows": rows}
 
 

@@ -59,6 +59,9 @@ class TeachStatus:
     loop_hz: float = 0.0
     battery_pct: Optional[float] = None
     last_spacing_m: float = 0.0
+    altitude_m: Optional[float] = None
+    link_ok: bool = True
+    command: Optional[VelocityCommand] = None  # the (clamped) command sent this tick
 
 
 @dataclass
@@ -88,17 +91,36 @@ def clamp_command(cmd: VelocityCommand, cfg: Config) -> VelocityCommand:
 
 
 
+def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool) -> str:
+    """What the vehicle did after a console request, in words (from its telemetry)."""
+    try:
+        tel = vehicle.telemetry()
+        where = ("on the ground" if not tel.flying else "flying") + \
+            (f", altitude {tel.altitude_m:.1f} m" if tel.altitude_m is not None else "")
+    except Exception as exc:  # the report must not fail the stop
+        where = f"telemetry unavailable ({exc})"
+    if passive:
+        return f"recording stopped (the pilot flies with the transmitter); {where}"
+    if hand_over:
+        return f"hover sent once, tnr-air stopped commanding; {where}"
+    return f"landed: {where}"
+
+
 def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, period_s: float = 0.05,
           store_node_shifts: bool = True, takeoff: bool = True, passive: bool = False,
           max_seconds: Optional[float] = None,
           on_status: Optional[Callable[[TeachStatus], None]] = None,
-          on_node: Optional[Callable[[int, object], None]] = None) -> TeachResult:
+          on_node: Optional[Callable[[int, object], None]] = None, requests=None) -> TeachResult:
     """Fly `pilot`'s commands on a connected `vehicle` and record the route at `route_path`.
 
     The vehicle takes off first and lands at the end. `passive=True` (a MAVLink vehicle the pilot flies with
     the RC transmitter) sends nothing to the vehicle at all: no takeoff, no setpoints, no landing; tnr-air
     only records, with odometry from the vehicle's telemetry. Simulated vehicles (with a `clock()`) run as fast as they can; real
-    ones are paced at `period_s`."""
+    ones are paced at `period_s`.
+
+    `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every tick; "land" finishes as
+    the pilot's own land does, "take_over" sends hover once and ends without landing (the route is kept);
+    `done(request, outcome)` reports what the vehicle did."""
     extractor = create_extractor(cfg.features)
     odometry = create_odometry(cfg.odometry)
     policy = CapturePolicy(cfg.route.capture)
@@ -114,6 +136,8 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     prev_feats = None
     writer = RouteWriter.create(route_path, meta, cfg.route.storage)
     last_est = None
+    acted_on = None  # the console request that ended the flight
+    hand_over = False  # the pilot took over: hover once, no landing
 
     def capture(sample, est, cmd) -> bool:
         """Store the current frame as the next node; False when there is no frame."""
@@ -151,6 +175,12 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             if pc is None or pc.land:
                 completed, reason = True, "pilot finished"
                 break
+            request = requests.pending() if requests is not None else None
+            if request is not None and getattr(request, "value", request) in ("land", "take_over"):
+                acted_on = request
+                hand_over = getattr(request, "value", request) == "take_over"
+                completed, reason = True, "console: pilot takes over" if hand_over else "console: land"
+                break
             if pc.emergency:
                 vehicle.emergency_stop()
                 reason = "emergency stop"
@@ -167,6 +197,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             ticks += 1
             status.nodes, status.distance_m, status.seconds = len(writer), est.distance_m, now - t_start
             status.battery_pct = tel.battery_pct
+            status.altitude_m, status.link_ok, status.command = tel.altitude_m, tel.link_ok, cmd
             status.loop_hz = ticks / max(time.monotonic() - wall0, 1e-9)
             if on_status is not None:
                 on_status(status)
@@ -183,11 +214,13 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     finally:
         try:
             if not passive:
-                vehicle.hover()
-                if vehicle.telemetry().flying:
+                vehicle.hover()  # after a take-over, the one hover before the pilot flies
+                if vehicle.telemetry().flying and not hand_over:
                     vehicle.land()
         except Exception:  # landing must not hide the original error nor lose the route
             log.exception("teach: stopping the vehicle failed")
+        if acted_on is not None:
+            requests.done(acted_on, _outcome(vehicle, hand_over, passive))
         writer.close(complete=completed and len(writer) >= 2)
     if len(node_distances) < 2:
         log.warning("teach: only %d node(s) recorded; a route needs at least 2 to be repeated", len(node_distances))

@@ -19,6 +19,9 @@ def register(sub) -> None:
     p.add_argument("--config", type=Path, help="platform config YAML (the camera comes from the scenario)")
     p.add_argument("--quick", action="store_true", help="a short route (first straight and turn) for a smoke test")
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the table as JSON")
+    from tnr_air.commands.console import add_console_args
+
+    add_console_args(p)
     p.set_defaults(func=run)
 
     r = sub.add_parser("report", help="turn a flight log (MCAP) into pictures",
@@ -35,9 +38,18 @@ def run(args) -> int:
     from tnr_air.demo import run_demo, table_rows, write_json
     from tnr_air.table import format_table
 
+    from tnr_air.commands.console import open_console
+
+    console = open_console(args)
     t0 = time.monotonic()
-    result = run_demo(args.out, args.scenario, quick=args.quick, config_path=args.config,
-                      progress=lambda msg: print(f"[{time.monotonic() - t0:6.1f} s] {msg}", flush=True))
+    try:
+        result = run_demo(args.out, args.scenario, quick=args.quick, config_path=args.config, console=console,
+                          progress=lambda msg: print(f"[{time.monotonic() - t0:6.1f} s] {msg}", flush=True))
+        if console is not None:
+            console.ended("demo finished")
+    finally:
+        if console is not None:
+            console.close()
     print()
     print(format_table(result["rows"], COLUMNS))
     print(f"\nreport: {args.out / 'report.md'} (top_view.png, deviation.png, localisation.png); "
