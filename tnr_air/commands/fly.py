@@ -14,6 +14,9 @@ def _vehicle_args(p) -> None:
     p.add_argument("--camera", help="MAVLink camera: sim, a device index, a file or an RTSP/GStreamer URL")
     p.add_argument("--scenario", default="default", help="sim: scenario name or YAML file (default: default)")
     p.add_argument("--max-seconds", type=float, help="stop after this long")
+    from tnr_air.commands.console import add_console_args
+
+    add_console_args(p)
 
 
 def register(sub) -> None:
@@ -97,13 +100,30 @@ def run_teach(args) -> int:
         _status(f"teach: {s.nodes} nodes, {s.distance_m:6.1f} m, {s.seconds:6.1f} s, {s.loop_hz:5.1f} Hz, "
                 f"battery {bat}, last spacing {s.last_spacing_m:.2f} m")
 
+    from tnr_air.commands.console import open_console
+
+    console = open_console(args)
     try:
         with vehicle:
+            hooks = {}
+            if console is not None:
+                console.set_phase("teach")
+                console_status, on_node = console.teach_callbacks(vehicle)
+
+                def both(s):
+                    status(s)
+                    console_status(s)
+
+                hooks = {"on_status": both, "on_node": on_node, "requests": console.requests}
             result = teach(vehicle, cfg, args.route, pilot, passive=passive, max_seconds=args.max_seconds,
-                           on_status=status)
+                           **({"on_status": status} | hooks))
+            if console is not None:
+                console.ended(result.reason)
     finally:
         if hasattr(pilot, "close"):
             pilot.close()
+        if console is not None:
+            console.close()
     print(f"\nroute {result.route}: {result.nodes} nodes, {result.length_m:.1f} m, {result.seconds:.0f} s "
           f"({result.reason})")
     return 0 if result.nodes >= 2 else 1
@@ -125,9 +145,30 @@ def run_repeat(args) -> int:
         _status(f"{i.mode:12s} {i.distance_m:6.1f} m conf {i.confidence:.2f} node {i.node:4d} dx {dx} dy {dy} "
                 f"fwd {c.forward_m_s:+.2f} yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}")
 
-    with RouteMap.open(args.route) as route, vehicle:
-        result = repeat(vehicle, cfg, route, log_path=log_path, max_seconds=args.max_seconds,
-                        backend=args.vehicle, on_step=status)
+    from tnr_air.commands.console import open_console
+
+    console = open_console(args)
+    on_step, requests = status, None
+    if console is not None:
+        requests = console.requests
+
+        def status_and_console(i):
+            status(i)
+            console.publish(i)
+
+        on_step = status_and_console
+
+    try:
+        with RouteMap.open(args.route) as route, vehicle:
+            if console is not None:
+                console.show_route(route)
+            result = repeat(vehicle, cfg, route, log_path=log_path, max_seconds=args.max_seconds,
+                            backend=args.vehicle, on_step=on_step, requests=requests)
+            if console is not None:
+                console.ended(result.reason)
+    finally:
+        if console is not None:
+            console.close()
     print(f"\n{'completed' if result.completed else 'stopped'}: {result.reason}; "
           f"{result.final_distance_m:.1f} of {result.route_length_m:.1f} m, {result.loop_hz:.1f} Hz; log {log_path}")
     return 0 if result.completed else 1
