@@ -7,7 +7,8 @@ from pathlib import Path
 
 
 def _vehicle_args(p) -> None:
-    p.add_argument("--vehicle", choices=["sim", "tello", "mavlink"], default="sim", help="backend (default: sim)")
+    p.add_argument("--vehicle", choices=["sim", "tello", "mavlink", "mavsdk"], default="sim",
+                   help="backend (default: sim)")
     p.add_argument("--config", type=Path, help="platform config YAML (configs/PLATFORM.yaml)")
     p.add_argument("--route", type=Path, required=True, help="route map file (SQLite, e.g. routes/NAME.db)")
     p.add_argument("--connect", help="Tello HOST[:PORT] or a MAVLink connection string (overrides the config)")

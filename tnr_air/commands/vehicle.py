@@ -33,12 +33,13 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="vehicle_command", metavar="ACTION", required=True)
 
     p = sub.add_parser("check", help="connect, report, and with --fly test the responses in flight")
-    p.add_argument("--vehicle", choices=("tello", "mavlink", "sim"), required=True)
+    p.add_argument("--vehicle", choices=("tello", "mavlink", "mavsdk", "sim"), required=True)
     p.add_argument("--connect", default=None,
                    help="mavlink: a connection string (udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
-                        "/dev/ttyACM0,57600); tello: HOST or HOST:COMMAND_PORT")
+                        "/dev/ttyACM0,57600); mavsdk: a MAVSDK URL (udpin://0.0.0.0:14540, "
+                        "serial:///dev/ttyACM0:57600); tello: HOST or HOST:COMMAND_PORT")
     p.add_argument("--config", type=Path, default=None, help="platform YAML (tello: / mavlink: sections)")
-    p.add_argument("--camera", default=None, help="mavlink: '', 'sim', a device index, a file or a URL")
+    p.add_argument("--camera", default=None, help="mavlink/mavsdk: '', 'sim', a device index, a file or a URL")
     p.add_argument("--fly", action="store_true", help="take off, yaw, climb, descend and land")
     p.add_argument("--height", type=float, default=1.5, help="takeoff height in m (default 1.5)")
     p.add_argument("--yaw-rate-deg-s", type=float, default=20.0, help="yaw test rate (default 20 deg/s)")

@@ -1,4 +1,4 @@
-"""Vehicle backends behind one interface (tnr_air.vehicles.base.Vehicle): sim, tello, mavlink."""
+"""Vehicle backends behind one interface (tnr_air.vehicles.base.Vehicle): sim, tello, mavlink, mavsdk."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, Veloc
 
 __all__ = ["BACKENDS", "Frame", "Telemetry", "Vehicle", "VehicleError", "VelocityCommand", "create_vehicle"]
 
-BACKENDS = ("sim", "tello", "mavlink")
+BACKENDS = ("sim", "tello", "mavlink", "mavsdk")
 
 
 def create_vehicle(kind: str, cfg, connect: Optional[str] = None, camera: Optional[str] = None,
                    scenario=None, start="teach") -> Vehicle:
     """The backend `kind` configured from `cfg` (a Config). `connect` overrides the address (Tello HOST[:PORT],
-    a MAVLink connection string), `camera` the MAVLink camera source; `scenario`/`start` choose the simulator's
-    world and start pose. Backends are imported only when asked for."""
+    a MAVLink connection string, a MAVSDK URL), `camera` the MAVLink/MAVSDK camera source; `scenario`/`start`
+    choose the simulator's world and start pose. Backends are imported only when asked for."""
     from tnr_air.config import replace
 
     if kind == "tello":
@@ -37,6 +37,15 @@ def create_vehicle(kind: str, cfg, connect: Optional[str] = None, camera: Option
         if camera is not None:
             mav = replace(mav, camera=camera)
         return MavlinkVehicle(mav)
+    if kind == "mavsdk":  # PX4 through MAVSDK; shares the mavlink: section (its connect string translated)
+        from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle
+
+        mav = cfg.mavlink
+        if connect:
+            mav = replace(mav, connect=connect)
+        if camera is not None:
+            mav = replace(mav, camera=camera)
+        return MavsdkVehicle(mav)
     if kind == "sim":
         from tnr_air.vehicles.sim import SimVehicle
 

@@ -6,6 +6,7 @@ Both flavours:
 - arming refused until a position estimate exists (`position_estimate_after_s` after start);
 - MAV_CMD_NAV_TAKEOFF, MAV_CMD_NAV_LAND, MAV_CMD_DO_SET_MODE and SET_MODE, SET_MESSAGE_INTERVAL,
   MAV_CMD_REQUEST_MESSAGE (AUTOPILOT_VERSION), PARAM_SET/PARAM_REQUEST_READ for a few parameters;
+- HOME_POSITION on MAV_CMD_REQUEST_MESSAGE once there is a position estimate (MAVSDK asks for it);
 - SET_POSITION_TARGET_LOCAL_NED velocity + yaw-rate setpoints (LOCAL_NED, BODY_NED, BODY_OFFSET_NED) fly a
   first-order simulated UAV;
 - auto-disarm on the ground 10 s after arming without a takeoff, and after landing.
@@ -239,6 +240,14 @@ class MavlinkPeer:
         elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._send("extended_sys_state_send", M.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
 
+    def _send_home_position(self) -> int:
+        """PX4 sets home at the start point once it has a position estimate; a request before that is denied."""
+        if not self.position_ok:
+            return M.MAV_RESULT_DENIED
+        self._send("home_position_send", HOME_LAT_E7, HOME_LON_E7, int(HOME_AMSL_M * 1000), 0.0, 0.0, 0.0,
+                   [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int((time.monotonic() - self._boot_t) * 1e6))
+        return M.MAV_RESULT_ACCEPTED
+
     def landed_state(self) -> int:
         if self._target_alt_m is not None:
             return M.MAV_LANDED_STATE_TAKEOFF if self._target_alt_m > 0 else M.MAV_LANDED_STATE_LANDING
@@ -384,6 +393,9 @@ class MavlinkPeer:
             self._ack(c, M.MAV_RESULT_ACCEPTED)
         elif c in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             if c == M.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) != M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                if int(msg.param1) == M.MAVLINK_MSG_ID_HOME_POSITION:  # MAVSDK asks for it until it has it
+                    self._ack(c, self._send_home_position())
+                    return
                 if int(msg.param1) in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
                                        M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE):
                     self._ack(c, M.MAV_RESULT_ACCEPTED)

@@ -1,0 +1,260 @@
+"""The MAVSDK backend through MAVSDK's native library against the PX4-flavoured MAVLink peer on 127.0.0.1."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pymavlink")
+mavsdk = pytest.importorskip("mavsdk")
+if not hasattr(mavsdk, "Configuration"):
+    pytest.skip("the MAVSDK backend needs mavsdk >= 4 (the native binding)", allow_module_level=True)
+
+from tnr_air.config import MavlinkConfig, load_config, replace  # noqa: E402
+from tnr_air.vehicles import create_vehicle  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, VelocityCommand  # noqa: E402
+from tnr_air.vehicles.mavlink import M  # noqa: E402
+from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle, mavsdk_url  # noqa: E402
+from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
+from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(step_s)
+    return cond()
+
+
+def px4_pair(**cfg_kw):
+    """A started PX4 peer sending to a fresh port (as PX4 SITL does to 14540) and a config listening there."""
+    port = free_port()
+    peer = MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0,
+                       uav=PeerUav("px4", max_vertical_m_s=3.0)).start()
+    defaults = dict(connect=f"udpin://127.0.0.1:{port}", heartbeat_timeout_s=3.0, link_timeout_s=1.5,
+                    arm_timeout_s=5.0, takeoff_height_m=1.2, takeoff_timeout_s=10.0)
+    return peer, MavlinkConfig(**{**defaults, **cfg_kw})
+
+
+def fly(vehicle: MavsdkVehicle, cmd: VelocityCommand, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        vehicle.send_velocity(cmd)
+        time.sleep(0.05)
+
+
+def test_connection_urls():
+    assert mavsdk_url("udpin://0.0.0.0:14540", 57600) == "udpin://0.0.0.0:14540"
+    assert mavsdk_url("udpin:0.0.0.0:14550", 57600) == "udpin://0.0.0.0:14550"
+    assert mavsdk_url("udp://:14540", 57600) == "udpin://0.0.0.0:14540"  # MAVSDK 1.x's form
+    assert mavsdk_url("serial:///dev/ttyS1:115200", 57600) == "serial:///dev/ttyS1:115200"
+    assert mavsdk_url("udpout:192.168.1.10:14540", 57600) == "udpout://192.168.1.10:14540"
+    assert mavsdk_url("tcp:127.0.0.1:5760", 57600) == "tcpout://127.0.0.1:5760"
+    assert mavsdk_url("/dev/ttyACM0,921600", 57600) == "serial:///dev/ttyACM0:921600"
+    assert mavsdk_url("/dev/ttyUSB0", 57600) == "serial:///dev/ttyUSB0:57600"
+    with pytest.raises(VehicleError, match="baud"):
+        mavsdk_url("/dev/ttyUSB0,fast", 57600)
+    with pytest.raises(VehicleError, match="MAVSDK URL"):
+        mavsdk_url("somewhere", 57600)
+    with pytest.raises(VehicleError, match="signing"):
+        MavsdkVehicle(MavlinkConfig(signing_key_file="link.key")).connect()
+
+
+def test_connect_recognises_px4_and_gets_telemetry():
+    peer, cfg = px4_pair()
+    try:
+        with create_vehicle("mavsdk", replace(load_config(), mavlink=cfg)) as v:
+            info = v.info()
+            assert info["autopilot"] == "px4" and info["firmware"] == "1.15.2"
+            assert wait_until(lambda: v.telemetry().battery_pct == pytest.approx(95.0) and v.position_estimate_ok()
+                              and v.telemetry().yaw_rad is not None, 3.0)
+            t = v.telemetry()
+            assert t.mode == "POSCTL" and not t.armed and not t.flying and t.link_ok
+            assert t.position_ned_m == pytest.approx((0.0, 0.0, 0.0), abs=0.01)
+            assert wait_until(lambda: M.MAV_TYPE_ONBOARD_CONTROLLER in peer.companion_types, 1.5)
+            # what MAVSDK asks a PX4 for, and gets
+            assert (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_RESULT_ACCEPTED) in peer.acks
+    finally:
+        peer.stop()
+
+
+def test_arm_refusal_fails_with_px4s_words():
+    port = free_port()
+    with MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", position_estimate_after_s=60.0) as peer:
+        with MavsdkVehicle(MavlinkConfig(connect=f"udpin://127.0.0.1:{port}", heartbeat_timeout_s=3.0,
+                                         arm_timeout_s=1.0)) as v:
+            with pytest.raises(VehicleError) as err:
+                v.arm()
+            assert "Arming denied: no valid position estimate" in str(err.value)
+            assert "COMMAND_DENIED" in str(err.value)
+        assert not peer.armed
+
+
+def test_takeoff_then_body_frame_velocity_moves_the_vehicle_the_right_way():
+    peer, cfg = px4_pair()
+    try:
+        with MavsdkVehicle(cfg) as v:
+            v.takeoff()
+            t = v.telemetry()
+            assert t.flying and t.armed and t.altitude_m == pytest.approx(1.2, abs=0.3)
+            assert t.mode == "OFFBOARD" and peer.mode == "OFFBOARD"
+            assert peer.params["MIS_TAKEOFF_ALT"] == pytest.approx(1.2)
+
+            yaw0 = peer.uav.pose().yaw_rad
+            fly(v, VelocityCommand(yaw_rate_rad_s=math.radians(45)), 0.8)
+            yaw1 = peer.uav.pose().yaw_rad
+            assert yaw1 - yaw0 > math.radians(25)  # positive yaw rate turns clockwise (seen from above)
+            assert wait_until(lambda: abs(math.remainder(v.telemetry().yaw_rad - peer.uav.pose().yaw_rad,
+                                                         2 * math.pi)) < 0.2, 0.5)
+
+            def course() -> float:  # direction of travel in NED, from the simulated vehicle's velocity
+                vn, ve, _ = peer.uav.velocity_ned()
+                return math.atan2(ve, vn)
+
+            fly(v, VelocityCommand(forward_m_s=1.0), 0.7)
+            yaw = peer.uav.pose().yaw_rad
+            assert math.hypot(*peer.uav.velocity_ned()[:2]) > 0.7
+            assert abs(math.remainder(course() - yaw, 2 * math.pi)) < 0.15  # forward = along the nose
+            fly(v, VelocityCommand(right_m_s=1.0), 0.7)
+            assert abs(math.remainder(course() - (yaw + math.pi / 2), 2 * math.pi)) < 0.2  # right = nose + 90 deg
+            alt = peer.uav.altitude_m
+            fly(v, VelocityCommand(down_m_s=-1.0), 0.6)
+            assert peer.uav.altitude_m - alt > 0.3  # negative down climbs
+            assert peer.setpoint_frames == {M.MAV_FRAME_BODY_NED}  # PX4's body frame for offboard velocity
+
+            # the caller goes quiet: the watchdog holds OFFBOARD with zero velocity, not the last command
+            v.send_velocity(VelocityCommand(forward_m_s=1.0))
+            time.sleep(cfg.command_timeout_s + 0.7)
+            assert peer.mode == "OFFBOARD" and math.hypot(*peer.uav.velocity_ned()[:2]) < 0.15
+        assert not peer.uav.is_airborne()  # leaving the block landed
+        assert "AUTO.LAND" in peer.mode_history
+    finally:
+        peer.stop()
+
+
+def test_pilot_override_stops_commanding_and_keeps_the_pilots_mode():
+    peer, cfg = px4_pair()
+    try:
+        with MavsdkVehicle(cfg) as v:
+            v.takeoff()
+            fly(v, VelocityCommand(forward_m_s=0.5), 0.3)
+            peer.pilot_set_mode("POSCTL")
+            assert wait_until(lambda: v.telemetry().pilot_override, 1.6)  # the next 1 Hz heartbeat
+            time.sleep(0.1)
+            n = peer.received_setpoints
+            time.sleep(0.3)
+            assert peer.received_setpoints == n
+            with pytest.raises(VehicleError, match="pilot override"):
+                v.send_velocity(VelocityCommand(forward_m_s=0.5))
+            assert "POSCTL" in v.telemetry().extra["override_reason"]
+        assert peer.mode == "POSCTL" and peer.uav.is_airborne()  # no Hold over the pilot, no landing
+        assert peer.received_setpoints == n
+    finally:
+        peer.stop()
+
+
+def test_link_loss_stops_commanding():
+    peer, cfg = px4_pair()
+    try:
+        with MavsdkVehicle(cfg) as v:
+            v.takeoff()
+            v.send_velocity(VelocityCommand(forward_m_s=0.3))
+            peer.go_silent()
+            assert wait_until(lambda: not v.telemetry().link_ok, 2.5)
+            time.sleep(0.1)
+            n = peer.received_setpoints
+            time.sleep(0.3)
+            assert peer.received_setpoints == n
+            with pytest.raises(VehicleError, match="link lost"):
+                v.send_velocity(VelocityCommand(forward_m_s=0.3))
+    finally:
+        peer.stop()
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is `pid`, from /proc."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_killed_process_leaves_nothing_sending_and_px4_leaves_offboard(tmp_path):
+    """SIGKILL tnr-air mid-flight: MAVSDK runs inside it (no mavsdk_server helper to outlive it), so the
+    setpoints stop and PX4's offboard failsafe holds."""
+    peer, cfg = px4_pair()
+    script = tmp_path / "fly.py"
+    script.write_text(textwrap.dedent(f"""
+        import time
+        from tnr_air.config import MavlinkConfig
+        from tnr_air.vehicles.base import VelocityCommand
+        from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle
+        v = MavsdkVehicle(MavlinkConfig(connect="{cfg.connect}", takeoff_height_m=1.2))
+        v.connect()
+        v.takeoff()
+        print("flying", flush=True)
+        for _ in range(600):  # bounded: 30 s
+            v.send_velocity(VelocityCommand(forward_m_s=0.5))
+            time.sleep(0.05)
+    """))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True, env=env)
+    try:
+        assert proc.stdout.readline().strip() == "flying"
+        assert peer.mode == "OFFBOARD"
+        assert _children(proc.pid) == []  # no helper process to outlive it
+        proc.kill()  # SIGKILL: no atexit, no finally
+        proc.wait(timeout=5)
+        time.sleep(0.1)
+        n = peer.received_setpoints
+        time.sleep(0.3)
+        assert peer.received_setpoints == n
+        assert wait_until(lambda: peer.mode == "AUTO.LOITER", 1.5)  # PX4's offboard loss: Hold
+        assert any("offboard control signal lost" in s for s in peer.statustexts)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+        peer.stop()
+
+
+def test_vehicle_check_fly_with_mavsdk(tmp_path):
+    """`tnr-air vehicle check --vehicle mavsdk --fly` end to end."""
+    peer, cfg = px4_pair()
+    out = tmp_path / "mavsdk.json"
+    try:
+        proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavsdk",
+                               "--connect", cfg.connect, "--fly", "--height", "1.2", "--step-s", "0.7",
+                               "--json", str(out)], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        report = __import__("json").loads(out.read_text())
+        assert report["ok"] and report["info"]["autopilot"] == "px4" and report["info"]["backend"] == "mavsdk"
+        assert [s["name"] for s in report["steps"]] == ["connect", "takeoff", "yaw left", "yaw right", "climb",
+                                                        "descend", "land"]
+        assert not peer.uav.is_airborne()
+    finally:
+        peer.stop()
