@@ -114,21 +114,25 @@ class OdometryAlignment:
     """Odometry positions in the taught route's frame, for the geofence.
 
     The repeat may start anywhere, so odometry's origin is not the route's. Each time the filter starts
-    tracking, the odometry pose is pinned to the taught pose of the node it matched (position and heading);
-    until then (and while not tracking) there is no position and the geofence is not checked."""
+    tracking, the odometry pose is pinned to the taught pose of the node it matched: its position, and its
+    heading corrected by the image shift (the vehicle may be turned against the node: yaw offset = -atan(dx/fx)).
+    Until then (and while not tracking) there is no position and the geofence is not checked."""
 
     def __init__(self, node_poses: np.ndarray):
         self.nodes = node_poses  # (N, 4): x, y, z, yaw of the taught nodes
         self._anchor = None  # (odometry xy, odometry yaw, route xy, route yaw)
         self._was_tracking = False
 
-    def position(self, tracking: bool, node: int, odo_pose) -> Optional[tuple[float, float]]:
+    def position(self, tracking: bool, node: int, odo_pose, dx_px: Optional[float] = None,
+                 fx_px: float = 1.0) -> Optional[tuple[float, float]]:
         if not tracking:
             self._was_tracking = False
             return None
         if not self._was_tracking:
             n = self.nodes[node]
-            self._anchor = (np.array([odo_pose.x_m, odo_pose.y_m]), odo_pose.yaw_rad, n[:2].copy(), float(n[3]))
+            yaw_offset = -math.atan(dx_px / fx_px) if dx_px is not None and math.isfinite(dx_px) else 0.0
+            self._anchor = (np.array([odo_pose.x_m, odo_pose.y_m]), odo_pose.yaw_rad, n[:2].copy(),
+                            float(n[3]) + yaw_offset)
             self._was_tracking = True
         odo_xy, odo_yaw, route_xy, route_yaw = self._anchor
         a = route_yaw - odo_yaw
@@ -214,7 +218,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 est = pf.estimate()
             t4 = time.perf_counter()
             tracking = est.mode is LocalizationMode.TRACKING
-            position_xy = frame_align.position(tracking, est.node_index, odo.pose) if cfg.safety.geofence_m else None
+            position_xy = frame_align.position(tracking, est.node_index, odo.pose, dx, cfg.camera.focal_x) \
+                if cfg.safety.geofence_m else None
             ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy)
             decision = safety.step(SafetyInputs(
                 now_s=now, command=ctrl.command, telemetry=tel,
