@@ -112,7 +112,7 @@ class SafetyLayer:
         self.route_end_m = route_end_m
         action = self.cfg.low_battery_action
         if action == "auto":
-            action = "hand_back" if backend == "mavlink" else "land"
+            action = "hand_back" if backend in ("mavlink", "mavsdk") else "land"
         self.low_battery_action = SafetyAction.HAND_BACK if action == "hand_back" else SafetyAction.LAND
         self.reset()
 
