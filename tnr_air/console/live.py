@@ -1,7 +1,7 @@
 """The loop's side of the console: a live flight's state, handed over without slowing the loop.
 
 `publish(info)` (the repeat loop's on_step) and the teach callbacks only store references in a latest-value
-slot and wake the server; everything costly (JSON, JPEG, reading taught images) happens on the server's
+slot (the server looks at it); everything costly (JSON, JPEG, reading taught images) happens on the server's
 thread, and only as often as a browser asks for it.
 """
 
@@ -113,7 +113,7 @@ class LiveConsole:
                                       ended=reason))
 
     def publish(self, info) -> None:
-        """The repeat loop's on_step(StepInfo): store, wake the server, return (microseconds)."""
+        """The repeat loop's on_step(StepInfo): store and return (microseconds; no system call)."""
         if info.frame is not None:
             self._frame = info.frame
             self._frame_seq += 1
@@ -149,8 +149,8 @@ class LiveConsole:
         return on_status, on_node
 
     # -- what the server asks (the server's thread) -------------------------------------------------------------
-    def set_notify(self, notify) -> None:
-        self._slot.on_change(notify)
+    def version(self) -> int:
+        return self._slot.version
 
     def set_frame_wanted(self, wanted: bool) -> None:
         self._frame_wanted = wanted

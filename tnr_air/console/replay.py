@@ -76,8 +76,8 @@ class LogReplay:
     def route_path(self) -> Optional[Path]:
         return self._route_path
 
-    def set_notify(self, notify) -> None:
-        pass
+    def version(self) -> int:
+        return 0
 
     def set_frame_wanted(self, wanted: bool) -> None:
         pass

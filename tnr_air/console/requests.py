@@ -11,7 +11,7 @@ import enum
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Optional
 
 
 class PilotRequest(str, enum.Enum):
@@ -33,7 +33,6 @@ class PilotRequests:
         self._lock = threading.Lock()
         self._pending: Optional[PilotRequest] = None
         self._outcomes: list[RequestOutcome] = []
-        self._listeners: list[Callable[[], None]] = []
 
     def request(self, kind: PilotRequest | str) -> PilotRequest:
         """File a request; TAKE_OVER supersedes LAND (the pilot's hands win, as in the safety layer)."""
@@ -58,15 +57,7 @@ class PilotRequests:
             if self._pending is kind:
                 self._pending = None
             self._outcomes.append(RequestOutcome(kind, outcome, time.time()))
-            listeners = list(self._listeners)
-        for notify in listeners:
-            notify()
 
     def outcomes(self) -> list[RequestOutcome]:
         with self._lock:
             return list(self._outcomes)
-
-    def add_listener(self, notify: Callable[[], None]) -> None:
-        """`notify()` is called (from the loop's thread) after each `done()`; it must not block."""
-        with self._lock:
-            self._listeners.append(notify)

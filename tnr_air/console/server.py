@@ -8,6 +8,11 @@ Routes (all behind the access rules of `access.py`):
     GET  /replay/image/{k} replay only: the k-th camera image of the log (JPEG)
     POST /api/land, /api/take_over   the two buttons (answer 202: filed; the outcome comes over /ws)
 
+The flight loop never waits for the server nor makes a system call for it: it only overwrites a latest-value
+slot, and the server looks at the slot's version every POLL_S while a page is connected. (Waking the server
+from the loop would cost the loop a system call, and with it a wait for the GIL of up to the interpreter's
+switch interval.)
+
 Flow control on /ws: the server sends one update (a JSON text message, then the binary images that changed)
 and sends the next only after the page answers "ready", always built from the newest state. A slow browser
 gets fewer updates, never a queue, and a camera frame is JPEG-encoded only when some client is ready for it
@@ -37,6 +42,7 @@ STATIC = Path(__file__).with_name("static")
 # binary WebSocket messages: 1 byte kind, 4 bytes little-endian sequence number, then the JPEG
 IMAGE_CAMERA, IMAGE_TAUGHT, IMAGE_CAPTURED = 1, 2, 3
 JPEG_QUALITY = 80
+POLL_S = 0.004  # how often the server looks for a new state while a page is connected
 
 
 class ConsoleSource(Protocol):
@@ -44,12 +50,14 @@ class ConsoleSource(Protocol):
 
     def hello(self) -> dict: ...
 
+    def version(self) -> int:
+        """Grows with every change (cheap: read every POLL_S)."""
+
     def snapshot(self) -> tuple[int, Optional[dict], dict]:
-        """(version, state, images): images maps an image kind to (seq, RGB array or JPEG bytes)."""
+        """(version, state, images): images maps an image kind to (seq, RGB array or JPEG bytes, or None for
+        a taught node's image that the server reads from the route)."""
 
     def route_path(self) -> Optional[Path]: ...
-
-    def set_notify(self, notify) -> None: ...
 
     def set_frame_wanted(self, wanted: bool) -> None: ...
 
@@ -92,7 +100,7 @@ class ConsoleServer:
         self._loop: Optional[asyncio.AbstractEventLoop] = None
         self._runner: Optional[web.AppRunner] = None
         self._changed: Optional[asyncio.Event] = None
-        self._wake_scheduled = False
+        self._clients = 0
         self._ready_clients = 0
         self._jpegs = JpegCache()
         self._route = None  # RouteMap opened in the server thread (SQLite connections stay in their thread)
@@ -124,18 +132,6 @@ class ConsoleServer:
             self._loop.call_soon_threadsafe(self._stop.set)
             self._thread.join(timeout=5.0)
 
-    def notify(self) -> None:
-        """Something changed (called from the flight loop): wake the push tasks. Non-blocking, and at most
-        one wake-up is in flight however fast the loop publishes."""
-        loop = self._loop
-        if loop is None or self._wake_scheduled:
-            return
-        self._wake_scheduled = True
-        try:
-            loop.call_soon_threadsafe(self._wake)
-        except RuntimeError:  # the server's loop has closed
-            pass
-
     # -- server thread -----------------------------------------------------------------------------------------
     def _run(self) -> None:
         loop = asyncio.new_event_loop()
@@ -166,15 +162,23 @@ class ConsoleServer:
         sockets = getattr(site._server, "sockets", None) or []
         if sockets:
             self.port = sockets[0].getsockname()[1]  # port 0: the one the system chose
-        self.source.set_notify(self.notify)
-        if self.requests is not None:
-            self.requests.add_listener(self.notify)
         self._started.set()
+        watcher = asyncio.create_task(self._watch())
         await self._stop.wait()
+        watcher.cancel()
         await self._runner.cleanup()
 
+    async def _watch(self) -> None:
+        """Wake the push tasks when the source or the request outcomes changed."""
+        seen = None
+        while True:
+            await asyncio.sleep(POLL_S if self._clients else 0.1)
+            now = (self.source.version(), len(self.requests.outcomes()) if self.requests is not None else 0)
+            if now != seen:
+                seen = now
+                self._wake()
+
     def _wake(self) -> None:
-        self._wake_scheduled = False
         changed, self._changed = self._changed, asyncio.Event()
         changed.set()
 
@@ -227,7 +231,7 @@ class ConsoleServer:
             return web.json_response({"ok": False, "error": "nothing is flying (replay)"}, status=409)
         filed = self.requests.request(kind)
         log.warning("console: %s requested from %s", kind.value, request.remote)
-        self.notify()
+        self._wake()
         return web.json_response({"ok": True, "pending": filed.value}, status=202)
 
     def _taught_jpeg(self, index: int) -> Optional[bytes]:
@@ -274,12 +278,14 @@ class ConsoleServer:
         ready = asyncio.Event()
         ready.set()
         pusher = asyncio.create_task(self._push(ws, ready))
+        self._clients += 1
         try:
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT and msg.data == "ready":
                     ready.set()
                     self._set_ready(+1)
         finally:
+            self._clients -= 1
             pusher.cancel()
             if ready.is_set():
                 self._set_ready(-1)

@@ -2,38 +2,31 @@
 
 The loop overwrites the value (never waits, never queues); readers take whatever is newest and skip what
 they missed. A version number tells a reader whether anything changed since it last looked.
+
+One writer (the flight loop). The version and the value live in one tuple that is replaced in a single
+assignment, which is atomic in CPython: no lock, so the writer can never wait on a reader.
 """
 
 from __future__ import annotations
 
-import threading
-from typing import Callable, Generic, Optional, TypeVar
+from typing import Generic, Optional, TypeVar
 
 T = TypeVar("T")
 
 
 class LatestSlot(Generic[T]):
     def __init__(self):
-        self._lock = threading.Lock()  # held for two assignments only: the writer never waits noticeably
-        self._value: Optional[T] = None
-        self._version = 0
-        self._on_change: Optional[Callable[[], None]] = None
+        self._cell: tuple[int, Optional[T]] = (0, None)
 
     def publish(self, value: T) -> int:
-        with self._lock:
-            self._value = value
-            self._version += 1
-            version = self._version
-        notify = self._on_change
-        if notify is not None:
-            notify()
+        version = self._cell[0] + 1
+        self._cell = (version, value)
         return version
 
     def latest(self) -> tuple[int, Optional[T]]:
         """(version, value); version 0 means nothing was published yet."""
-        with self._lock:
-            return self._version, self._value
+        return self._cell
 
-    def on_change(self, notify: Optional[Callable[[], None]]) -> None:
-        """`notify()` runs in the publisher's thread after each publish; it must be cheap and non-blocking."""
-        self._on_change = notify
+    @property
+    def version(self) -> int:
+        return self._cell[0]
