@@ -185,6 +185,17 @@ def test_loopback_console_needs_no_token():
         console.close()
 
 
+def test_cli_has_the_console_options():
+    from tnr_air.cli import build_parser
+
+    parser = build_parser()
+    for argv in (["teach", "--route", "r.db"], ["repeat", "--route", "r.db"], ["demo"]):
+        args = parser.parse_args(argv + ["--console", "0.0.0.0:9000", "--console-token", "a-long-token"])
+        assert args.console == "0.0.0.0:9000" and args.console_token == "a-long-token"
+    args = parser.parse_args(["console", "flight.mcap", "--port", "9001"])
+    assert args.bind == "9001" and args.log == Path("flight.mcap")
+
+
 # -- the flight loops act on the requests ----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def taken_over_flight(short_route, tmp_path_factory):

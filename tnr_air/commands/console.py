@@ -7,6 +7,17 @@ import time
 from pathlib import Path
 
 
+def _console_module(*names):
+    """Names from tnr_air.console, or a clear exit when its web server library is missing."""
+    try:
+        import tnr_air.console as console
+    except ModuleNotFoundError as exc:
+        if exc.name == "aiohttp":
+            raise SystemExit("tnr-air: error: the pilot console needs aiohttp: pip install aiohttp") from None
+        raise
+    return tuple(getattr(console, n) for n in names)
+
+
 def add_console_args(p) -> None:
     """--console and --console-token on a flight command."""
     p.add_argument("--console", metavar="[HOST:]PORT",
@@ -24,7 +35,7 @@ def open_console(args):
         return None
     import sys
 
-    from tnr_air.console import ConsoleAccessError, LiveConsole
+    ConsoleAccessError, LiveConsole = _console_module("ConsoleAccessError", "LiveConsole")
 
     try:
         console = LiveConsole(args.console, args.console_token)
@@ -33,6 +44,11 @@ def open_console(args):
         print(f"tnr-air: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     print(f"pilot console: {url}  (L: land, P: pilot takes over)", flush=True)
+    if console.binding.host in ("0.0.0.0", "::"):
+        import socket
+
+        other = console.address("/").replace(console.binding.host, socket.gethostname(), 1)
+        print(f"  from another computer: {other}", flush=True)
     return console
 
 
@@ -51,7 +67,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from tnr_air.console import ConsoleAccessError, open_replay
+    ConsoleAccessError, open_replay = _console_module("ConsoleAccessError", "open_replay")
 
     if not args.log.is_file():
         raise FileNotFoundError(f"{args.log}: flight log not found")
