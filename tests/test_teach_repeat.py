@@ -118,17 +118,25 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     assert "| night | yes |" in (out / "report.md").read_text()
 
 
-def test_odometry_alignment_pins_odometry_to_the_matched_node():
+def test_odometry_alignment_maps_odometry_into_the_route_frame():
     import math
 
-    from tnr_air.odometry.base import Pose
     from tnr_air.repeat import OdometryAlignment
 
-    nodes = np.array([[0.0, 0.0, -1.5, 0.0], [10.0, 5.0, -1.5, math.pi / 2]])  # node 1 heads east
-    align = OdometryAlignment(nodes)
-    assert align.position(False, 1, Pose(3.0, 4.0, 0.0, 0.0)) is None  # not tracking: no position
-    assert align.position(True, 1, Pose(3.0, 4.0, 0.0, 0.0)) == pytest.approx((10.0, 5.0))
-    # 2 m straight ahead in odometry (north there) is 2 m east along the route
-    assert align.position(True, 0, Pose(5.0, 4.0, 0.0, 0.0)) == pytest.approx((10.0, 7.0))
-    align.position(False, 0, Pose(5.0, 4.0, 0.0, 0.0))  # lost: the next tracking re-anchors
-    assert align.position(True, 0, Pose(6.0, 4.0, 0.0, 0.0)) == pytest.approx((0.0, 0.0))
+    # a straight route heading east from (10, 5); odometry starts at its own origin, turned 30 degrees
+    d = np.linspace(0, 20, 11)
+    nodes = np.stack([np.full(11, 10.0), 5.0 + d, np.zeros(11), np.full(11, math.pi / 2)], axis=1)
+    align = OdometryAlignment(d, nodes, min_span_m=4.0)
+    rot = math.radians(30)
+
+    def odo(s):  # where odometry says the vehicle is after s metres along the route
+        return (s * math.cos(rot), s * math.sin(rot))
+
+    assert align.position(False, 0.0, odo(0.0)) is None  # not tracking yet: no position
+    out = [align.position(True, s, odo(s)) for s in np.arange(0.0, 8.0, 0.5)]
+    assert out[0] is None  # too short a stretch to fit a rotation
+    assert out[-1] == pytest.approx((10.0, 12.5), abs=1e-6)
+    # the vehicle leaves the route (odometry goes one way, the localisation says it is still on the route):
+    # the aligned position moves away, and the geofence sees it
+    away = align.position(False, 7.5, (7.5 * math.cos(rot) - 6 * math.sin(rot), 7.5 * math.sin(rot) + 6 * math.cos(rot)))
+    assert np.hypot(away[0] - 10.0, away[1] - 12.5) == pytest.approx(6.0, abs=1e-6)

@@ -8,7 +8,6 @@ safety layer -> vehicle, and one record in the flight log. Written against inter
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,33 +112,43 @@ class RepeatResult:
 class OdometryAlignment:
     """Odometry positions in the taught route's frame, for the geofence.
 
-    The repeat may start anywhere, so odometry's origin is not the route's. Each time the filter starts
-    tracking, the odometry pose is pinned to the taught pose of the node it matched: its position, and its
-    heading corrected by the image shift (the vehicle may be turned against the node: yaw offset = -atan(dx/fx)).
-    Until then (and while not tracking) there is no position and the geofence is not checked."""
+    The repeat may start anywhere, and odometry's origin and heading are not the route's. While the filter
+    tracks, each step pairs the odometry position with the taught position at the estimated distance; a 2-D
+    rigid fit (Kabsch) over those pairs maps odometry into the route frame. Until the pairs span
+    `min_span_m` (and while not tracking) there is no position and the geofence is not checked. A vehicle that
+    leaves the route shows up as odometry moving away from where the visual localisation says it is."""
 
-    def __init__(self, node_poses: np.ndarray):
-        self.nodes = node_poses  # (N, 4): x, y, z, yaw of the taught nodes
-        self._anchor = None  # (odometry xy, odometry yaw, route xy, route yaw)
-        self._was_tracking = False
+    def __init__(self, node_distances_m: np.ndarray, node_poses: np.ndarray, min_span_m: float = 4.0,
+                 window: int = 400):
+        self.d = np.asarray(node_distances_m, float)
+        self.xy = np.asarray(node_poses, float)[:, :2]
+        self.min_span_m = min_span_m
+        self.window = window
+        self._odo: list[np.ndarray] = []
+        self._route: list[np.ndarray] = []
 
-    def position(self, tracking: bool, node: int, odo_pose, dx_px: Optional[float] = None,
-                 fx_px: float = 1.0) -> Optional[tuple[float, float]]:
-        if not tracking:
-            self._was_tracking = False
+    def route_xy(self, distance_m: float) -> np.ndarray:
+        return np.array([np.interp(distance_m, self.d, self.xy[:, 0]), np.interp(distance_m, self.d, self.xy[:, 1])])
+
+    def position(self, tracking: bool, distance_m: float, odo_xy) -> Optional[tuple[float, float]]:
+        p = np.asarray(odo_xy, float)[:2]
+        if tracking:
+            self._odo.append(p)
+            self._route.append(self.route_xy(distance_m))
+            del self._odo[:-self.window], self._route[:-self.window]
+        if len(self._odo) < 3:
             return None
-        if not self._was_tracking:
-            n = self.nodes[node]
-            yaw_offset = -math.atan(dx_px / fx_px) if dx_px is not None and math.isfinite(dx_px) else 0.0
-            self._anchor = (np.array([odo_pose.x_m, odo_pose.y_m]), odo_pose.yaw_rad, n[:2].copy(),
-                            float(n[3]) + yaw_offset)
-            self._was_tracking = True
-        odo_xy, odo_yaw, route_xy, route_yaw = self._anchor
-        a = route_yaw - odo_yaw
-        c, s = math.cos(a), math.sin(a)
-        d = np.array([odo_pose.x_m, odo_pose.y_m]) - odo_xy
-        p = route_xy + np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
-        return float(p[0]), float(p[1])
+        a, b = np.array(self._odo), np.array(self._route)
+        if np.linalg.norm(a - a.mean(0), axis=1).max() < self.min_span_m / 2:
+            return None
+        ca, cb = a.mean(0), b.mean(0)
+        u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+        r = (u @ vt).T
+        if np.linalg.det(r) < 0:  # a reflection is never a valid alignment
+            vt[-1] *= -1
+            r = (u @ vt).T
+        q = r @ (p - ca) + cb
+        return float(q[0]), float(q[1])
 
 
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
@@ -167,7 +176,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         flight_log.route(route.distances, route.poses()[:, :2])
 
     route_length = float(route.distances[-1] - route.distances[0])
-    frame_align = OdometryAlignment(route.poses())
+    frame_align = OdometryAlignment(route.distances, route.poses())
     last_cmd = VelocityCommand.zero()
     last_seq = None
     prev_odo = None
@@ -218,7 +227,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 est = pf.estimate()
             t4 = time.perf_counter()
             tracking = est.mode is LocalizationMode.TRACKING
-            position_xy = frame_align.position(tracking, est.node_index, odo.pose, dx, cfg.camera.focal_x) \
+            position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
                 if cfg.safety.geofence_m else None
             ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy)
             decision = safety.step(SafetyInputs(
