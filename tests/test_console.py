@@ -219,6 +219,23 @@ def taken_over_flight(short_route, tmp_path_factory):
     return flight, console.requests.outcomes(), log_path
 
 
+def test_console_request_joins_the_safety_decision_most_severe_wins():
+    from tnr_air.control.safety import SafetyAction, SafetyDecision
+    from tnr_air.repeat import _with_request
+    from tnr_air.vehicles.base import VelocityCommand
+
+    fly = SafetyDecision(VelocityCommand(1.0, 0, 0, 0.1), SafetyAction.FLY, [])
+    landed, applied = _with_request(fly, PilotRequest.LAND)
+    assert applied and landed.action is SafetyAction.LAND and landed.command == VelocityCommand.zero()
+    assert landed.reasons == ["console: land"]
+    pilot = SafetyDecision(VelocityCommand.zero(), SafetyAction.PILOT, ["pilot override"])
+    assert _with_request(pilot, PilotRequest.LAND) == (pilot, False)  # the RC pilot already has it
+    hand_back = SafetyDecision(VelocityCommand.zero(), SafetyAction.HAND_BACK, ["low battery"])
+    assert _with_request(hand_back, PilotRequest.LAND) == (hand_back, False)
+    taken, applied = _with_request(hand_back, PilotRequest.TAKE_OVER)
+    assert applied and taken.action is SafetyAction.PILOT and "low battery" in taken.reasons
+
+
 def test_take_over_hovers_and_stops_commanding_without_landing(taken_over_flight):
     flight, outcomes, _ = taken_over_flight
     assert "console: pilot takes over" in flight.result.reason

@@ -62,7 +62,6 @@ class LiveConsole:
         self._frame_seq = 0
         self._captured = None  # teach: the last node's image
         self._captured_seq = 0
-        self._teach = {"nodes": 0, "spacings_m": []}
         self._frame_wanted = False
         self._last_teach_frame_wall = 0.0
         self._ended: Optional[str] = None
@@ -144,7 +143,6 @@ class LiveConsole:
         def on_node(index: int, frame) -> None:
             self._captured = frame.image
             self._captured_seq += 1
-            self._teach["nodes"] = index + 1
 
         return on_status, on_node
 

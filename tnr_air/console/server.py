@@ -159,9 +159,8 @@ class ConsoleServer:
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.binding.host, self.binding.port)
         await site.start()
-        sockets = getattr(site._server, "sockets", None) or []
-        if sockets:
-            self.port = sockets[0].getsockname()[1]  # port 0: the one the system chose
+        if self._runner.addresses:
+            self.port = self._runner.addresses[0][1]  # port 0: the one the system chose
         self._started.set()
         watcher = asyncio.create_task(self._watch())
         await self._stop.wait()
@@ -275,13 +274,14 @@ class ConsoleServer:
     async def _ws(self, request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=20.0, max_msg_size=64 * 1024)
         await ws.prepare(request)
-        ready = asyncio.Event()
+        ready = asyncio.Event()  # set while the page waits for an update
         ready.set()
+        self._set_ready(+1)
         pusher = asyncio.create_task(self._push(ws, ready))
         self._clients += 1
         try:
             async for msg in ws:
-                if msg.type == WSMsgType.TEXT and msg.data == "ready":
+                if msg.type == WSMsgType.TEXT and msg.data == "ready" and not ready.is_set():
                     ready.set()
                     self._set_ready(+1)
         finally:
@@ -298,7 +298,6 @@ class ConsoleServer:
 
     async def _push(self, ws: web.WebSocketResponse, ready: asyncio.Event) -> None:
         await ws.send_str(json.dumps({"type": "hello", **self.source.hello()}))
-        self._set_ready(+1)  # a page is waiting from the start
         sent_version, sent_images = -1, {}
         sent_outcomes = 0
         sent_hello = None

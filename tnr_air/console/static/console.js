@@ -157,6 +157,7 @@ function showState(state) {
   if (state.true_xy_m && state.true_xy_m[0] !== null) {
     const last = view.trail[view.trail.length - 1];
     if (!last || Math.hypot(last[0] - state.true_xy_m[0], last[1] - state.true_xy_m[1]) > 0.05) view.trail.push(state.true_xy_m);
+    if (view.trail.length > 5000) view.trail.splice(0, view.trail.length - 5000);
   }
   if (state.distance_m !== null && state.distance_m !== undefined) document.body.dataset.distance = state.distance_m.toFixed(3);
   if (state.altitude_m !== null && state.altitude_m !== undefined) document.body.dataset.altitude = state.altitude_m.toFixed(2);
