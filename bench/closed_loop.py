@@ -1,7 +1,7 @@
 """Closed-loop teach and repeat in the simulator: tnr-air against two baselines, side by side.
 
 Routes: `default` (basic) and `curved`. Scenarios: normal start, 0.3 m shifted start, start in the middle,
-night, each in wind (1.1 m/s mean, 0.6 m/s gusts) with a noisy velocity response. Methods: tnr-air; `replay` (the taught commands played back, dead reckoning only); `bearnav` (replay plus
+night, each in a light wind (0.3 m/s, 0.4 m/s gusts, 85% rejected by the vehicle) with a noisy velocity response. Methods: tnr-air; `replay` (the taught commands played back, dead reckoning only); `bearnav` (replay plus
 SIFT shift yaw correction against the node at the odometry distance, no localisation).
 
     python bench/closed_loop.py [--routes default curved] [--json FILE]
@@ -29,7 +29,7 @@ from tnr_air.vehicles.sim import SimVehicle
 def disturbed(scenario, seed: int):
     """The repeat flights fly in wind with gusts and a noisy velocity response (the teach flight was calm):
     without disturbances a replay of the taught commands would be exact in a simulator, as it never is outdoors."""
-    wind = dataclasses.replace(scenario.wind, north_m_s=0.5, east_m_s=1.0, gust_std_m_s=0.6, seed=100 + seed)
+    wind = dataclasses.replace(scenario.wind, east_m_s=0.3, gust_std_m_s=0.4, seed=100 + seed)
     vehicle = dataclasses.replace(scenario.vehicle, velocity_noise_m_s=0.05, yaw_rate_noise_deg_s=2.0, seed=200 + seed)
     return dataclasses.replace(scenario, wind=wind, vehicle=vehicle)
 
