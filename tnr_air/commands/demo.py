@@ -35,10 +35,9 @@ def register(sub) -> None:
 def run(args) -> int:
     import time
 
+    from tnr_air.commands.console import open_console
     from tnr_air.demo import run_demo, table_rows, write_json
     from tnr_air.table import format_table
-
-    from tnr_air.commands.console import open_console
 
     console = open_console(args)
     t0 = time.monotonic()
@@ -50,6 +49,9 @@ def run(args) -> int:
     finally:
         if console is not None:
             console.close()
+    if not result["rows"]:
+        print("stopped from the pilot console before any repeat: no table, no report")
+        return 1
     print()
     print(format_table(result["rows"], COLUMNS))
     print(f"\nreport: {args.out / 'report.md'} (top_view.png, deviation.png, localisation.png); "

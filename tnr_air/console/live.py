@@ -78,8 +78,9 @@ class LiveConsole:
     def address(self, path: str = "/", scheme: str = "http", with_token: bool = True) -> str:
         return self._server.address(path, scheme, with_token)
 
-    def close(self) -> None:
-        self._server.close()
+    def close(self, linger_s: float = 2.0) -> None:
+        """Stop serving, after giving connected pages up to `linger_s` to receive the last state."""
+        self._server.close(linger_s)
 
     def __enter__(self) -> "LiveConsole":
         self.start()

@@ -102,6 +102,7 @@ class ConsoleServer:
         self._changed: Optional[asyncio.Event] = None
         self._clients = 0
         self._ready_clients = 0
+        self._sent: dict[int, tuple] = {}  # per page: the (version, outcome count) it was last sent
         self._jpegs = JpegCache()
         self._route = None  # RouteMap opened in the server thread (SQLite connections stay in their thread)
         self._started = threading.Event()
@@ -127,7 +128,14 @@ class ConsoleServer:
         """An address on the running server (the real port when it was started on port 0)."""
         return Binding(self.binding.host, self.port, self.binding.token).address(path, scheme, with_token)
 
-    def close(self) -> None:
+    def close(self, linger_s: float = 0.0) -> None:
+        """Stop serving; with `linger_s`, first give connected pages up to that long to receive the newest
+        state (the confirmation of a LAND that ended the flight, say)."""
+        import time
+
+        deadline = time.monotonic() + linger_s
+        while time.monotonic() < deadline and self._pages_behind():
+            time.sleep(0.05)
         if self._loop is not None and self._stop is not None and self._thread is not None:
             self._loop.call_soon_threadsafe(self._stop.set)
             self._thread.join(timeout=5.0)
@@ -166,6 +174,10 @@ class ConsoleServer:
         await self._stop.wait()
         watcher.cancel()
         await self._runner.cleanup()
+
+    def _pages_behind(self) -> bool:
+        now = (self.source.version(), len(self.requests.outcomes()) if self.requests is not None else 0)
+        return any(sent != now for sent in list(self._sent.values()))
 
     async def _watch(self) -> None:
         """Wake the push tasks when the source or the request outcomes changed."""
@@ -285,6 +297,7 @@ class ConsoleServer:
                     ready.set()
                     self._set_ready(+1)
         finally:
+            self._sent.pop(id(ws), None)
             self._clients -= 1
             pusher.cancel()
             if ready.is_set():
@@ -337,3 +350,4 @@ class ConsoleServer:
             for blob in blobs:
                 await ws.send_bytes(blob)
             sent_version, sent_outcomes = version, len(outcomes)
+            self._sent[id(ws)] = (version, sent_outcomes)
