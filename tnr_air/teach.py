@@ -96,7 +96,7 @@ def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool) -> str:
     try:
         tel = vehicle.telemetry()
         where = ("on the ground" if not tel.flying else "flying") + \
-            (f", altitude {tel.altitude_m:.1f} m" if tel.altitude_m is not None else "")
+            (f", altitude {round(tel.altitude_m, 1) + 0.0:.1f} m" if tel.altitude_m is not None else "")  # no -0.0
     except Exception as exc:  # the report must not fail the stop
         where = f"telemetry unavailable ({exc})"
     if passive:
