@@ -49,7 +49,7 @@ def _outcome(vehicle: Vehicle, action: Optional[SafetyAction], took_over: bool) 
     """What the vehicle did after a console request, in words (from its telemetry)."""
     try:
         tel = vehicle.telemetry()
-        alt = f", altitude {tel.altitude_m:.1f} m" if tel.altitude_m is not None else ""
+        alt = f", altitude {round(tel.altitude_m, 1) + 0.0:.1f} m" if tel.altitude_m is not None else ""  # no -0.0
         state = "on the ground" if not tel.flying else "flying"
     except Exception as exc:  # the report must not fail the stop
         alt, state = "", f"telemetry unavailable ({exc})"
