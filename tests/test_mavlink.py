@@ -349,7 +349,7 @@ def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
             out = tmp_path / f"{flavour}.json"
             proc = subprocess.Popen([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavlink",
                                      "--connect", f"udpin:127.0.0.1:{port}", "--fly", "--height", "1.2",
-                                     "--step-s", "0.7", "--json", str(out)],
+                                     "--step-s", "1.2", "--json", str(out)],
                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             runs.append((flavour, peer, proc, out))
         for flavour, peer, proc, out in runs:

@@ -248,7 +248,7 @@ def test_vehicle_check_fly_with_mavsdk(tmp_path):
     out = tmp_path / "mavsdk.json"
     try:
         proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavsdk",
-                               "--connect", cfg.connect, "--fly", "--height", "1.2", "--step-s", "0.7",
+                               "--connect", cfg.connect, "--fly", "--height", "1.2", "--step-s", "1.2",
                                "--json", str(out)], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         report = __import__("json").loads(out.read_text())

@@ -213,7 +213,7 @@ def test_vehicle_check_fly_against_the_stand_in(tmp_path):
     out = tmp_path / "check.json"
     try:
         proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "tello",
-                               "--config", str(config), "--fly", "--height", "1.0", "--step-s", "0.7",
+                               "--config", str(config), "--fly", "--height", "1.0", "--step-s", "1.2",
                                "--json", str(out)], capture_output=True, text=True, timeout=60)
     finally:
         peer.stop()
