@@ -158,3 +158,14 @@ def sim_frame_source(scenario: str = "default") -> Callable[[object], np.ndarray
                                pose.pitch_rad, pose.roll_rad))
 
     return render
+
+
+def start_camera(spec: str, frame_source=None, pose_fn=None):
+    """The camera a MAVLink-family backend's `camera` setting names, started; None for "" (no camera).
+    "sim" renders the simulator's world from `pose_fn()` (the pose the autopilot reports); anything else is
+    an OpenCV source (device index, file, RTSP or GStreamer URL)."""
+    if not spec:
+        return None
+    cam = RenderedCamera(frame_source or sim_frame_source(), pose_fn) if spec == "sim" else OpenCvCamera(spec)
+    cam.start()
+    return cam

@@ -237,17 +237,9 @@ class MavlinkVehicle(Vehicle):
                         ", ".join(f"{i}: {result_name(r)}" for i, r in refused))
 
     def _start_camera(self) -> None:
-        spec = self.cfg.camera
-        if not spec:
-            return
-        from tnr_air.vehicles import camera
+        from tnr_air.vehicles.camera import start_camera
 
-        if spec == "sim":
-            source = self._frame_source or camera.sim_frame_source()
-            self._camera = camera.RenderedCamera(source, self._pose_for_camera)
-        else:
-            self._camera = camera.OpenCvCamera(spec)
-        self._camera.start()
+        self._camera = start_camera(self.cfg.camera, self._frame_source, self._pose_for_camera)
 
     def close(self) -> None:
         self._streaming = False
