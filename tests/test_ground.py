@@ -65,3 +65,43 @@ def test_ros2_backend_says_what_it_needs():
         pytest.skip("rclpy is installed here")
     with pytest.raises(VehicleError, match="rclpy"):
         Ros2Vehicle()
+
+
+def test_ardupilot_rover_over_mavlink_drives_in_guided():
+    """ground.adapter.mavlink_rover against the stand-in ArduPilot Rover: GUIDED, no takeoff, forward and turn."""
+    import math
+    import socket
+    import time
+
+    from ground.adapter import mavlink_rover
+    from tnr_air.config import MavlinkConfig, load_config, replace
+    from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    peer = MavlinkPeer("ardupilot", f"udpout:127.0.0.1:{port}", rover=True, max_lifetime_s=60.0).start()
+    cfg = load_config()
+    cfg = replace(cfg, mavlink=MavlinkConfig(connect=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=3.0,
+                                             link_timeout_s=1.5, arm_timeout_s=5.0))
+    rover = mavlink_rover(cfg)
+    try:
+        with rover:
+            rover.takeoff()  # arm and GUIDED: no climb
+            assert peer.mode == "GUIDED" and peer.armed
+            start = peer.uav.pose()
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:
+                rover.send_velocity(VelocityCommand(forward_m_s=0.8, right_m_s=1.0, down_m_s=-1.0,
+                                                    yaw_rate_rad_s=0.3))
+                time.sleep(0.05)
+            p = peer.uav.pose()
+            assert p.x_m - start.x_m > 0.5  # drove forward (north at start)
+            assert p.yaw_rad - start.yaw_rad > 0.2  # positive yaw rate turns clockwise
+            assert abs(p.z_m - start.z_m) < 1e-6  # a rover stays on the ground whatever it is sent
+            rover.land()  # a rover stops
+            time.sleep(0.6)
+            assert math.hypot(*peer.uav.velocity_ned()[:2]) < 0.2
+            assert peer.armed  # no copter-style auto-disarm on the ground
+    finally:
+        peer.stop()

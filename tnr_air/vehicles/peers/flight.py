@@ -35,6 +35,9 @@ class PeerUav:
             cmd = self._cmd if self.motors_on else VelocityCommand.zero()
             if not self.motors_on and not model.on_ground:
                 cmd = VelocityCommand(down_m_s=self.dynamics.max_vertical_m_s)  # unpowered: it drops
+            if self.dynamics.kind == "ground":  # a rover drives on the ground: nothing to land on or fall from
+                model.step(VelocityCommand(cmd.forward_m_s, 0.0, 0.0, cmd.yaw_rate_rad_s), dt_s)
+                return
             if model.on_ground and cmd.down_m_s >= 0:
                 if any(abs(v) > 1e-9 for v in model.state.velocity_body) or model.state.yaw_rate_rad_s:
                     p = model.pose

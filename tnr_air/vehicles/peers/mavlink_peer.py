@@ -47,6 +47,10 @@ M = mavutil.mavlink
 ARDUCOPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
                     "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "POSHOLD": 16, "BRAKE": 17,
                     "SMART_RTL": 21}
+# ArduPilot Rover's mode numbers (Rover/mode.h); GUIDED takes velocity and yaw-rate setpoints, there is no takeoff
+ARDUROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
+                   "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15}
+ARDUROVER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "SMART_RTL", "FOLLOW"}
 ARDUCOPTER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "CIRCLE", "DRIFT", "POSHOLD", "BRAKE", "SMART_RTL"}
 PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
 PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
@@ -71,11 +75,16 @@ class MavlinkPeer:
     def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
                  offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
-                 message_interval_supported: bool = True, uav: Optional[PeerUav] = None):
+                 message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False):
+        """`rover=True` (ArduPilot only): an ArduPilot Rover, a ground vehicle with Rover's mode numbers, no
+        takeoff and no auto-disarm on the ground."""
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
+        if rover and flavour != "ardupilot":
+            raise ValueError("rover=True needs the ardupilot flavour")
         self.flavour = flavour
-        self.uav = uav or PeerUav(flavour)
+        self.rover = rover
+        self.uav = uav or PeerUav("ground" if rover else flavour)
         self.position_estimate_after_s = position_estimate_after_s
         self.offboard_timeout_s = offboard_timeout_s
         self.climb_m_s = climb_m_s
@@ -88,7 +97,7 @@ class MavlinkPeer:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.params = ({"MIS_TAKEOFF_ALT": 2.5} if flavour == "px4"
                        else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0})
-        self.mode = "STABILIZE" if flavour == "ardupilot" else "POSCTL"
+        self.mode = ("MANUAL" if rover else "STABILIZE") if flavour == "ardupilot" else "POSCTL"
         self.armed = False
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
@@ -161,15 +170,19 @@ class MavlinkPeer:
 
     # --- encodings -----------------------------------------------------------------------------------------
 
+    @property
+    def _ardupilot_modes(self) -> dict[str, int]:
+        return ARDUROVER_MODES if self.rover else ARDUCOPTER_MODES
+
     def custom_mode(self) -> int:
         if self.flavour == "ardupilot":
-            return ARDUCOPTER_MODES[self.mode]
+            return self._ardupilot_modes[self.mode]
         main, _, sub = self.mode.partition(".")
         return PX4_MAIN[main] << 16 | (PX4_AUTO_SUB[sub] << 24 if sub else 0)
 
     def mode_from_numbers(self, main: int, sub: int = 0) -> Optional[str]:
         if self.flavour == "ardupilot":
-            return next((n for n, v in ARDUCOPTER_MODES.items() if v == main), None)
+            return next((n for n, v in self._ardupilot_modes.items() if v == main), None)
         name = next((n for n, v in PX4_MAIN.items() if v == main), None)
         if name == "AUTO":
             sub_name = next((n for n, v in PX4_AUTO_SUB.items() if v == sub), None)
@@ -211,7 +224,8 @@ class MavlinkPeer:
     def _send_heartbeat(self) -> None:
         status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
         autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavour == "ardupilot" else M.MAV_AUTOPILOT_PX4
-        self._send("heartbeat_send", M.MAV_TYPE_QUADROTOR, autopilot, self.base_mode(), self.custom_mode(), status)
+        mav_type = M.MAV_TYPE_GROUND_ROVER if self.rover else M.MAV_TYPE_QUADROTOR
+        self._send("heartbeat_send", mav_type, autopilot, self.base_mode(), self.custom_mode(), status)
 
     def _send_stream(self, msg_id: int) -> None:
         p = self.uav.pose()
@@ -314,8 +328,8 @@ class MavlinkPeer:
         else:
             self.uav.command(0.0, 0.0, 0.0, 0.0)  # the peer's "pilot" holds position
         self.uav.step(dt)
-        # auto-disarm: after landing, or 10 s armed on the ground without a takeoff
-        if self.armed and not self.uav.is_airborne() and self._target_alt_m is None:
+        # auto-disarm (copters): after landing, or 10 s armed on the ground without a takeoff
+        if self.armed and not self.rover and not self.uav.is_airborne() and self._target_alt_m is None:
             if (self._landed_t is not None and now - self._landed_t > 0.5) or now - self._armed_t > 10.0:
                 self._disarm("auto disarm")
 
@@ -442,6 +456,8 @@ class MavlinkPeer:
                              "Disarming motors" if self.flavour == "ardupilot" else f"Disarmed ({why})")
 
     def _takeoff(self, param7: float) -> int:
+        if self.rover:
+            return M.MAV_RESULT_UNSUPPORTED  # a rover has no takeoff
         if not self.armed:
             if self.flavour == "px4":
                 self._statustext(M.MAV_SEVERITY_CRITICAL, "Takeoff denied! Please arm first")
@@ -463,7 +479,8 @@ class MavlinkPeer:
         if name is None:
             return M.MAV_RESULT_DENIED if self.flavour == "px4" else M.MAV_RESULT_FAILED
         if self.flavour == "ardupilot":
-            if self.armed and name in ARDUCOPTER_NEEDS_POSITION and not self.position_ok:
+            needs_position = ARDUROVER_NEEDS_POSITION if self.rover else ARDUCOPTER_NEEDS_POSITION
+            if self.armed and name in needs_position and not self.position_ok:
                 self._statustext(M.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: requires position")
                 return M.MAV_RESULT_FAILED
         elif name == "OFFBOARD" and time.monotonic() - self._setpoint_t > self.offboard_timeout_s:
