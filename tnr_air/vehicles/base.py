@@ -130,3 +130,13 @@ def vehicle_clock(vehicle: Vehicle) -> tuple[Callable[[], float], bool]:
     if callable(sim_clock):
         return sim_clock, True
     return time.monotonic, False
+
+
+def wait_until(cond: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+    """Poll `cond` until it holds or `timeout_s` passes; its last answer."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(poll_s)
+    return cond()

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand
+from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_until
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink's import: MAVLink 2 (signing, extensions)
 
@@ -213,7 +213,7 @@ class MavlinkVehicle(Vehicle):
         for command, params in ((M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)),
                                 (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,))):
             self._command_long(command, *params)
-            if self._wait(lambda: bool(self._link.firmware), min(1.0, self.cfg.ack_timeout_s)):
+            if wait_until(lambda: bool(self._link.firmware), min(1.0, self.cfg.ack_timeout_s)):
                 return
         log.warning("mavlink: no AUTOPILOT_VERSION; firmware version unknown")
 
@@ -516,7 +516,7 @@ class MavlinkVehicle(Vehicle):
             result = self._command_ack(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
         if result != M.MAV_RESULT_ACCEPTED:
             raise self._refusal("takeoff", result, start)
-        reached = self._wait(lambda: (self.telemetry().altitude_m or 0.0) >= 0.9 * target,
+        reached = wait_until(lambda: (self.telemetry().altitude_m or 0.0) >= 0.9 * target,
                              self.cfg.takeoff_timeout_s)
         if not reached:
             raise VehicleError(f"{self._flavour}: takeoff to {target:.1f} m not reached within "
@@ -556,7 +556,7 @@ class MavlinkVehicle(Vehicle):
             self._engaged = was_engaged  # still in command: keep hovering
             raise self._refusal("to land", result, start)
         self._streaming = False
-        if not self._wait(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
+        if not wait_until(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
             raise VehicleError(f"{self._flavour}: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
 
     def disarm(self, force: bool = False) -> None:
@@ -575,7 +575,7 @@ class MavlinkVehicle(Vehicle):
         with self._lock:
             self._link.params.pop(name, None)
         self._send("param_set_send", *self._target, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
-        if not self._wait(lambda: name in self._link.params, self.cfg.ack_timeout_s):
+        if not wait_until(lambda: name in self._link.params, self.cfg.ack_timeout_s):
             raise VehicleError(f"{self._flavour}: no PARAM_VALUE after setting {name}")
         if abs(self._link.params[name] - value) > 1e-3:
             raise VehicleError(f"{self._flavour}: {name} stays {self._link.params[name]} after setting {value}")
@@ -606,14 +606,6 @@ class MavlinkVehicle(Vehicle):
             raise VehicleError("mavlink: not connected")
         if not self._link_ok:
             raise VehicleError(f"{self._flavour}: link lost (no heartbeat for {self.cfg.link_timeout_s:.1f} s)")
-
-    def _wait(self, cond: Callable[[], bool], timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            time.sleep(0.02)
-        return cond()
 
     # --- readings -------------------------------------------------------------------------------------------
 

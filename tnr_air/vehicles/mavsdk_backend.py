@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand
+from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_until
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger(__name__ + ".mavsdk")
@@ -231,7 +231,7 @@ class MavsdkVehicle(Vehicle):
             if not self._state.mode or self._state.mode == "UNKNOWN":
                 self._state.mode = tel.flight_mode().name
             self._state.armed = bool(tel.armed())
-        if not self._wait(lambda: self._state.mode not in ("", "UNKNOWN"), 1.5):
+        if not wait_until(lambda: self._state.mode not in ("", "UNKNOWN"), 1.5):
             log.warning("mavsdk: flight mode unknown")
 
     def _request_rates(self) -> None:
@@ -415,7 +415,7 @@ class MavsdkVehicle(Vehicle):
             self._action.takeoff()
         except action_mod.ActionError as exc:
             raise self._refusal("takeoff", exc.result.name, start) from exc
-        reached = self._wait(lambda: (self.telemetry().altitude_m or 0.0) >= 0.9 * target_m,
+        reached = wait_until(lambda: (self.telemetry().altitude_m or 0.0) >= 0.9 * target_m,
                              self.cfg.takeoff_timeout_s)
         if not reached:
             raise VehicleError(f"px4: takeoff to {target_m:.1f} m not reached within "
@@ -470,7 +470,7 @@ class MavsdkVehicle(Vehicle):
             self._engaged = was_engaged  # still in command: keep hovering
             raise self._refusal("to land", exc.result.name, start) from exc
         self._drop_offboard()
-        if not self._wait(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
+        if not wait_until(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
             raise VehicleError(f"px4: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
 
     def emergency_stop(self) -> None:
@@ -517,14 +517,6 @@ class MavsdkVehicle(Vehicle):
         texts = self._texts_since(since_t)
         words = "; ".join(dict.fromkeys(texts)) if texts else "no STATUSTEXT"
         return VehicleError(f"px4 refused {what}: {result}: {words}")
-
-    def _wait(self, cond: Callable[[], bool], timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            time.sleep(0.02)
-        return cond()
 
     # --- readings -------------------------------------------------------------------------------------------
 
