@@ -102,3 +102,23 @@ def test_weights_hash_identifies_the_network(extractors):
     b = extractors("aliked", "n16").weights_hash()
     assert len(a) == 16 and a != b
     assert extractors("xfeat", None).weights_hash() != a
+
+
+@pytest.mark.parametrize("size", [(336, 336), (512, 192), (640, 480)])
+def test_xfeat_post_processing_matches_kornia(size):
+    """Our NMS/top-k after XFeat's network must give exactly what kornia's detectAndCompute gives, including
+    at a size that is not a multiple of 32 (kornia resizes to one)."""
+    import cv2
+    import torch
+
+    ext = create_extractor(FeaturesConfig(extractor="xfeat", keep_aspect=False, working_width=size[0],
+                                          working_height=size[1], max_keypoints=1024))
+    img = cv2.resize(skimage.data.coffee(), size)
+    x = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255.0
+    with torch.inference_mode():
+        ref = ext.model.detectAndCompute(x.contiguous(memory_format=torch.channels_last), top_k=1024)[0]
+        kp, desc, scores = ext._detect_and_describe(x.contiguous(memory_format=torch.channels_last))
+    assert len(kp) == len(ref["keypoints"]) > 500
+    assert torch.equal(kp, ref["keypoints"])
+    assert torch.allclose(desc, ref["descriptors"], atol=1e-6)
+    assert torch.allclose(scores, ref["scores"], atol=1e-6)

@@ -111,3 +111,19 @@ def test_bfloat16_precision_finds_the_same_shift():
     ref = random_features(rng)
     r = HistogramOfShifts(HosConfig(precision="bfloat16")).compare(shifted(ref, 33.0, 2.0), [ref])[0]
     assert r.dx == pytest.approx(33.0, abs=0.01) and r.dy == pytest.approx(2.0, abs=0.01)
+
+
+def test_bfloat16_near_ties_stay_one_to_one():
+    """Each reference point gets two query points whose descriptors differ far below bfloat16's resolution.
+    float32 keeps exactly one mutual match per reference point; so must bfloat16, by its exact tie-break."""
+    rng = np.random.default_rng(9)
+    ref = random_features(rng, n=200)
+    twin = ref.descriptors + rng.normal(scale=2e-4, size=ref.descriptors.shape).astype(np.float32)
+    twin /= np.linalg.norm(twin, axis=1, keepdims=True)
+    query = Features(np.concatenate([ref.keypoints + 20.0, rng.uniform(0, 336, (200, 2)).astype(np.float32)]),
+                     np.concatenate([ref.descriptors, twin]), np.full(400, 0.5, np.float32), ref.image_size)
+    exact = HistogramOfShifts(HosConfig(precision="float32")).compare(query, [ref])[0]
+    low = HistogramOfShifts(HosConfig(precision="bfloat16")).compare(query, [ref])[0]
+    assert exact.n_matches == 200
+    assert low.n_matches == 200
+    assert low.dx == pytest.approx(exact.dx, abs=0.5) and low.dy == pytest.approx(exact.dy, abs=0.5)

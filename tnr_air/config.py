@@ -113,7 +113,7 @@ class HosConfig:
     min_matches: int = 5
     min_similarity: float = 0.6  # descriptor cosine below which a mutual match is ignored
     refine_radius_px: float = 8.0
-    precision: Literal["auto", "float32", "bfloat16"] = "float32"  # descriptor matmul; auto = bf16 where native
+    precision: Literal["auto", "float32", "bfloat16"] = "auto"  # descriptor matmul; auto = bf16 where native
 
     def validate(self, key: str) -> None:
         _check(self.bin_px > 0, f"{key}.bin_px", "must be positive")

@@ -12,12 +12,11 @@ resolution and are scaled by the query's `Features.scale`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from tnr_air.config import HosConfig
 from tnr_air.features.base import Features
@@ -47,6 +46,19 @@ class PaddedFeatures:
     desc: torch.Tensor
     score: torch.Tensor
     valid: torch.Tensor
+    _desc_t: dict = field(default_factory=dict, repr=False)
+
+    def desc_t(self, dtype: torch.dtype) -> torch.Tensor:
+        """All descriptors as one (D, K*M) matrix in `dtype`, made once: one matmul against the query then
+        gives (N, K, M), whose reductions over both axes run on contiguous memory. A low-precision matrix gets an
+        extra row of ones (see `_LOW_PRECISION_OFFSET`)."""
+        if dtype not in self._desc_t:
+            k, m, d = self.desc.shape
+            flat = self.desc.reshape(k * m, d)
+            if dtype != torch.float32:
+                flat = torch.cat([flat, torch.ones(k * m, 1, device=flat.device)], dim=1)
+            self._desc_t[dtype] = flat.t().to(dtype).contiguous()
+        return self._desc_t[dtype]
 
     @classmethod
     def stack(cls, feats: Sequence[Features], dim: int | None = None, device: str = "cpu") -> "PaddedFeatures":
@@ -82,6 +94,23 @@ def _gaussian_kernel(sigma_bins: float) -> torch.Tensor:
     return k / k.sum()
 
 
+# A bfloat16 matmul rounds its output to 8 significant bits: 0.004 near a cosine of 0.9, enough for near-ties
+# between candidates to come out equal. With one more descriptor dimension (-c in the query, 1 in the
+# references) the matmul returns cosine - c instead, a number near zero where bfloat16 steps are 4-16x finer, at
+# no extra cost; the ranking does not change.
+_LOW_PRECISION_OFFSET = 0.8
+# rounding of the inputs (~3e-4 on a 64-D cosine) and of the output (1e-3 near 0.2) together stay below this
+_LOW_PRECISION_TOLERANCE = 2e-3
+
+
+def _band_matrix(kernel: torch.Tensor, n: int) -> torch.Tensor:
+    """(n, n) matrix B with (B @ v)[i] = sum_j kernel[j - i + r] v[j]: a zero-padded 1-D convolution."""
+    r = kernel.numel() // 2
+    offset = torch.arange(n)[None, :] - torch.arange(n)[:, None] + r
+    inside = (offset >= 0) & (offset < kernel.numel())
+    return torch.where(inside, kernel[offset.clamp(0, kernel.numel() - 1)], torch.zeros(()))
+
+
 def _matmul_dtype(precision: str, device: str) -> torch.dtype:
     """bfloat16 halves the descriptor matmul's cost where the CPU has native bf16 (AMX/AVX512-BF16) or on CUDA;
     nearest-neighbour choices barely change at its 3 significant digits."""
@@ -107,6 +136,16 @@ class HistogramOfShifts:
         s = cfg.sigma_px / cfg.bin_px
         self._kernel = _gaussian_kernel(s).to(device) if s > 0.05 else None
         self.dtype = _matmul_dtype(cfg.precision, device)
+        self._blur_cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def _blur_matrices(self, ny: int, nx: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The separable Gaussian blur as two banded matrices (zero outside the histogram): on a CPU two small
+        matmuls take a tenth of the time of the equivalent convolutions."""
+        key = (ny, nx)
+        if key not in self._blur_cache:
+            self._blur_cache[key] = (_band_matrix(self._kernel, ny).to(self.device),
+                                     _band_matrix(self._kernel, nx).t().contiguous().to(self.device))
+        return self._blur_cache[key]
 
     def compare(self, query: Features, refs: Sequence[Features] | PaddedFeatures) -> list[ShiftResult]:
         padded = refs if isinstance(refs, PaddedFeatures) else PaddedFeatures.stack(
@@ -132,13 +171,29 @@ class HistogramOfShifts:
 
         # mutual nearest neighbours on cosine similarity. Padded reference rows have zero descriptors, so they
         # score 0 and are removed by the validity check below; no masked copy of the (K, N, M) tensor is needed.
-        sim = torch.matmul(qdesc.to(self.dtype), ref.desc.to(self.dtype).transpose(1, 2))  # (K, N, M)
-        best_q, q2r = sim.max(dim=2)  # (K, N)
-        col_max = sim.amax(dim=1)  # (K, M): best similarity of each reference keypoint to any query keypoint
-        mutual = best_q >= torch.gather(col_max, 1, q2r)
-        mutual &= best_q.float() >= cfg.min_similarity
-        mutual &= torch.gather(ref.valid, 1, q2r)
+        qmat = qdesc
+        if self.dtype != torch.float32:
+            qmat = torch.cat([qdesc, torch.full((n, 1), -_LOW_PRECISION_OFFSET, device=dev)], dim=1)
+        sim = torch.matmul(qmat.to(self.dtype), ref.desc_t(self.dtype)).view(n, k, m)
+        best_q, q2r = sim.max(dim=2)  # (N, K)
+        col_max = sim.amax(dim=0)  # (K, M): best similarity of each reference keypoint to any query keypoint
         del sim
+        best_q, q2r = best_q.t(), q2r.t().contiguous()  # (K, N)
+        low_precision = self.dtype != torch.float32
+        # in low precision, a query point within rounding of the column's best still claims the reference point;
+        # the exact tie-break below keeps the truly closest claimant
+        tolerance = _LOW_PRECISION_TOLERANCE if low_precision else 0.0
+        mutual = best_q.float() >= torch.gather(col_max, 1, q2r).float() - tolerance
+        # the exact (float32) similarity of each chosen pair, for the threshold and the tie-break below
+        d = qdesc.shape[1]
+        exact = (qdesc[None] * torch.gather(ref.desc, 1, q2r[..., None].expand(k, n, d))).sum(-1)  # (K, N)
+        mutual &= exact >= cfg.min_similarity
+        mutual &= torch.gather(ref.valid, 1, q2r)
+        if low_precision:
+            # several query points can claim one reference point: keep only the truly closest (as float32 does)
+            claim = torch.where(mutual, exact, torch.full_like(exact, -2.0))
+            best_claim = torch.full((k, m), -2.0, device=dev).scatter_reduce(1, q2r, claim, "amax")
+            mutual &= claim >= torch.gather(best_claim, 1, q2r)
 
         rxy = torch.gather(ref.xy, 1, q2r[..., None].expand(k, n, 2))  # (K, N, 2)
         shift = qxy[None] - rxy  # (K, N, 2) input pixels
@@ -155,13 +210,10 @@ class HistogramOfShifts:
         flat = torch.where(inside, iy * nx + ix, torch.zeros_like(ix))
         hist = torch.zeros(k, ny * nx, device=dev)
         hist.scatter_add_(1, flat, weight * inside)
-        hist = hist.view(k, 1, ny, nx)
         if self._kernel is not None:
-            kern = self._kernel
-            r = kern.numel() // 2
-            hist = F.conv2d(F.pad(hist, (r, r, 0, 0)), kern.view(1, 1, 1, -1))
-            hist = F.conv2d(F.pad(hist, (0, 0, r, r)), kern.view(1, 1, -1, 1))
-        hist = hist.view(k, ny * nx)
+            blur_y, blur_x = self._blur_matrices(ny, nx)
+            hist = torch.matmul(blur_y, torch.matmul(hist.view(k, ny, nx), blur_x))
+        hist = hist.reshape(k, ny * nx)
         peak_val, peak_idx = hist.max(dim=1)
         px = ((peak_idx % nx) - nx // 2).float() * bx  # (K,)
         py = ((peak_idx // nx) - ny // 2).float() * by
