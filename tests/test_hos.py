@@ -114,7 +114,7 @@ def test_bfloat16_precision_finds_the_same_shift():
 
 
 def test_bfloat16_near_ties_stay_one_to_one():
-    """Each reference point gets two query points whose descriptors differ far below bfloat16's resolution.
+    """Mutual matching: each reference point gets two query points whose descriptors differ below bfloat16's resolution.
     float32 keeps exactly one mutual match per reference point; so must bfloat16, by its exact tie-break."""
     rng = np.random.default_rng(9)
     ref = random_features(rng, n=200)
@@ -122,8 +122,28 @@ def test_bfloat16_near_ties_stay_one_to_one():
     twin /= np.linalg.norm(twin, axis=1, keepdims=True)
     query = Features(np.concatenate([ref.keypoints + 20.0, rng.uniform(0, 336, (200, 2)).astype(np.float32)]),
                      np.concatenate([ref.descriptors, twin]), np.full(400, 0.5, np.float32), ref.image_size)
-    exact = HistogramOfShifts(HosConfig(precision="float32")).compare(query, [ref])[0]
-    low = HistogramOfShifts(HosConfig(precision="bfloat16")).compare(query, [ref])[0]
+    exact = HistogramOfShifts(HosConfig(precision="float32", neighbours=1)).compare(query, [ref])[0]
+    low = HistogramOfShifts(HosConfig(precision="bfloat16", neighbours=1)).compare(query, [ref])[0]
     assert exact.n_matches == 200
     assert low.n_matches == 200
     assert low.dx == pytest.approx(exact.dx, abs=0.5) and low.dy == pytest.approx(exact.dy, abs=0.5)
+
+
+def test_two_neighbours_vote_for_the_second_best_match_too():
+    """A query point whose true match is only its second-nearest reference point (a decoy is nearer) still
+    votes the true shift with `neighbours: 2`; with mutual nearest neighbours those votes are lost."""
+    rng = np.random.default_rng(10)
+    ref = random_features(rng, n=200)
+    # decoys: near-copies of the first 150 descriptors at random positions, slightly closer to the query
+    query = shifted(ref, 25.0, -6.0)
+    noise = rng.normal(scale=0.05, size=(150, 64)).astype(np.float32)
+    decoy_desc = query.descriptors[:150] + 0.3 * noise
+    decoy_desc /= np.linalg.norm(decoy_desc, axis=1, keepdims=True)
+    query.descriptors[:150] = (query.descriptors[:150] + 0.6 * noise) / np.linalg.norm(
+        query.descriptors[:150] + 0.6 * noise, axis=1, keepdims=True)
+    refs = Features(np.concatenate([ref.keypoints, rng.uniform(0, 336, (150, 2)).astype(np.float32)]),
+                    np.concatenate([ref.descriptors, decoy_desc]), np.full(350, 0.5, np.float32), ref.image_size)
+    mutual = HistogramOfShifts(HosConfig(neighbours=1, min_similarity=0.0)).compare(query, [refs])[0]
+    two = HistogramOfShifts(HosConfig(neighbours=2, min_similarity=0.0)).compare(query, [refs])[0]
+    assert two.dx == pytest.approx(25.0, abs=0.5) and two.dy == pytest.approx(-6.0, abs=0.5)
+    assert two.peak_votes > 2 * mutual.peak_votes

@@ -100,3 +100,31 @@ def test_protocol_bounds():
     s = protocol_scores([(t, -10.0), (t, 30.0), (t, None)], fx)
     assert s["correct_share"] == pytest.approx(1 / 3)
     assert s["per_transform"][(0.36, 0.0)]["std_px"] == pytest.approx(20.0)
+
+
+def test_impostor_level_keeps_a_generic_node_from_outranking_the_true_place():
+    """Node 5 holds a little of every other node (generic texture); the query is node 20 plus twice as much of
+    node 5. The raw HoS similarity prefers node 5; divided by each node's impostor level, node 20 wins."""
+    from tnr_air.features import Features
+
+    rng = np.random.default_rng(11)
+
+    def node(n=200):
+        return Features(rng.uniform(0, 336, (n, 2)).astype(np.float32), unit_rows(rng, n, 64),
+                        np.full(n, 0.5, np.float32), (336, 336))
+
+    nodes = [node() for _ in range(40)]
+    parts = [nodes[i] for i in range(40) if i != 5]
+    xy = np.concatenate([p.keypoints[:8] for p in parts])
+    desc = np.concatenate([p.descriptors[:8] for p in parts])
+    nodes[5] = Features(xy, desc, np.full(len(xy), 0.5, np.float32), (336, 336))
+    true, generic = nodes[20], nodes[5]
+    q_xy = np.concatenate([true.keypoints[50:90], generic.keypoints[:80]]) + np.float32(12.0)
+    q_desc = np.concatenate([true.descriptors[50:90], generic.descriptors[:80]])
+    query = Features(q_xy, q_desc, np.full(len(q_xy), 0.5, np.float32), (336, 336))
+    db = FeatureList(nodes)
+    raw = PlaceRecognizer(db, VprConfig(impostor_samples=0), HosConfig()).recognize(query, candidates=range(40))
+    assert raw[0].node == 5
+    ranked = PlaceRecognizer(db, VprConfig(), HosConfig()).recognize(query, candidates=range(40))
+    assert ranked[0].node == 20
+    assert ranked[0].dx == pytest.approx(12.0, abs=0.5)

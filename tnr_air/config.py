@@ -111,7 +111,10 @@ class HosConfig:
     max_shift_x_px: float = 168.0
     max_shift_y_px: float = 84.0
     min_matches: int = 5
-    min_similarity: float = 0.6  # descriptor cosine below which a mutual match is ignored
+    min_similarity: float = 0.65  # descriptor cosine below which a match is ignored
+    # 1: mutual nearest neighbours (the paper). n >= 2: every query keypoint votes for its n nearest reference
+    # keypoints; under seasonal change the true match is often the second, and wrong votes scatter
+    neighbours: int = 2
     refine_radius_px: float = 8.0
     precision: Literal["auto", "float32", "bfloat16"] = "auto"  # descriptor matmul; auto = bf16 where native
 
@@ -121,6 +124,7 @@ class HosConfig:
         _check(self.max_shift_x_px > self.bin_px, f"{key}.max_shift_x_px", "must exceed bin_px")
         _check(self.max_shift_y_px > self.bin_px, f"{key}.max_shift_y_px", "must exceed bin_px")
         _check(self.min_matches >= 1, f"{key}.min_matches", "must be at least 1")
+        _check(1 <= self.neighbours <= 8, f"{key}.neighbours", "must be 1 (mutual nearest neighbours) to 8")
         _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
         _check(self.refine_radius_px > 0, f"{key}.refine_radius_px", "must be positive")
 
@@ -132,9 +136,16 @@ class VprConfig:
     top_k: int = 50
     global_descriptor: Literal["pooled"] = "pooled"
     exact_search_max: int = 20000  # above this many nodes, stage 1 uses an approximate (HNSW) index
+    # stage 2 ranks by HoS similarity divided by the node's mean similarity to this many other map images (more
+    # than `impostor_gap` nodes away): a node full of generic texture (foliage) scores high against anything.
+    # 0 ranks by the raw similarity.
+    impostor_samples: int = 32
+    impostor_gap: int = 2
 
     def validate(self, key: str) -> None:
         _check(self.top_k >= 1, f"{key}.top_k", "must be at least 1")
+        _check(self.impostor_samples >= 0, f"{key}.impostor_samples", "must be >= 0")
+        _check(self.impostor_gap >= 0, f"{key}.impostor_gap", "must be >= 0")
         _check(self.exact_search_max >= 1, f"{key}.exact_search_max", "must be at least 1")
 
 

@@ -160,44 +160,79 @@ class HistogramOfShifts:
         with torch.inference_mode():
             return self._compare(query, padded)
 
-    def _compare(self, query: Features, ref: PaddedFeatures) -> list[ShiftResult]:
-        cfg = self.cfg
-        dev = self.device
-        qxy = torch.from_numpy(query.keypoints).to(dev)  # (N, 2)
-        qdesc = torch.from_numpy(query.descriptors).to(dev)  # (N, D)
-        qscore = torch.from_numpy(query.scores).to(dev)  # (N,)
-        n = qxy.shape[0]
+    def _similarity(self, qdesc: torch.Tensor, ref: PaddedFeatures) -> torch.Tensor:
+        """(N, K, M) cosine similarities (minus `_LOW_PRECISION_OFFSET` in low precision). Padded reference rows
+        have zero descriptors, so they score 0 and are removed by the validity checks; no masked copy is needed."""
+        n = qdesc.shape[0]
         k, m = ref.valid.shape
-
-        # mutual nearest neighbours on cosine similarity. Padded reference rows have zero descriptors, so they
-        # score 0 and are removed by the validity check below; no masked copy of the (K, N, M) tensor is needed.
         qmat = qdesc
         if self.dtype != torch.float32:
-            qmat = torch.cat([qdesc, torch.full((n, 1), -_LOW_PRECISION_OFFSET, device=dev)], dim=1)
-        sim = torch.matmul(qmat.to(self.dtype), ref.desc_t(self.dtype)).view(n, k, m)
+            qmat = torch.cat([qdesc, torch.full((n, 1), -_LOW_PRECISION_OFFSET, device=self.device)], dim=1)
+        return torch.matmul(qmat.to(self.dtype), ref.desc_t(self.dtype)).view(n, k, m)
+
+    def _exact_similarity(self, qdesc: torch.Tensor, q_idx: torch.Tensor, ref: PaddedFeatures,
+                          r_idx: torch.Tensor) -> torch.Tensor:
+        """float32 cosine of each chosen pair (K, V): for the threshold and the low-precision tie-break."""
+        d = qdesc.shape[1]
+        rdesc = torch.gather(ref.desc, 1, r_idx[..., None].expand(*r_idx.shape, d))
+        return (qdesc[q_idx] * rdesc).sum(-1)
+
+    def _mutual_matches(self, qdesc: torch.Tensor, ref: PaddedFeatures):
+        """Mutual nearest neighbours: query index (K, N), reference index (K, N), kept (K, N)."""
+        dev = self.device
+        n = qdesc.shape[0]
+        k, m = ref.valid.shape
+        sim = self._similarity(qdesc, ref)
         best_q, q2r = sim.max(dim=2)  # (N, K)
         col_max = sim.amax(dim=0)  # (K, M): best similarity of each reference keypoint to any query keypoint
         del sim
         best_q, q2r = best_q.t(), q2r.t().contiguous()  # (K, N)
+        q_idx = torch.arange(n, device=dev).expand(k, n)
         low_precision = self.dtype != torch.float32
         # in low precision, a query point within rounding of the column's best still claims the reference point;
         # the exact tie-break below keeps the truly closest claimant
         tolerance = _LOW_PRECISION_TOLERANCE if low_precision else 0.0
         mutual = best_q.float() >= torch.gather(col_max, 1, q2r).float() - tolerance
-        # the exact (float32) similarity of each chosen pair, for the threshold and the tie-break below
-        d = qdesc.shape[1]
-        exact = (qdesc[None] * torch.gather(ref.desc, 1, q2r[..., None].expand(k, n, d))).sum(-1)  # (K, N)
-        mutual &= exact >= cfg.min_similarity
+        exact = self._exact_similarity(qdesc, q_idx, ref, q2r)
+        mutual &= exact >= self.cfg.min_similarity
         mutual &= torch.gather(ref.valid, 1, q2r)
         if low_precision:
             # several query points can claim one reference point: keep only the truly closest (as float32 does)
             claim = torch.where(mutual, exact, torch.full_like(exact, -2.0))
             best_claim = torch.full((k, m), -2.0, device=dev).scatter_reduce(1, q2r, claim, "amax")
             mutual &= claim >= torch.gather(best_claim, 1, q2r)
+        return q_idx, q2r, mutual
 
-        rxy = torch.gather(ref.xy, 1, q2r[..., None].expand(k, n, 2))  # (K, N, 2)
-        shift = qxy[None] - rxy  # (K, N, 2) input pixels
-        weight = (qscore[None] + torch.gather(ref.score, 1, q2r)) * mutual
+    def _nearest_matches(self, qdesc: torch.Tensor, ref: PaddedFeatures, count: int):
+        """Each query point with its `count` nearest reference points (no mutual check): (K, N*count) each."""
+        n = qdesc.shape[0]
+        k, m = ref.valid.shape
+        count = min(count, m)
+        sim = self._similarity(qdesc, ref)
+        _, r_idx = sim.topk(count, dim=2, sorted=False)  # (N, K, count)
+        del sim
+        r_idx = r_idx.permute(1, 0, 2).reshape(k, n * count)
+        q_idx = torch.arange(n, device=self.device).repeat_interleave(count).expand(k, n * count)
+        ok = self._exact_similarity(qdesc, q_idx, ref, r_idx) >= self.cfg.min_similarity
+        ok &= torch.gather(ref.valid, 1, r_idx)
+        return q_idx, r_idx, ok
+
+    def _compare(self, query: Features, ref: PaddedFeatures) -> list[ShiftResult]:
+        cfg = self.cfg
+        dev = self.device
+        qxy = torch.from_numpy(query.keypoints).to(dev)  # (N, 2)
+        qdesc = torch.from_numpy(query.descriptors).to(dev)  # (N, D)
+        qscore = torch.from_numpy(query.scores).to(dev)  # (N,)
+        k = len(ref)
+
+        if cfg.neighbours == 1:
+            q_idx, r_idx, ok = self._mutual_matches(qdesc, ref)
+        else:
+            q_idx, r_idx, ok = self._nearest_matches(qdesc, ref, cfg.neighbours)
+        rxy = torch.gather(ref.xy, 1, r_idx[..., None].expand(*r_idx.shape, 2))  # (K, V, 2)
+        shift = qxy[q_idx] - rxy  # (K, V, 2) input pixels
+        weight = (qscore[q_idx] + torch.gather(ref.score, 1, r_idx)) * ok
+        mutual = ok
 
         # histogram in working-resolution pixels, so the config's bins mean the same at any input size
         sx, sy = query.scale

@@ -3,6 +3,11 @@
 Stage 1 ranks every node of the map by its global descriptor and keeps the top K; stage 2 re-ranks those K by
 the histogram-of-shifts similarity and gives each its image shift. Passing `candidates` skips stage 1 (the
 particle filter does this while it is confident).
+
+Stage 2 ranks by `score` = similarity / the node's impostor level: the node's mean HoS similarity to a fixed
+sample of other map images that are not its neighbours, computed from the map alone the first time the node is a
+candidate, then cached. Images of generic texture (foliage, gravel) match everything a little; this keeps them
+from outranking the true place (on grief-seasons recall@1 over all places goes from 0.64 to 0.70).
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ class PlaceMatch:
     dy: Optional[float]
     n_matches: int
     stage1_similarity: Optional[float]  # cosine of the global descriptors; None when stage 1 was skipped
+    score: float = 0.0  # what stage 2 ranks by: similarity / the node's impostor level (= similarity without it)
 
 
 class PlaceRecognizer:
@@ -64,6 +70,7 @@ class PlaceRecognizer:
         self.hos = HistogramOfShifts(hos or HosConfig(), device=device)
         self.device = device
         self._index: Optional[GlobalIndex] = None
+        self._impostor: dict[int, float] = {}
 
     @property
     def index(self) -> GlobalIndex:
@@ -89,7 +96,30 @@ class PlaceRecognizer:
         refs = PaddedFeatures.stack([self.db.features(i) for i in nodes], dim=query.dim if len(query) else None,
                                     device=self.device)
         results = self.hos.compare(query, refs)
-        matches = [PlaceMatch(node, r.similarity, r.dx, r.dy, r.n_matches, stage1.get(node))
+        matches = [PlaceMatch(node, r.similarity, r.dx, r.dy, r.n_matches, stage1.get(node),
+                              r.similarity / self.impostor_level(node))
                    for node, r in zip(nodes, results)]
-        matches.sort(key=lambda m: (-m.similarity, -(m.stage1_similarity or 0.0), m.node))
+        matches.sort(key=lambda m: (-m.score, -(m.stage1_similarity or 0.0), m.node))
         return matches
+
+    def impostor_level(self, node: int) -> float:
+        """The node's mean HoS similarity to up to `impostor_samples` map images more than `impostor_gap` nodes
+        away, evenly spread along the route (deterministic); 1.0 when disabled or the map is too small."""
+        if node in self._impostor:
+            return self._impostor[node]
+        cfg = self.cfg
+        n = len(self.db)
+        others = [i for i in range(n) if abs(i - node) > cfg.impostor_gap]
+        level = 1.0
+        if cfg.impostor_samples > 0 and others:
+            pick = sorted({others[int(round(t))] for t in np.linspace(0, len(others) - 1,
+                                                                       min(cfg.impostor_samples, len(others)))})
+            feats = self.db.features(node)
+            refs = PaddedFeatures.stack([self.db.features(i) for i in pick + [node]],
+                                        dim=feats.dim if len(feats) else None, device=self.device)
+            sims = [r.similarity for r in self.hos.compare(feats, refs)]
+            # the node against itself is the scale (on real routes the level is 2-6% of it): a node that matches
+            # nothing else gets a floor of 0.5% of it, not a level near 0 that would make any weak match look certain
+            level = max(float(np.mean(sims[:-1])), 0.005 * sims[-1], 1e-6)
+        self._impostor[node] = level
+        return level
