@@ -28,17 +28,20 @@ def main() -> None:
     _common.set_threads(args.threads)
     rng = np.random.default_rng(0)
     rows = []
-    for precision in ("float32", "bfloat16"):
-        hos = HistogramOfShifts(HosConfig(precision=precision))
+    # the default matmul is `auto`: bfloat16 where the CPU has it natively (AMX/AVX512-BF16), else float32
+    for precision, neighbours in (("bfloat16", 2), ("float32", 2), ("bfloat16", 1), ("float32", 1)):
+        hos = HistogramOfShifts(HosConfig(precision=precision, neighbours=neighbours))
         for n in (512, 1024):
             query = features(rng, n)
             for k in (1, 10, 50):
                 refs = PaddedFeatures.stack([features(rng, n) for _ in range(k)])
                 ms = _common.time_ms(lambda: hos.compare(query, refs), repeats=15 if k < 50 else 5)
-                rows.append({"precision": precision, "keypoints": n, "K": k, "ms": ms, "ms_per_pair": ms / k})
+                rows.append({"precision": precision, "neighbours": "2 nearest" if neighbours == 2 else "mutual",
+                             "keypoints": n, "K": k, "ms": ms, "ms_per_pair": ms / k})
     print(f"Histogram of shifts, median ms per call (padded references prepared once); {args.threads} threads; "
           f"{_common.machine()}")
-    print(format_table(rows, [("precision", "matmul", None), ("keypoints", "keypoints", None), ("K", "K", None),
+    print(format_table(rows, [("precision", "matmul", None), ("neighbours", "matches", None),
+                              ("keypoints", "keypoints", None), ("K", "K", None),
                               ("ms", "ms/call", ".1f"), ("ms_per_pair", "ms/pair", ".2f")]))
 
 

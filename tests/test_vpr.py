@@ -123,8 +123,12 @@ def test_impostor_level_keeps_a_generic_node_from_outranking_the_true_place():
     q_desc = np.concatenate([true.descriptors[50:90], generic.descriptors[:80]])
     query = Features(q_xy, q_desc, np.full(len(q_xy), 0.5, np.float32), (336, 336))
     db = FeatureList(nodes)
-    raw = PlaceRecognizer(db, VprConfig(impostor_samples=0), HosConfig()).recognize(query, candidates=range(40))
+    raw = PlaceRecognizer(db, VprConfig(impostor_samples=0, top_k=40), HosConfig()).recognize(query)
     assert raw[0].node == 5
-    ranked = PlaceRecognizer(db, VprConfig(), HosConfig()).recognize(query, candidates=range(40))
+    ranked = PlaceRecognizer(db, VprConfig(top_k=40), HosConfig()).recognize(query)
     assert ranked[0].node == 20
     assert ranked[0].dx == pytest.approx(12.0, abs=0.5)
+    # a tracking window (given candidates) ranks by the raw similarity and computes no impostor level
+    rec = PlaceRecognizer(db, VprConfig(), HosConfig())
+    window = rec.recognize(query, candidates=range(40))
+    assert window[0].node == 5 and window[0].score == window[0].similarity and not rec._impostor

@@ -4,9 +4,9 @@ Stage 1 ranks every node of the map by its global descriptor and keeps the top K
 the histogram-of-shifts similarity and gives each its image shift. Passing `candidates` skips stage 1 (the
 particle filter does this while it is confident).
 
-Stage 2 ranks by `score` = similarity / the node's impostor level: the node's mean HoS similarity to a fixed
-sample of other map images that are not its neighbours, computed from the map alone the first time the node is a
-candidate, then cached. Images of generic texture (foliage, gravel) match everything a little; this keeps them
+After stage 1, stage 2 ranks by `score` = similarity / the node's impostor level: the node's mean HoS similarity
+to a fixed sample of other map images that are not its neighbours, computed from the map alone the first time
+the node is a candidate, then cached (with given candidates the score is the raw similarity). Images of generic texture (foliage, gravel) match everything a little; this keeps them
 from outranking the true place (on grief-seasons recall@1 over all places goes from 0.64 to 0.70).
 """
 
@@ -59,7 +59,7 @@ class PlaceMatch:
     dy: Optional[float]
     n_matches: int
     stage1_similarity: Optional[float]  # cosine of the global descriptors; None when stage 1 was skipped
-    score: float = 0.0  # what stage 2 ranks by: similarity / the node's impostor level (= similarity without it)
+    score: float = 0.0  # what stage 2 ranks by: similarity / the node's impostor level after stage 1, else similarity
 
 
 class PlaceRecognizer:
@@ -96,8 +96,11 @@ class PlaceRecognizer:
         refs = PaddedFeatures.stack([self.db.features(i) for i in nodes], dim=query.dim if len(query) else None,
                                     device=self.device)
         results = self.hos.compare(query, refs)
+        # a global search ranks by the impostor-normalised score; a tracking window (given candidates) feeds the
+        # particle filter, which takes raw similarities, so it skips the normalisation and its first-time cost
+        normalise = candidates is None
         matches = [PlaceMatch(node, r.similarity, r.dx, r.dy, r.n_matches, stage1.get(node),
-                              r.similarity / self.impostor_level(node))
+                              r.similarity / self.impostor_level(node) if normalise else r.similarity)
                    for node, r in zip(nodes, results)]
         matches.sort(key=lambda m: (-m.score, -(m.stage1_similarity or 0.0), m.node))
         return matches
