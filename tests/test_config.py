@@ -54,3 +54,15 @@ def test_not_yaml_and_missing_file(tmp_path):
         load_config(write(tmp_path, "features: [unclosed\n"))
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_matching_defaults_follow_the_extractor_unless_set():
+    from tnr_air.config import HOS_MATCHING_DEFAULTS, HosConfig
+
+    assert HosConfig().for_extractor("xfeat").neighbours == 2
+    aliked = HosConfig().for_extractor("aliked")
+    assert (aliked.neighbours, aliked.min_similarity) == HOS_MATCHING_DEFAULTS["aliked"]
+    pinned = HosConfig(neighbours=3, min_similarity=0.7).for_extractor("orb")
+    assert (pinned.neighbours, pinned.min_similarity) == (3, 0.7)
+    with pytest.raises(ConfigError, match="hos.neighbours"):
+        load_config(overrides={"hos": {"neighbours": 0}})

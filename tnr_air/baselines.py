@@ -41,7 +41,7 @@ def replay(vehicle: Vehicle, cfg: Config, route: RouteMap, *, correct_with_sift:
     if correct_with_sift:
         sift_cfg = replace(cfg, features=replace(cfg.features, extractor="sift"))
         extractor = create_extractor(sift_cfg.features)
-        hos = HistogramOfShifts(sift_cfg.hos)
+        hos = HistogramOfShifts(sift_cfg.hos.for_extractor("sift"))
     odometry = create_odometry(cfg.odometry)
     distances = route.distances
     vehicle.takeoff()

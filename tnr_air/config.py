@@ -102,6 +102,18 @@ class FeaturesConfig:
                    f"unknown ALIKED variant {self.variant!r}; choose t16, n16, n16rot or n32")
 
 
+# Matching per extractor, tuned on grief-seasons (bench/accuracy.py): (neighbours, min_similarity). Descriptor
+# cosines mean different things per network: ALIKED's and ORB's good matches sit lower than XFeat's, and only
+# XFeat, SIFT and ORB gain from voting two neighbours.
+HOS_MATCHING_DEFAULTS: dict[str, tuple[int, float]] = {
+    "xfeat": (2, 0.65),
+    "aliked": (1, 0.5),
+    "sift": (2, 0.6),
+    "orb": (2, 0.5),
+    "d2net": (1, 0.6),  # the paper's mutual nearest neighbours
+}
+
+
 @dataclass(frozen=True)
 class HosConfig:
     """Histogram of shifts, in pixels of the working resolution."""
@@ -111,12 +123,21 @@ class HosConfig:
     max_shift_x_px: float = 168.0
     max_shift_y_px: float = 84.0
     min_matches: int = 5
-    min_similarity: float = 0.65  # descriptor cosine below which a match is ignored
+    # descriptor cosine below which a match is ignored; None: the extractor's default (HOS_MATCHING_DEFAULTS)
+    min_similarity: Optional[float] = None
     # 1: mutual nearest neighbours (the paper). n >= 2: every query keypoint votes for its n nearest reference
-    # keypoints; under seasonal change the true match is often the second, and wrong votes scatter
-    neighbours: int = 2
+    # keypoints; under seasonal change the true match is often the second, and wrong votes scatter.
+    # None: the extractor's default
+    neighbours: Optional[int] = None
     refine_radius_px: float = 8.0
     precision: Literal["auto", "float32", "bfloat16"] = "auto"  # descriptor matmul; auto = bf16 where native
+
+    def for_extractor(self, extractor: str) -> "HosConfig":
+        """This config with the unset matching keys filled in with `extractor`'s defaults."""
+        neighbours, min_similarity = HOS_MATCHING_DEFAULTS.get(extractor, HOS_MATCHING_DEFAULTS["xfeat"])
+        return dataclasses.replace(
+            self, neighbours=self.neighbours if self.neighbours is not None else neighbours,
+            min_similarity=self.min_similarity if self.min_similarity is not None else min_similarity)
 
     def validate(self, key: str) -> None:
         _check(self.bin_px > 0, f"{key}.bin_px", "must be positive")
@@ -124,8 +145,10 @@ class HosConfig:
         _check(self.max_shift_x_px > self.bin_px, f"{key}.max_shift_x_px", "must exceed bin_px")
         _check(self.max_shift_y_px > self.bin_px, f"{key}.max_shift_y_px", "must exceed bin_px")
         _check(self.min_matches >= 1, f"{key}.min_matches", "must be at least 1")
-        _check(1 <= self.neighbours <= 8, f"{key}.neighbours", "must be 1 (mutual nearest neighbours) to 8")
-        _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
+        _check(self.neighbours is None or 1 <= self.neighbours <= 8, f"{key}.neighbours",
+               "must be 1 (mutual nearest neighbours) to 8")
+        _check(self.min_similarity is None or -1 <= self.min_similarity < 1, f"{key}.min_similarity",
+               "must be in [-1, 1)")
         _check(self.refine_radius_px > 0, f"{key}.refine_radius_px", "must be positive")
 
 
@@ -139,7 +162,7 @@ class VprConfig:
     # stage 2 ranks by HoS similarity divided by the node's mean similarity to this many other map images (more
     # than `impostor_gap` nodes away): a node full of generic texture (foliage) scores high against anything.
     # 0 ranks by the raw similarity.
-    impostor_samples: int = 32
+    impostor_samples: int = 64
     impostor_gap: int = 2
 
     def validate(self, key: str) -> None:

@@ -124,7 +124,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     extractor = create_extractor(cfg.features)
     odometry = create_odometry(cfg.odometry)
     policy = CapturePolicy(cfg.route.capture)
-    hos = HistogramOfShifts(cfg.hos) if store_node_shifts else None
+    hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor)) if store_node_shifts else None
     clock, simulated = vehicle_clock(vehicle)
     meta = RouteMetadata.from_setup(cfg, extractor, odometry_source=cfg.odometry.source)
     status = TeachStatus()

@@ -47,7 +47,7 @@ def evaluate_shift(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: l
     for name in extractors:
         c = _config_for(cfg, name)
         extractor = create_extractor(c.features)
-        hos = HistogramOfShifts(c.hos)
+        hos = HistogramOfShifts(c.hos.for_extractor(c.features.extractor))
         err = np.full((len(pairs), 2), np.inf)
         elapsed = 0.0
         for i, p in enumerate(progress(pairs, f"shift {name}", len(pairs))):
@@ -82,7 +82,7 @@ def evaluate_vpr(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: lis
         c = _config_for(cfg, name)
         extractor = create_extractor(c.features)
         db = FeatureList([extractor.extract(read_rgb(p)) for p in progress(teach, f"map {name}", len(teach))])
-        rec = PlaceRecognizer(db, c.vpr, c.hos)
+        rec = PlaceRecognizer(db, c.vpr, c.hos.for_extractor(c.features.extractor))
         hits1 = hits_pm1 = 0
         elapsed = 0.0
         for p, true in zip(progress(repeat, f"vpr {name}", len(repeat)), truth):

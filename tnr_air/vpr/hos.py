@@ -131,7 +131,9 @@ class HistogramOfShifts:
     """Batched HoS with fixed parameters. Call `compare(query, refs)`; refs are Features or PaddedFeatures."""
 
     def __init__(self, cfg: HosConfig, device: str = "cpu"):
-        self.cfg = cfg
+        # unset matching keys take the default extractor's values; callers that know the extractor pass
+        # `cfg.for_extractor(name)`
+        self.cfg = cfg.for_extractor("xfeat")
         self.device = device
         s = cfg.sigma_px / cfg.bin_px
         self._kernel = _gaussian_kernel(s).to(device) if s > 0.05 else None
