@@ -1,6 +1,7 @@
 """Histogram of shifts (HoS): similarity and image shift between a query and K reference images.
 
-For each query/reference pair: mutual-nearest-neighbour matches on descriptors; each match's shift
+For each query/reference pair: matches on descriptors (each query keypoint with its `neighbours` nearest
+reference keypoints, or mutual nearest neighbours when `neighbours` is 1; see docs/vpr.md); each match's shift
 d = xy_query - xy_ref votes into a 2D histogram of shifts with weight score_query + score_ref; the histogram
 is blurred by a Gaussian. Similarity = the histogram's maximum, shift = where the maximum is, refined below the
 bin size by the weighted mean of the votes near the peak. All K references are handled in one batched call.
@@ -234,7 +235,6 @@ class HistogramOfShifts:
         rxy = torch.gather(ref.xy, 1, r_idx[..., None].expand(*r_idx.shape, 2))  # (K, V, 2)
         shift = qxy[q_idx] - rxy  # (K, V, 2) input pixels
         weight = (qscore[q_idx] + torch.gather(ref.score, 1, r_idx)) * ok
-        mutual = ok
 
         # histogram in working-resolution pixels, so the config's bins mean the same at any input size
         sx, sy = query.scale
@@ -243,7 +243,7 @@ class HistogramOfShifts:
         ny = 2 * int(math.ceil(cfg.max_shift_y_px / cfg.bin_px)) + 1
         ix = torch.round(shift[..., 0] / bx).long() + nx // 2
         iy = torch.round(shift[..., 1] / by).long() + ny // 2
-        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & mutual
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) & ok
         flat = torch.where(inside, iy * nx + ix, torch.zeros_like(ix))
         hist = torch.zeros(k, ny * nx, device=dev)
         hist.scatter_add_(1, flat, weight * inside)
