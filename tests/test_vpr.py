@@ -132,3 +132,6 @@ def test_impostor_level_keeps_a_generic_node_from_outranking_the_true_place():
     rec = PlaceRecognizer(db, VprConfig(), HosConfig())
     window = rec.recognize(query, candidates=range(40))
     assert window[0].node == 5 and window[0].score == window[0].similarity and not rec._impostor
+    # the particle filter's recogniser ranks by raw similarity even after stage 1
+    raw_only = PlaceRecognizer(db, VprConfig(top_k=40), HosConfig(), rank_by_impostor=False)
+    assert raw_only.recognize(query)[0].node == 5 and not raw_only._impostor

@@ -163,7 +163,9 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     reports what the vehicle did."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
-    recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(cfg.features.extractor))
+    # the filter weighs particles by the raw similarities, so the impostor ranking would only cost time here
+    recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(cfg.features.extractor),
+                                 rank_by_impostor=False)
     pf = ParticleFilter(route.distances, cfg.localize, rng)
     profile = TaughtProfile.from_route(route, cfg.control.profile_window_m)
     controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control)

@@ -64,8 +64,11 @@ class PlaceMatch:
 
 class PlaceRecognizer:
     def __init__(self, database: PlaceDatabase, vpr: VprConfig | None = None, hos: HosConfig | None = None,
-                 device: str = "cpu"):
+                 device: str = "cpu", rank_by_impostor: bool = True):
+        """`rank_by_impostor=False`: every search ranks by raw similarity and no impostor level is computed
+        (for a caller that only reads the raw similarities, such as the particle filter)."""
         self.db = database
+        self.rank_by_impostor = rank_by_impostor
         self.cfg = vpr or VprConfig()
         self.hos = HistogramOfShifts(hos or HosConfig(), device=device)
         self.device = device
@@ -98,7 +101,7 @@ class PlaceRecognizer:
         results = self.hos.compare(query, refs)
         # a global search ranks by the impostor-normalised score; a tracking window (given candidates) feeds the
         # particle filter, which takes raw similarities, so it skips the normalisation and its first-time cost
-        normalise = candidates is None
+        normalise = candidates is None and self.rank_by_impostor
         matches = [PlaceMatch(node, r.similarity, r.dx, r.dy, r.n_matches, stage1.get(node),
                               r.similarity / self.impostor_level(node) if normalise else r.similarity)
                    for node, r in zip(nodes, results)]
