@@ -6,8 +6,9 @@ particle filter does this while it is confident).
 
 After stage 1, stage 2 ranks by `score` = similarity / the node's impostor level: the node's mean HoS similarity
 to a fixed sample of other map images that are not its neighbours, computed from the map alone the first time
-the node is a candidate, then cached (with given candidates the score is the raw similarity). Images of generic texture (foliage, gravel) match everything a little; this keeps them
-from outranking the true place (on grief-seasons recall@1 over all places goes from 0.64 to 0.70).
+the node is a candidate, then cached (with given candidates the score is the raw similarity). Images of generic
+texture (foliage, gravel) match everything a little; this keeps them from outranking the true place (on
+grief-seasons recall@1 over all places goes from 0.64 to 0.70).
 """
 
 from __future__ import annotations
@@ -115,13 +116,16 @@ class PlaceRecognizer:
             return self._impostor[node]
         cfg = self.cfg
         n = len(self.db)
-        others = [i for i in range(n) if abs(i - node) > cfg.impostor_gap]
+        # the others are the nodes below node - gap and above node + gap, counted without listing the route
+        below = max(0, min(n, node - cfg.impostor_gap))
+        above = min(n, node + cfg.impostor_gap + 1)
+        n_others = below + (n - above)
         level = 1.0
-        if cfg.impostor_samples > 0 and others:
-            pick = sorted({others[int(round(t))] for t in np.linspace(0, len(others) - 1,
-                                                                       min(cfg.impostor_samples, len(others)))})
+        if cfg.impostor_samples > 0 and n_others:
+            ranks = {int(round(t)) for t in np.linspace(0, n_others - 1, min(cfg.impostor_samples, n_others))}
+            pick = sorted(r if r < below else above + (r - below) for r in ranks)
             feats = self.db.features(node)
-            refs = PaddedFeatures.stack([self.db.features(i) for i in pick + [node]],
+            refs = PaddedFeatures.stack([self.db.features(i) for i in pick] + [feats],
                                         dim=feats.dim if len(feats) else None, device=self.device)
             sims = [r.similarity for r in self.hos.compare(feats, refs)]
             # the node against itself is the scale (on real routes the level is 2-6% of it): a node that matches
