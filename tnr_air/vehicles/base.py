@@ -140,3 +140,10 @@ def wait_until(cond: Callable[[], bool], timeout_s: float, poll_s: float = 0.02)
             return True
         time.sleep(poll_s)
     return cond()
+
+
+def wait_for_climb(vehicle: Vehicle, target_m: float, timeout_s: float, who: str) -> None:
+    """After a takeoff command: wait until the vehicle is within 10% of `target_m`, or raise VehicleError."""
+    if not wait_until(lambda: (vehicle.telemetry().altitude_m or 0.0) >= 0.9 * target_m, timeout_s):
+        raise VehicleError(f"{who}: takeoff to {target_m:.1f} m not reached within {timeout_s:.0f} s "
+                           f"(altitude {vehicle.telemetry().altitude_m})")

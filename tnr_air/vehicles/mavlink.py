@@ -37,7 +37,8 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_until
+from tnr_air.vehicles.base import (Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_for_climb,
+                                   wait_until)
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink's import: MAVLink 2 (signing, extensions)
 
@@ -516,11 +517,7 @@ class MavlinkVehicle(Vehicle):
             result = self._command_ack(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
         if result != M.MAV_RESULT_ACCEPTED:
             raise self._refusal("takeoff", result, start)
-        reached = wait_until(lambda: (self.telemetry().altitude_m or 0.0) >= 0.9 * target,
-                             self.cfg.takeoff_timeout_s)
-        if not reached:
-            raise VehicleError(f"{self._flavour}: takeoff to {target:.1f} m not reached within "
-                               f"{self.cfg.takeoff_timeout_s:.0f} s (altitude {self.telemetry().altitude_m})")
+        wait_for_climb(self, target, self.cfg.takeoff_timeout_s, self._flavour)
         self.engage()
 
     def engage(self) -> None:

@@ -42,7 +42,8 @@ from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_until
+from tnr_air.vehicles.base import (Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_for_climb,
+                                   wait_until)
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger(__name__ + ".mavsdk")
@@ -415,11 +416,7 @@ class MavsdkVehicle(Vehicle):
             self._action.takeoff()
         except action_mod.ActionError as exc:
             raise self._refusal("takeoff", exc.result.name, start) from exc
-        reached = wait_until(lambda: (self.telemetry().altitude_m or 0.0) >= 0.9 * target_m,
-                             self.cfg.takeoff_timeout_s)
-        if not reached:
-            raise VehicleError(f"px4: takeoff to {target_m:.1f} m not reached within "
-                               f"{self.cfg.takeoff_timeout_s:.0f} s (altitude {self.telemetry().altitude_m})")
+        wait_for_climb(self, target_m, self.cfg.takeoff_timeout_s, "px4")
         self.engage()
 
     def engage(self) -> None:
