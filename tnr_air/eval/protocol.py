@@ -48,7 +48,7 @@ def evaluate_protocol(cfg: Config, root: Path, extractors: list[str], progress: 
     for name in extractors:
         c = _config_for(cfg, name)
         extractor = create_extractor(c.features)
-        hos = HistogramOfShifts(c.hos.for_extractor(c.features.extractor))
+        hos = HistogramOfShifts(c.hos)
         for cond in conditions:
             positions = sorted(p for p in (root / cond).iterdir() if p.is_dir())
             results = []

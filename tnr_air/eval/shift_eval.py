@@ -27,15 +27,16 @@ def no_progress(items: Iterable, desc: str, total: int) -> Iterable:
 
 
 def _config_for(cfg: Config, extractor: str) -> Config:
-    if extractor == cfg.features.extractor:
-        return cfg
-    variant = None
-    name = extractor
-    if extractor.startswith("aliked-"):  # e.g. aliked-t16
-        name, variant = "aliked", extractor.split("-", 1)[1]
-    feats = replace(cfg.features, extractor=name, variant=variant,
-                    weights=cfg.features.weights if name == "d2net" else None)
-    return replace(cfg, features=feats)
+    """`cfg` for one extractor of an evaluation, its histogram-of-shifts matching resolved for it."""
+    if extractor != cfg.features.extractor:
+        variant = None
+        name = extractor
+        if extractor.startswith("aliked-"):  # e.g. aliked-t16
+            name, variant = "aliked", extractor.split("-", 1)[1]
+        feats = replace(cfg.features, extractor=name, variant=variant,
+                        weights=cfg.features.weights if name == "d2net" else None)
+        cfg = replace(cfg, features=feats)
+    return replace(cfg, hos=cfg.hos.for_extractor(cfg.features.extractor))
 
 
 def evaluate_shift(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: list[str],
@@ -47,7 +48,7 @@ def evaluate_shift(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: l
     for name in extractors:
         c = _config_for(cfg, name)
         extractor = create_extractor(c.features)
-        hos = HistogramOfShifts(c.hos.for_extractor(c.features.extractor))
+        hos = HistogramOfShifts(c.hos)
         err = np.full((len(pairs), 2), np.inf)
         elapsed = 0.0
         for i, p in enumerate(progress(pairs, f"shift {name}", len(pairs))):
@@ -82,7 +83,7 @@ def evaluate_vpr(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: lis
         c = _config_for(cfg, name)
         extractor = create_extractor(c.features)
         db = FeatureList([extractor.extract(read_rgb(p)) for p in progress(teach, f"map {name}", len(teach))])
-        rec = PlaceRecognizer(db, c.vpr, c.hos.for_extractor(c.features.extractor))
+        rec = PlaceRecognizer(db, c.vpr, c.hos)
         hits1 = hits_pm1 = 0
         elapsed = 0.0
         for p, true in zip(progress(repeat, f"vpr {name}", len(repeat)), truth):
