@@ -6,19 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from tnr_air.plotting import pyplot, save
 
 
 def demo_report(out_dir: Path, taught_xy: np.ndarray, rows: list[dict]) -> list[Path]:
     """top_view.png, deviation.png, localisation.png and report.md in out_dir."""
-    plt = _plt()
+    plt = pyplot()
     out = []
     fig, ax = plt.subplots(figsize=(7, 6))
     # NED: x north (up on the page), y east (right)
@@ -34,7 +27,7 @@ def demo_report(out_dir: Path, taught_xy: np.ndarray, rows: list[dict]) -> list[
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("Top view: taught path and repeats (ground truth)")
-    out.append(_save(fig, out_dir / "top_view.png"))
+    out.append(save(fig, out_dir / "top_view.png"))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     for r in rows:
@@ -45,7 +38,7 @@ def demo_report(out_dir: Path, taught_xy: np.ndarray, rows: list[dict]) -> list[
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title("Deviation from the taught path")
-    out.append(_save(fig, out_dir / "deviation.png"))
+    out.append(save(fig, out_dir / "deviation.png"))
 
     fig, axes = plt.subplots(len(rows), 1, figsize=(8, 2.3 * len(rows)), sharex=True, squeeze=False)
     for ax, r in zip(axes[:, 0], rows):
@@ -62,7 +55,7 @@ def demo_report(out_dir: Path, taught_xy: np.ndarray, rows: list[dict]) -> list[
     axes[0, 0].legend(fontsize=8)
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle("Localisation along the route over time")
-    out.append(_save(fig, out_dir / "localisation.png"))
+    out.append(save(fig, out_dir / "localisation.png"))
 
     lines = ["# tnr-air demo report", "", "| scenario | completed | mean dev (cm) | max dev (cm) | final error (cm) "
              "| loop Hz |", "|---|---|---|---|---|---|"]
@@ -80,7 +73,7 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     """Distance estimate and confidence over time, shifts, commands (and ground truth when logged)."""
     from tnr_air.flightlog import read_flight_log
 
-    plt = _plt()
+    plt = pyplot()
     data = read_flight_log(log_path)
     steps = data["steps"]
     if not steps:
@@ -118,13 +111,4 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"Flight log {log_path.name}")
-    return [_save(fig, out_dir / f"{log_path.stem}_report.png")]
-
-
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return path
+    return [save(fig, out_dir / f"{log_path.stem}_report.png")]

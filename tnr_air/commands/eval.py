@@ -13,6 +13,7 @@ SHIFT_COLUMNS = [("extractor", "extractor", None), ("n_pairs", "pairs", None),
                  ("ms_per_image", "ms/image", ".1f")]
 VPR_COLUMNS = [("extractor", "extractor", None), ("n_queries", "queries", None),
                ("recall_at_1", "recall@1", ".1%"), ("recall_pm1", "recall +-1", ".1%"),
+               ("recall_at_5", "recall@5", ".1%"), ("stage1_recall", "kept by stage 1", ".1%"),
                ("ms_per_query", "ms/query", ".1f")]
 
 
@@ -26,6 +27,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pixels", type=int, help="working pixel budget at the input's aspect ratio (overrides the config)")
     p.add_argument("--keypoints", type=int, help="maximum keypoints per image (overrides the config)")
     p.add_argument("--json", type=Path, metavar="FILE", help="also write the rows as JSON")
+    p.add_argument("--plot", type=Path, metavar="PNG", help="also draw the curves (one line per extractor) to PNG")
 
 
 def register(sub) -> None:
@@ -81,6 +83,7 @@ def _emit(rows, columns, args) -> None:
 
 
 def run_shift(args) -> int:
+    from tnr_air.config import ConfigError
     from tnr_air.progress import bar
 
     cfg = _config(args)
@@ -88,16 +91,21 @@ def run_shift(args) -> int:
     if args.protocol:
         from tnr_air.eval.protocol import PROTOCOL_COLUMNS, evaluate_protocol
 
+        if args.plot:
+            raise ConfigError("--plot draws --teach/--repeat evaluations; the protocol's rows are its tables")
         rows = evaluate_protocol(cfg, args.protocol, extractors, progress=bar)
         _emit(rows, PROTOCOL_COLUMNS, args)
         return 0
     if not (args.teach and args.repeat):
-        from tnr_air.config import ConfigError
-
         raise ConfigError("eval shift needs --teach DIR and --repeat DIR (or --protocol DIR)")
     from tnr_air.eval.shift_eval import evaluate_shift
 
-    _emit(evaluate_shift(cfg, args.teach, args.repeat, extractors, progress=bar), SHIFT_COLUMNS, args)
+    errors: dict = {}
+    _emit(evaluate_shift(cfg, args.teach, args.repeat, extractors, progress=bar, errors=errors), SHIFT_COLUMNS, args)
+    if args.plot:
+        from tnr_air.eval.plots import plot_shift_errors
+
+        print(f"wrote {plot_shift_errors(errors, args.plot, f'Shift error: {args.teach.name} -> {args.repeat.name}')}")
     return 0
 
 
@@ -107,5 +115,10 @@ def run_vpr(args) -> int:
 
     cfg = _config(args)
     extractors = args.extractor or [cfg.features.extractor]
-    _emit(evaluate_vpr(cfg, args.teach, args.repeat, extractors, progress=bar), VPR_COLUMNS, args)
+    ranks: dict = {}
+    _emit(evaluate_vpr(cfg, args.teach, args.repeat, extractors, progress=bar, ranks=ranks), VPR_COLUMNS, args)
+    if args.plot:
+        from tnr_air.eval.plots import plot_vpr_recall
+
+        print(f"wrote {plot_vpr_recall(ranks, args.plot, f'Place recognition: {args.repeat.name} in {args.teach.name}')}")
     return 0

@@ -1,6 +1,7 @@
 """Shift and place-recognition evaluation on teach/repeat image sets, and the SSM-Nav2 shift metric.
 
-`evaluate_shift` and `evaluate_vpr` return plain rows (dicts) that the CLI prints as a table and writes as JSON.
+`evaluate_shift` and `evaluate_vpr` return plain rows (dicts) that the CLI prints as a table and writes as JSON;
+given a dict, they also fill it with each extractor's per-pair errors or per-query ranks (for `eval.plots`).
 """
 
 from __future__ import annotations
@@ -40,9 +41,11 @@ def _config_for(cfg: Config, extractor: str) -> Config:
 
 
 def evaluate_shift(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: list[str],
-                   progress: Progress = no_progress) -> list[dict]:
+                   progress: Progress = no_progress, errors: dict | None = None) -> list[dict]:
     """Per extractor: share of pairs with |dx error| <= 20 and <= 35 px, median |dx error|, the same for dy,
-    and ms per image (extraction + HoS). A pair without a shift counts as a miss."""
+    and ms per image (extraction + HoS). A pair without a shift counts as a miss.
+
+    `errors`, when given, receives each extractor's (pairs, 2) array of |dx|, |dy| errors (inf: no shift)."""
     pairs = read_shift_pairs(teach_dir, repeat_dir)
     rows = []
     for name in extractors:
@@ -59,6 +62,8 @@ def evaluate_shift(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: l
             elapsed += time.perf_counter() - t0
             if r.has_shift:
                 err[i] = abs(r.dx - p.dx), abs(r.dy - p.dy)
+        if errors is not None:
+            errors[name] = err
         rows.append({
             "extractor": name,
             "n_pairs": len(pairs),
@@ -73,10 +78,22 @@ def evaluate_shift(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: l
     return rows
 
 
+@dataclass(frozen=True)
+class VprRanks:
+    """One extractor's place-recognition outcome per query, for plots."""
+
+    rank: np.ndarray  # (queries,) position of the true place in the final ranking, 0 = best; -1: not ranked
+    in_stage1: np.ndarray  # (queries,) bool: stage 1 kept the true place among its top-K candidates
+    top_k: int
+
+
 def evaluate_vpr(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: list[str],
-                 progress: Progress = no_progress) -> list[dict]:
+                 progress: Progress = no_progress, ranks: dict | None = None) -> list[dict]:
     """Per extractor: for each repeat image the rank of its own place among all teach images with the
-    two-stage recogniser; recall@1, recall within +-1 place, and ms per query (extraction + recognition)."""
+    two-stage recogniser; recall@1, recall within +-1 place, recall@5, the share of queries whose place
+    survives stage 1 (the ceiling of stage 2's re-ranking) and ms per query (extraction + recognition).
+
+    `ranks`, when given, receives each extractor's VprRanks."""
     teach, repeat, truth = read_place_sets(teach_dir, repeat_dir)
     rows = []
     for name in extractors:
@@ -84,19 +101,31 @@ def evaluate_vpr(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: lis
         extractor = create_extractor(c.features)
         db = FeatureList([extractor.extract(read_rgb(p)) for p in progress(teach, f"map {name}", len(teach))])
         rec = PlaceRecognizer(db, c.vpr, c.hos)
-        hits1 = hits_pm1 = 0
+        # the impostor levels belong to the map: made before the queries so ms/query is the steady cost
+        for node in progress(range(len(db)), f"impostor levels {name}", len(db)):
+            rec.impostor_level(node)
+        n = len(repeat)
+        best = np.full(n, -10)
+        rank = np.full(n, -1)
+        in_stage1 = np.zeros(n, bool)
         elapsed = 0.0
-        for p, true in zip(progress(repeat, f"vpr {name}", len(repeat)), truth):
+        for i, (p, true) in enumerate(zip(progress(repeat, f"vpr {name}", n), truth)):
             img = read_rgb(p)
             t0 = time.perf_counter()
             matches = rec.recognize(extractor.extract(img))
             elapsed += time.perf_counter() - t0
-            best = matches[0].node if matches and matches[0].similarity > 0 else -10
-            hits1 += best == true
-            hits_pm1 += abs(best - true) <= 1
-        n = len(repeat)
-        rows.append({"extractor": name, "n_queries": n, "recall_at_1": hits1 / n, "recall_pm1": hits_pm1 / n,
-                     "ms_per_query": 1000 * elapsed / n})
+            # a place without a single match (similarity 0) is not recognised, whatever its position
+            ranked = [m.node for m in matches if m.similarity > 0]
+            if ranked:
+                best[i] = ranked[0]
+            rank[i] = ranked.index(true) if true in ranked else -1
+            in_stage1[i] = any(m.node == true for m in matches)
+        hit = lambda k: float(np.mean((rank >= 0) & (rank < k)))  # noqa: E731
+        if ranks is not None:
+            ranks[name] = VprRanks(rank, in_stage1, c.vpr.top_k)
+        rows.append({"extractor": name, "n_queries": n, "recall_at_1": hit(1),
+                     "recall_pm1": float(np.mean(np.abs(best - np.array(truth)) <= 1)), "recall_at_5": hit(5),
+                     "stage1_recall": float(np.mean(in_stage1)), "ms_per_query": 1000 * elapsed / n})
     return rows
 
 

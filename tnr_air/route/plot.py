@@ -8,16 +8,13 @@ import os
 import cv2
 import numpy as np
 
+from tnr_air.plotting import pyplot
 from tnr_air.route.store import RouteMap
 
 
 def plot_route(route: RouteMap, out_png: str | os.PathLike) -> None:
     """The route from above (east to the right, north up) with its nodes coloured by distance."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     poses = route.poses()
     d = route.distances
     fig, ax = plt.subplots(figsize=(7, 7), dpi=100)

@@ -1,0 +1,60 @@
+"""Pictures of an evaluation: cumulative shift-error curves and recall@N curves, one line per extractor."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tnr_air.eval.shift_eval import VprRanks
+from tnr_air.plotting import pyplot, save
+
+# the thresholds `eval shift` reports
+SHIFT_LIMITS_PX = (20, 35)
+
+
+def plot_shift_errors(errors: dict[str, np.ndarray], path: Path, title: str = "") -> Path:
+    """Share of pairs whose |dx| (left) and |dy| (right) error is at most the x value, per extractor.
+    `errors`: extractor -> (pairs, 2) array of |dx|, |dy| errors (inf: no shift)."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    limit = np.linspace(0, 100, 401)
+    for name, err in errors.items():
+        for axis, ax in enumerate(axes):
+            share = (err[:, axis][None, :] <= limit[:, None]).mean(axis=1)
+            within = float(np.mean(err[:, axis] <= SHIFT_LIMITS_PX[0]))
+            ax.plot(limit, share, lw=1.6, label=f"{name} ({within:.0%} within {SHIFT_LIMITS_PX[0]} px)")
+    for axis, ax in enumerate(axes):
+        for px in SHIFT_LIMITS_PX:
+            ax.axvline(px, color="0.5", ls="--", lw=0.8)
+        ax.set_xlabel(f"|{'dx' if axis == 0 else 'dy'} error| (px)")
+        ax.set_xlim(0, 100)
+        ax.set_ylim(0, 1.01)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share of pairs")
+    for ax in axes:
+        ax.legend(fontsize=8, loc="lower right")
+    n = next(iter(errors.values())).shape[0] if errors else 0
+    fig.suptitle(title or f"Shift error, {n} pairs")
+    return save(fig, path)
+
+
+def plot_vpr_recall(ranks: dict[str, VprRanks], path: Path, title: str = "") -> Path:
+    """recall@N (the true place among the N best) for N = 1..top_k, per extractor; the dashed line of the same
+    colour is the share of queries whose place survived stage 1, the most stage 2 can reach."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, r in ranks.items():
+        ns = np.arange(1, max(r.top_k, 1) + 1)
+        recall = [float(np.mean((r.rank >= 0) & (r.rank < k))) for k in ns]
+        line, = ax.plot(ns, recall, "-", lw=1.6, drawstyle="steps-post", label=f"{name} (recall@1 {recall[0]:.0%})")
+        ax.axhline(float(np.mean(r.in_stage1)), color=line.get_color(), ls="--", lw=0.9)
+    ax.set_xscale("log")
+    ax.set_xlabel("N (candidates accepted)")
+    ax.set_ylabel("recall@N")
+    ax.set_ylim(0, 1.01)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="lower right")
+    n = len(next(iter(ranks.values())).rank) if ranks else 0
+    ax.set_title(title or f"Place recognition, {n} queries (dashed: kept by stage 1)")
+    return save(fig, path)
