@@ -7,6 +7,7 @@ import pytest
 
 from tnr_air.config import HosConfig
 from tnr_air.features import Features
+from tnr_air.vpr import hos as hos_module
 from tnr_air.vpr.hos import HistogramOfShifts, PaddedFeatures
 
 
@@ -62,6 +63,24 @@ def test_batched_equals_one_by_one_and_ranks_the_true_reference_first():
     padded = PaddedFeatures.stack(refs)
     again = hos.compare(query, padded)
     assert [a.similarity for a in again] == pytest.approx([b.similarity for b in batched])
+
+
+@pytest.mark.parametrize("neighbours,precision", [(2, "float32"), (1, "float32"), (1, "bfloat16")])
+def test_blocks_of_references_give_the_same_results_as_one_block(monkeypatch, neighbours, precision):
+    rng = np.random.default_rng(4)
+    refs = [random_features(rng, n=int(rng.integers(80, 300))) for _ in range(7)]
+    query = shifted(refs[2], -14.0, 5.0, keep=0.7, rng=rng)
+    hos = HistogramOfShifts(HosConfig(neighbours=neighbours, precision=precision))
+    padded = PaddedFeatures.stack(refs)
+    whole = hos.compare(query, padded)
+    # blocks of one and of three references (the last block shorter)
+    bytes_per_ref = len(query) * padded.valid.shape[1] * hos.dtype.itemsize
+    for refs_per_block in (1, 3):
+        monkeypatch.setattr(hos_module, "_BLOCK_BYTES", refs_per_block * bytes_per_ref)
+        blocked = hos.compare(query, padded)
+        assert [b.similarity for b in blocked] == pytest.approx([w.similarity for w in whole], rel=1e-6)
+        assert [(b.dx, b.dy) for b in blocked] == [(w.dx, w.dy) for w in whole]
+    assert int(np.argmax([w.similarity for w in whole])) == 2
 
 
 def test_similarity_grows_with_agreeing_matches():

@@ -102,8 +102,8 @@ def _gaussian_kernel(sigma_bins: float) -> torch.Tensor:
 _LOW_PRECISION_OFFSET = 0.8
 # rounding of the inputs (~3e-4 on a 64-D cosine) and of the output (1e-3 near 0.2) together stay below this
 _LOW_PRECISION_TOLERANCE = 2e-3
-# similarities per block of references on a CPU (4 Mi numbers: 8 MB in bfloat16, within a core's L2 + L3 share)
-_BLOCK_ELEMENTS = 1 << 22
+# size of one block of similarities on a CPU (measured best of 4-32 MB for K = 10 and 50 at 1,024 keypoints)
+_BLOCK_BYTES = 16 << 20
 
 
 def _band_matrix(kernel: torch.Tensor, n: int) -> torch.Tensor:
@@ -167,8 +167,8 @@ class HistogramOfShifts:
 
     def _similarity_blocks(self, qdesc: torch.Tensor, ref: PaddedFeatures):
         """(k0, k1, (N, k1 - k0, M) cosine similarities) for consecutive blocks of references (minus
-        `_LOW_PRECISION_OFFSET` in low precision). A block holds about `_BLOCK_ELEMENTS` numbers: on a CPU the
-        full (N, K, M) product of a global search is hundreds of MB, and writing it, then reading it back for the
+        `_LOW_PRECISION_OFFSET` in low precision). A block takes about `_BLOCK_BYTES`: on a CPU the
+        full (N, K, M) product of a global search is 100 MB (K = 50 at 1,024 keypoints), and writing it, then reading it back for the
         reductions, costs more than the arithmetic. Padded reference rows have zero descriptors, so they score 0
         and are removed by the validity checks; no masked copy is needed."""
         n = qdesc.shape[0]
@@ -178,7 +178,8 @@ class HistogramOfShifts:
             qmat = torch.cat([qdesc, torch.full((n, 1), -_LOW_PRECISION_OFFSET, device=self.device)], dim=1)
         qmat = qmat.to(self.dtype)
         desc_t = ref.desc_t(self.dtype)
-        step = k if self.device.startswith("cuda") else max(1, _BLOCK_ELEMENTS // max(1, n * m))
+        per_ref = max(1, n * m * qmat.element_size())
+        step = k if self.device.startswith("cuda") else max(1, _BLOCK_BYTES // per_ref)
         for k0 in range(0, k, step):
             k1 = min(k, k0 + step)
             yield k0, k1, torch.matmul(qmat, desc_t[:, k0 * m:k1 * m]).view(n, k1 - k0, m)
@@ -202,6 +203,7 @@ class HistogramOfShifts:
             v, i = sim.max(dim=2)  # (N, k1 - k0): each query point's best reference point
             best_q[k0:k1], q2r[k0:k1] = v.t(), i.t()
             col_max[k0:k1] = sim.amax(dim=0)  # best similarity of each reference keypoint to any query keypoint
+            del sim  # freed before the next block is made, so its memory is reused
         q_idx = torch.arange(n, device=dev).expand(k, n)
         low_precision = self.dtype != torch.float32
         # in low precision, a query point within rounding of the column's best still claims the reference point;
@@ -226,6 +228,7 @@ class HistogramOfShifts:
         r_idx = torch.empty(k, n, count, dtype=torch.long, device=self.device)
         for k0, k1, sim in self._similarity_blocks(qdesc, ref):
             r_idx[k0:k1] = sim.topk(count, dim=2, sorted=False)[1].permute(1, 0, 2)  # (k1 - k0, N, count)
+            del sim  # freed before the next block is made, so its memory is reused
         r_idx = r_idx.view(k, n * count)
         q_idx = torch.arange(n, device=self.device).repeat_interleave(count).expand(k, n * count)
         ok = self._exact_similarity(qdesc, q_idx, ref, r_idx) >= self.cfg.min_similarity
