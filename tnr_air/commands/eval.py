@@ -41,7 +41,8 @@ def register(sub) -> None:
     ps.add_argument("--teach", type=Path, help="directory of taught images")
     ps.add_argument("--repeat", type=Path, help="directory of repeat images with displacements.txt")
     ps.add_argument("--protocol", type=Path, metavar="DIR",
-                    help="a protocol dataset (tnr-air dataset synth, or the paper's layout) instead of --teach/--repeat")
+                    help="a protocol dataset (tnr-air dataset synth, or the paper's layout) "
+                         "instead of --teach/--repeat")
     _common(ps)
     ps.set_defaults(func=run_shift)
 
@@ -105,7 +106,8 @@ def run_shift(args) -> int:
     if args.plot:
         from tnr_air.eval.plots import plot_shift_errors
 
-        print(f"wrote {plot_shift_errors(errors, args.plot, f'Shift error: {args.teach.name} -> {args.repeat.name}')}")
+        title = f"Shift error: {args.teach.name} -> {args.repeat.name}"
+        print(f"wrote {plot_shift_errors(errors, args.plot, title)}")
     return 0
 
 
@@ -120,5 +122,6 @@ def run_vpr(args) -> int:
     if args.plot:
         from tnr_air.eval.plots import plot_vpr_recall
 
-        print(f"wrote {plot_vpr_recall(ranks, args.plot, f'Place recognition: {args.repeat.name} in {args.teach.name}')}")
+        title = f"Place recognition: {args.repeat.name} in {args.teach.name}"
+        print(f"wrote {plot_vpr_recall(ranks, args.plot, title)}")
     return 0

@@ -84,7 +84,7 @@ class VprRanks:
 
     rank: np.ndarray  # (queries,) position of the true place in the final ranking, 0 = best; -1: not ranked
     in_stage1: np.ndarray  # (queries,) bool: stage 1 kept the true place among its top-K candidates
-    top_k: int
+    top_k: int  # stage-1 candidates (at most the map's places)
 
 
 def evaluate_vpr(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: list[str],
@@ -122,7 +122,7 @@ def evaluate_vpr(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors: lis
             in_stage1[i] = any(m.node == true for m in matches)
         hit = lambda k: float(np.mean((rank >= 0) & (rank < k)))  # noqa: E731
         if ranks is not None:
-            ranks[name] = VprRanks(rank, in_stage1, c.vpr.top_k)
+            ranks[name] = VprRanks(rank, in_stage1, min(c.vpr.top_k, len(db)))
         rows.append({"extractor": name, "n_queries": n, "recall_at_1": hit(1),
                      "recall_pm1": float(np.mean(np.abs(best - np.array(truth)) <= 1)), "recall_at_5": hit(5),
                      "stage1_recall": float(np.mean(in_stage1)), "ms_per_query": 1000 * elapsed / n})

@@ -167,10 +167,10 @@ class HistogramOfShifts:
 
     def _similarity_blocks(self, qdesc: torch.Tensor, ref: PaddedFeatures):
         """(k0, k1, (N, k1 - k0, M) cosine similarities) for consecutive blocks of references (minus
-        `_LOW_PRECISION_OFFSET` in low precision). A block takes about `_BLOCK_BYTES`: on a CPU the
-        full (N, K, M) product of a global search is 100 MB (K = 50 at 1,024 keypoints), and writing it, then reading it back for the
-        reductions, costs more than the arithmetic. Padded reference rows have zero descriptors, so they score 0
-        and are removed by the validity checks; no masked copy is needed."""
+        `_LOW_PRECISION_OFFSET` in low precision). A block takes about `_BLOCK_BYTES`: on a CPU the full
+        (N, K, M) product of a global search is 100 MB (K = 50 at 1,024 keypoints), and writing it, then reading
+        it back for the reductions, costs more than the arithmetic. Padded reference rows have zero descriptors,
+        so they score 0 and are removed by the validity checks; no masked copy is needed."""
         n = qdesc.shape[0]
         k, m = ref.valid.shape
         qmat = qdesc
