@@ -4,7 +4,9 @@ The summer images are the taught route (one node per place, `--spacing-m` apart:
 the places are taken as evenly spaced); the winter images, in order, are the repeat's camera frames, one per
 place, with odometry of one spacing per frame and 10% noise. Each frame runs what the repeat loop runs:
 stage 1 + 2 while the filter is not tracking, its candidate window while it is, then `update()`. The filter
-starts knowing nothing (particles over the whole route), from place 0 and from later places.
+starts knowing nothing (particles over the whole route), from place 0 and from later places. Unlike the repeat
+loop, whose safety layer hovers until the filter is TRACKING, the frames here move on one place each from the
+start.
 
 Reported per variant (over all seeds and starts): the share of frames whose estimate is the true place or
 within +-1 place, the same counted from the frame the filter first reaches TRACKING, the frames it needs to
