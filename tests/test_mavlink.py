@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("pymavlink")
 
 from tnr_air.config import MavlinkConfig  # noqa: E402
-from tnr_air.vehicles.base import VehicleError, VelocityCommand  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, VelocityCommand, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import (M, VELOCITY_YAW_RATE_MASK, MavlinkVehicle, connection_args,  # noqa: E402
                                       load_signing_key)
 from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
@@ -31,15 +31,6 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 def quick_uav(flavour: str) -> PeerUav:

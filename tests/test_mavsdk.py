@@ -20,7 +20,7 @@ if not hasattr(mavsdk, "Configuration"):
 
 from tnr_air.config import MavlinkConfig, load_config, replace  # noqa: E402
 from tnr_air.vehicles import create_vehicle  # noqa: E402
-from tnr_air.vehicles.base import VehicleError, VelocityCommand  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, VelocityCommand, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import M  # noqa: E402
 from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle, mavsdk_url  # noqa: E402
 from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
@@ -31,15 +31,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 def px4_pair(**cfg_kw):

@@ -15,7 +15,7 @@ pytest.importorskip("djitellopy")
 pytest.importorskip("av")
 
 from tnr_air.config import TelloConfig  # noqa: E402
-from tnr_air.vehicles.base import VehicleError, VelocityCommand  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, VelocityCommand, wait_until  # noqa: E402
 from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
 from tnr_air.vehicles.peers.tello_peer import TelloPeer  # noqa: E402
 from tnr_air.vehicles.tello import TelloVehicle, rc_from_velocity  # noqa: E402
@@ -36,15 +36,6 @@ def state_port() -> int:
 def quick_uav() -> PeerUav:
     """The Tello's dynamics, climbing and landing faster to keep the tests short."""
     return PeerUav("tello", max_vertical_m_s=2.0)
-
-
-def wait_until(cond, timeout_s: float, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(step_s)
-    return cond()
 
 
 def make(state_port: int, video: bool = False, **peer_kw):
