@@ -17,12 +17,13 @@ import _common  # noqa: F401
 import numpy as np
 
 from tnr_air.baselines import replay
-from tnr_air.demo import CASES, PathRef, repeat_case, sim_config, teach_route
+from tnr_air.demo import CASES, repeat_case, sim_config, teach_route
+from tnr_air.eval.path import PathRef
 from tnr_air.route import RouteMap
-from tnr_air.sim.geometry import Pose
 from tnr_air.sim.pilot import pose_along
 from tnr_air.sim.scenario import load_scenario
 from tnr_air.table import format_table
+from tnr_air.values import Pose
 from tnr_air.vehicles.sim import SimVehicle
 
 

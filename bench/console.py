@@ -28,15 +28,15 @@ import numpy as np
 from tnr_air.console import LiveConsole
 from tnr_air.repeat import StepInfo
 from tnr_air.table import format_table
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import VelocityCommand
 
 WIDTH, HEIGHT = 640, 480
 
 
 def sim_frames(n: int = 12) -> list[np.ndarray]:
     """Simulator images along the default route, at 640 x 480."""
-    from tnr_air.sim.geometry import Pose
     from tnr_air.sim.scenario import load_scenario
+    from tnr_air.values import Pose
     from tnr_air.vehicles.sim import SimVehicle
 
     scenario = load_scenario("default")

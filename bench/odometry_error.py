@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from tnr_air.odometry import DeadReckoning
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import VelocityCommand
 
 LOOP_S = 0.05
 
@@ -33,8 +33,8 @@ def route_commands() -> list[VelocityCommand]:
 
 
 def fly(dynamics, wind=None, seed=0, dr_scale=1.0, dr_tau=None):
-    from tnr_air.sim.geometry import Pose as SimPose
     from tnr_air.sim.vehicle import VehicleModel
+    from tnr_air.values import Pose as SimPose
 
     sim = VehicleModel(dynamics, SimPose(0.0, 0.0, -1.5, 0.0), wind=wind, seed=seed, ground_z_m=0.0)
     taus = (dynamics.time_constant_s, dynamics.vertical_time_constant_s, dynamics.yaw_time_constant_s)
@@ -59,7 +59,7 @@ def fly(dynamics, wind=None, seed=0, dr_scale=1.0, dr_tau=None):
 
 
 def _pose(sim):
-    from tnr_air.odometry import Pose
+    from tnr_air.values import Pose
 
     s = sim.state
     return Pose(s.x_m, s.y_m, s.z_m, s.yaw_rad)

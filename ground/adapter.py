@@ -12,7 +12,8 @@ import logging
 import math
 from typing import Optional
 
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VelocityCommand
+from tnr_air.values import Frame, Telemetry, VelocityCommand
+from tnr_air.vehicles.base import Vehicle
 
 log = logging.getLogger(__name__)
 

@@ -15,7 +15,8 @@ from typing import Optional
 import numpy as np
 
 from tnr_air.odometry.wheel import WHEEL_SPEED_KEY, WHEEL_YAW_RATE_KEY
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand
+from tnr_air.values import Frame, Telemetry, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VehicleError
 
 
 def rclpy_available() -> bool:

@@ -16,8 +16,8 @@ import pytest
 
 aiohttp = pytest.importorskip("aiohttp")
 
-from tnr_air.console import ConsoleAccessError, LiveConsole, PilotRequest, PilotRequests, make_binding, open_replay, \
-    parse_bind  # noqa: E402
+from tnr_air.console import (ConsoleAccessError, LiveConsole, PilotRequest, PilotRequests,  # noqa: E402
+                             make_binding, open_replay, parse_bind)
 from tnr_air.console.access import BUTTON_HEADER, TOKEN_HEADER  # noqa: E402
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -222,7 +222,7 @@ def taken_over_flight(short_route, tmp_path_factory):
 def test_console_request_joins_the_safety_decision_most_severe_wins():
     from tnr_air.control.safety import SafetyAction, SafetyDecision
     from tnr_air.repeat import _with_request
-    from tnr_air.vehicles.base import VelocityCommand
+    from tnr_air.values import VelocityCommand
 
     fly = SafetyDecision(VelocityCommand(1.0, 0, 0, 0.1), SafetyAction.FLY, [])
     landed, applied = _with_request(fly, PilotRequest.LAND)

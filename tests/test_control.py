@@ -326,7 +326,7 @@ def test_closed_loop_repeat_follows_the_taught_path_and_hovers_at_its_end():
     from tnr_air.config import LocalizeConfig, SafetyConfig
     from tnr_air.control import RouteCorridor, SafetyAction, SafetyInputs, SafetyLayer
     from tnr_air.localize import LocalizationMode, ParticleFilter
-    from tnr_air.vehicles.base import Telemetry, VelocityCommand
+    from tnr_air.values import Telemetry, VelocityCommand
 
     dt = 0.1
     lap = TaughtLap(dt)

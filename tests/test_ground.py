@@ -7,12 +7,14 @@ import pytest
 
 from ground.adapter import DiffDriveVehicle
 from ground.ros2 import Ros2Vehicle, rclpy_available
-from tnr_air.demo import PathRef, sim_config
+from tnr_air.demo import sim_config
+from tnr_air.eval.path import PathRef
 from tnr_air.repeat import repeat
 from tnr_air.route import RouteMap
 from tnr_air.sim.scenario import load_scenario
 from tnr_air.teach import ScriptedPilot, teach
-from tnr_air.vehicles.base import VehicleError, VelocityCommand
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import VehicleError
 from tnr_air.vehicles.sim import SimVehicle
 
 
@@ -75,7 +77,7 @@ def test_ardupilot_rover_over_mavlink_drives_in_guided():
 
     from ground.adapter import mavlink_rover
     from tnr_air.config import MavlinkConfig, load_config, replace
-    from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer
+    from tnr_air.standins.mavlink_peer import MavlinkPeer
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))

@@ -18,11 +18,11 @@ import pytest
 pytest.importorskip("pymavlink")
 
 from tnr_air.config import MavlinkConfig  # noqa: E402
-from tnr_air.vehicles.base import VehicleError, VelocityCommand, wait_until  # noqa: E402
-from tnr_air.vehicles.mavlink import (M, VELOCITY_YAW_RATE_MASK, MavlinkVehicle, connection_args,  # noqa: E402
-                                      load_signing_key)
-from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
-from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer  # noqa: E402
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
+from tnr_air.vehicles.mavlink import VELOCITY_YAW_RATE_MASK, M, MavlinkVehicle, connection_args, load_signing_key  # noqa: E402
+from tnr_air.standins.flight import PeerUav  # noqa: E402
+from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
 
 FLAVOURS = ("ardupilot", "px4")
 
@@ -303,7 +303,7 @@ def test_killed_process_stops_setpoints_and_px4_leaves_offboard(tmp_path):
     script.write_text(textwrap.dedent(f"""
         import time
         from tnr_air.config import MavlinkConfig
-        from tnr_air.vehicles.base import VelocityCommand
+        from tnr_air.values import VelocityCommand
         from tnr_air.vehicles.mavlink import MavlinkVehicle
         v = MavlinkVehicle(MavlinkConfig(connect="udpin:127.0.0.1:{port}", takeoff_height_m=1.5))
         v.connect()
@@ -361,7 +361,7 @@ def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
 
 
 def test_sim_camera_renders_from_the_pose_the_autopilot_reports():
-    from tnr_air.vehicles.peers.scene import PanoramaScene
+    from tnr_air.standins.scene import PanoramaScene
 
     peer, cfg = pair("px4", camera="sim")
     scene = PanoramaScene(160, 120)

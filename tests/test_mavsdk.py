@@ -19,12 +19,13 @@ if not hasattr(mavsdk, "Configuration"):
     pytest.skip("the MAVSDK backend needs mavsdk >= 4 (the native binding)", allow_module_level=True)
 
 from tnr_air.config import MavlinkConfig, load_config, replace  # noqa: E402
+from tnr_air.values import VelocityCommand
 from tnr_air.vehicles import create_vehicle  # noqa: E402
-from tnr_air.vehicles.base import VehicleError, VelocityCommand, wait_until  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import M  # noqa: E402
 from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle, mavsdk_url  # noqa: E402
-from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
-from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer  # noqa: E402
+from tnr_air.standins.flight import PeerUav  # noqa: E402
+from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
 
 
 def free_port() -> int:
@@ -200,7 +201,7 @@ def test_killed_process_leaves_nothing_sending_and_px4_leaves_offboard(tmp_path)
     script.write_text(textwrap.dedent(f"""
         import time
         from tnr_air.config import MavlinkConfig
-        from tnr_air.vehicles.base import VelocityCommand
+        from tnr_air.values import VelocityCommand
         from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle
         v = MavsdkVehicle(MavlinkConfig(connect="{cfg.connect}", takeoff_height_m=1.2))
         v.connect()

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from tnr_air.config import OdometryConfig
-from tnr_air.odometry import (AutoOdometry, DeadReckoning, OdometryError, Pose, TelemetryOdometry, WheelOdometry,
-                              WHEEL_SPEED_KEY, WHEEL_YAW_RATE_KEY, create_odometry, first_order_distance_m)
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.odometry import (WHEEL_SPEED_KEY, WHEEL_YAW_RATE_KEY, AutoOdometry, DeadReckoning, OdometryError,
+                              TelemetryOdometry, WheelOdometry, create_odometry, first_order_distance_m)
+from tnr_air.values import Pose, Telemetry, VelocityCommand
 
 
 @pytest.mark.parametrize("tau", [0.0, 0.2, 0.8])
@@ -140,7 +140,7 @@ def test_dead_reckoning_matches_the_simulated_vehicle():
     """Against the simulator's ground truth: with the vehicle's own time constants and no disturbance dead
     reckoning is exact; wind it cannot see moves the vehicle away from it."""
     sim_vehicle = pytest.importorskip("tnr_air.sim.vehicle")
-    from tnr_air.sim.geometry import Pose as SimPose
+    from tnr_air.values import Pose as SimPose
 
     def fly(wind):
         dyn = sim_vehicle.preset("tello")

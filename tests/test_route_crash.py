@@ -18,10 +18,10 @@ from tnr_air.route.inspection import verify
 WRITER = textwrap.dedent("""
     import sys
     import numpy as np
-    from tnr_air.odometry import Pose
+    from tnr_air.values import Pose
     from tnr_air.route import RouteWriter
     from tnr_air.route.synthetic import synthetic_features, synthetic_image, synthetic_metadata
-    from tnr_air.vehicles.base import VelocityCommand
+    from tnr_air.values import VelocityCommand
 
     rng = np.random.default_rng(0)
     writer = RouteWriter.create(sys.argv[1], synthetic_metadata())
@@ -87,9 +87,8 @@ def test_resume_after_interruption(tmp_path):
     assert len(w) == 4 and w.last_distance_m == 3.0
     import numpy as np
 
-    from tnr_air.odometry import Pose
     from tnr_air.route.synthetic import synthetic_features, synthetic_image
-    from tnr_air.vehicles.base import VelocityCommand
+    from tnr_air.values import Pose, VelocityCommand
 
     rng = np.random.default_rng(5)
     assert w.add_node(distance_m=w.last_distance_m + 1.0, time_s=10.0, pose=Pose(), command=VelocityCommand(),

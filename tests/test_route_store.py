@@ -9,11 +9,9 @@ import numpy as np
 import pytest
 
 from tnr_air.config import RouteStorageConfig
-from tnr_air.odometry import Pose
 from tnr_air.route import NodeShift, RouteError, RouteMap, RouteWriter
-from tnr_air.route.synthetic import (synthetic_features, synthetic_image, synthetic_metadata,
-                                     write_synthetic_route)
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.route.synthetic import synthetic_features, synthetic_image, synthetic_metadata, write_synthetic_route
+from tnr_air.values import Pose, VelocityCommand
 
 
 def _write(path, storage=None, nodes=5, keypoints=300, seed=1):

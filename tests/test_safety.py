@@ -15,7 +15,7 @@ from tnr_air.config import ConfigError, SafetyConfig, from_dict, load_config
 from tnr_air.control import RouteCorridor, SafetyAction, SafetyInputs, SafetyLayer
 from tnr_air.route.store import RouteMap
 from tnr_air.route.synthetic import write_synthetic_route
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.values import Telemetry, VelocityCommand
 
 CFG = SafetyConfig(max_forward_m_s=1.0, max_backward_m_s=0.0, max_lateral_m_s=0.5, max_vertical_m_s=0.5,
                    max_yaw_rate_deg_s=45.0, min_altitude_m=0.5, max_altitude_m=10.0, geofence_m=5.0,

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from tnr_air.sim.scenario import scenario_from_dict
-from tnr_air.vehicles.base import VehicleError, VelocityCommand
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import VehicleError
 from tnr_air.vehicles.sim import SimVehicle
 
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from tnr_air.config import CameraConfig
-from tnr_air.sim.geometry import PinholeCamera, Pose, project
+from tnr_air.sim.geometry import PinholeCamera, project
+from tnr_air.values import Pose
 
 
 @pytest.fixture()

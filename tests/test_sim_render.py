@@ -8,12 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
-from tnr_air.sim.geometry import PinholeCamera, Pose
+from tnr_air.sim.geometry import PinholeCamera
 from tnr_air.sim.lighting import Lighting
 from tnr_air.sim.render import Renderer
 from tnr_air.sim.scenes import SceneConfig, build_world, straight_path
 from tnr_air.sim.textures import Texture, fractal_noise
 from tnr_air.sim.world import World, wall
+from tnr_air.values import Pose
 
 CAM = PinholeCamera.from_fov(336, 336, 82.6)
 

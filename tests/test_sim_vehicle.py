@@ -7,10 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from tnr_air.sim.geometry import Pose
 from tnr_air.sim.pilot import Segment, ideal_path, pilot_commands, pose_along, route_seconds
 from tnr_air.sim.vehicle import Battery, Dynamics, VehicleModel, WindConfig, preset
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import Pose, VelocityCommand
 
 DYN = Dynamics("uav", time_constant_s=0.4, vertical_time_constant_s=0.3, yaw_time_constant_s=0.2,
                max_speed_m_s=3.0, max_vertical_m_s=1.0, max_yaw_rate_rad_s=math.radians(90))

@@ -15,9 +15,10 @@ pytest.importorskip("djitellopy")
 pytest.importorskip("av")
 
 from tnr_air.config import TelloConfig  # noqa: E402
-from tnr_air.vehicles.base import VehicleError, VelocityCommand, wait_until  # noqa: E402
-from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
-from tnr_air.vehicles.peers.tello_peer import TelloPeer  # noqa: E402
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
+from tnr_air.standins.flight import PeerUav  # noqa: E402
+from tnr_air.standins.tello_peer import TelloPeer  # noqa: E402
 from tnr_air.vehicles.tello import TelloVehicle, rc_from_velocity  # noqa: E402
 
 
@@ -165,7 +166,7 @@ def test_killed_process_stops_rc_and_the_tello_lands_itself(state_port, tmp_path
     script.write_text(textwrap.dedent(f"""
         import time
         from tnr_air.config import TelloConfig
-        from tnr_air.vehicles.base import VelocityCommand
+        from tnr_air.values import VelocityCommand
         from tnr_air.vehicles.tello import TelloVehicle
         cfg = TelloConfig(host="127.0.0.1", command_port={peer.address[1]}, local_command_port=0,
                           state_port={peer.client_state_port}, video=False, response_timeout_s=2, retry_count=1)

@@ -15,11 +15,12 @@ import numpy as np
 
 from tnr_air.config import Config, replace
 from tnr_air.control.controller import yaw_correction_rad_s
+from tnr_air.control.safety import clamp_command
 from tnr_air.features import create_extractor
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap
-from tnr_air.teach import clamp_command
-from tnr_air.vehicles.base import Vehicle, VelocityCommand
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import Vehicle
 from tnr_air.vpr.hos import HistogramOfShifts
 
 
@@ -68,7 +69,7 @@ def replay(vehicle: Vehicle, cfg: Config, route: RouteMap, *, correct_with_sift:
                 correction = yaw_correction_rad_s(dx_camera_px, cfg.camera.focal_x, cfg.control.yaw_gain_per_s) \
                     if dx_camera_px is not None else 0.0
             cmd = VelocityCommand(cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s, cmd.yaw_rate_rad_s + correction)
-        cmd = clamp_command(cmd, cfg)
+        cmd = clamp_command(cmd, cfg.safety)
         vehicle.send_velocity(cmd)
         steps += 1
         if on_step is not None:

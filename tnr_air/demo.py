@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +18,13 @@ from typing import Callable, Optional
 import numpy as np
 
 from tnr_air.config import Config, load_config
+from tnr_air.eval.path import PathRef
+from tnr_air.report import demo_report
 from tnr_air.route import RouteMap
-from tnr_air.sim.geometry import Pose
 from tnr_air.sim.pilot import pose_along
 from tnr_air.sim.scenario import Scenario, load_scenario
 from tnr_air.teach import ScriptedPilot, teach
+from tnr_air.values import Pose
 from tnr_air.vehicles.sim import SimVehicle
 
 log = logging.getLogger(__name__)
@@ -39,27 +40,6 @@ class RepeatCase:
 
 CASES = (RepeatCase("normal start"), RepeatCase("0.3 m shifted start", lateral_m=0.3),
          RepeatCase("start in the middle", along_fraction=0.5), RepeatCase("night", lighting="night"))
-
-
-class PathRef:
-    """A polyline in the horizontal plane: distance from it and arc length along it."""
-
-    def __init__(self, xy: np.ndarray):
-        keep = np.concatenate([[True], np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-6])
-        self.xy = np.asarray(xy, float)[keep]
-        seg = np.diff(self.xy, axis=0)
-        self._seg = seg
-        self._len2 = np.maximum((seg ** 2).sum(1), 1e-12)
-        self.s = np.concatenate([[0.0], np.cumsum(np.sqrt(self._len2))])
-
-    def project(self, p) -> tuple[float, float]:
-        """(distance from the path, arc length of the nearest point)."""
-        p = np.asarray(p, float)[:2]
-        t = np.clip(((p - self.xy[:-1]) * self._seg).sum(1) / self._len2, 0, 1)
-        closest = self.xy[:-1] + t[:, None] * self._seg
-        d = np.linalg.norm(closest - p, axis=1)
-        i = int(np.argmin(d))
-        return float(d[i]), float(self.s[i] + t[i] * math.sqrt(self._len2[i]))
 
 
 def sim_config(scenario: Scenario, base: Optional[Config] = None) -> Config:
@@ -183,8 +163,6 @@ def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,
         progress(f"  {'completed' if row['completed'] else 'NOT completed'}: mean deviation "
                  f"{row['mean_dev_cm']:.0f} cm, max {row['max_dev_cm']:.0f} cm, {row['loop_hz']:.1f} Hz"
                  f" ({row['reason']})")
-    from tnr_air.report import demo_report
-
     if rows:  # none when the pilot stopped the demo during teach
         demo_report(out_dir, taught_xy, rows)
     return {"teach": teach_info, "rows": rows}

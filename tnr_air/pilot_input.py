@@ -17,7 +17,7 @@ from typing import Optional
 
 from tnr_air.config import Config
 from tnr_air.teach import PilotCommand
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import VelocityCommand
 
 KEY_HELP = ("keys: w/s forward/back, a/d yaw left/right, q/e left/right, r/f up/down, space hover, "
             "l land and finish, x EMERGENCY motor stop")

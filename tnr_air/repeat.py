@@ -25,7 +25,8 @@ from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
-from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import Vehicle, vehicle_clock
 from tnr_air.vpr.recognizer import PlaceRecognizer
 
 log = logging.getLogger(__name__)

@@ -8,18 +8,18 @@ pilot's "land" the loop stops the vehicle, lands it and closes the route, which 
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional, Protocol
 
 from tnr_air.config import Config
+from tnr_air.control.safety import clamp_command
 from tnr_air.features import create_extractor
 from tnr_air.odometry import create_odometry
-from tnr_air.odometry.base import Pose
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
-from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
+from tnr_air.values import Pose, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, vehicle_clock
 from tnr_air.vpr.global_descriptor import pooled_descriptor
 from tnr_air.vpr.hos import HistogramOfShifts
 
@@ -74,21 +74,6 @@ class TeachResult:
     completed: bool
     reason: str = ""
     node_distances_m: list[float] = field(default_factory=list)
-
-
-def clamp_command(cmd: VelocityCommand, cfg: Config) -> VelocityCommand:
-    """The platform's limits (safety section) applied to a pilot command; NaN becomes 0."""
-    s = cfg.safety
-
-    def c(v: float, lo: float, hi: float) -> float:
-        return min(max(v, lo), hi) if math.isfinite(v) else 0.0
-
-    yaw = math.radians(s.max_yaw_rate_deg_s)
-    return VelocityCommand(c(cmd.forward_m_s, -s.max_backward_m_s, s.max_forward_m_s),
-                           c(cmd.right_m_s, -s.max_lateral_m_s, s.max_lateral_m_s),
-                           c(cmd.down_m_s, -s.max_vertical_m_s, s.max_vertical_m_s),
-                           c(cmd.yaw_rate_rad_s, -yaw, yaw))
-
 
 
 def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool) -> str:
@@ -185,7 +170,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
                 vehicle.emergency_stop()
                 reason = "emergency stop"
                 break
-            cmd = clamp_command(pc.velocity, cfg)
+            cmd = clamp_command(pc.velocity, cfg.safety)
             if not passive:
                 vehicle.send_velocity(cmd)
             tel = vehicle.telemetry()

@@ -20,7 +20,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from tnr_air.vehicles.base import Vehicle, VehicleError, VelocityCommand
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VehicleError
 
 log = logging.getLogger(__name__)
 
@@ -287,7 +288,7 @@ def _check(args) -> int:
 
 def _peer(args) -> int:
     if args.flavour == "tello":
-        from tnr_air.vehicles.peers.tello_peer import TelloPeer
+        from tnr_air.standins.tello_peer import TelloPeer
 
         if args.connect and not args.connect.isdigit():
             print(f"tnr-air: error: --connect {args.connect!r}: a Tello peer takes a port number", file=sys.stderr)
@@ -295,7 +296,7 @@ def _peer(args) -> int:
         port = int(args.connect) if args.connect else 18889
         frame_source = None
         if args.camera == "sim":
-            from tnr_air.vehicles.camera import sim_frame_source
+            from tnr_air.vehicles.sim import sim_frame_source
 
             frame_source = sim_frame_source()
         peer = TelloPeer(command_port=port, max_lifetime_s=args.seconds, frame_source=frame_source,
@@ -303,7 +304,7 @@ def _peer(args) -> int:
         where = f"Tello SDK on 127.0.0.1:{port}; try: tnr-air vehicle check --vehicle tello " \
                 f"--connect 127.0.0.1:{port} --fly"
     else:
-        from tnr_air.vehicles.peers.mavlink_peer import MavlinkPeer
+        from tnr_air.standins.mavlink_peer import MavlinkPeer
 
         url = args.connect or "udpout:127.0.0.1:14550"
         peer = MavlinkPeer(args.flavour, url, position_estimate_after_s=args.position_after_s,

@@ -45,7 +45,7 @@ from typing import Optional
 
 from tnr_air.config import ControlConfig
 from tnr_air.control.profile import TaughtProfile
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import VelocityCommand
 
 
 def yaw_correction_rad_s(dx_px: float, fx_px: float, gain_per_s: float) -> float:

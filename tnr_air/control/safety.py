@@ -42,7 +42,7 @@ import numpy as np
 
 from tnr_air.config import SafetyConfig
 from tnr_air.control.geofence import RouteCorridor
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.values import Telemetry, VelocityCommand
 
 
 class SafetyAction(enum.Enum):
@@ -83,6 +83,18 @@ class SafetyDecision:
     def sends_command(self) -> bool:
         """Whether the loop should send `command` to the vehicle this cycle."""
         return self.action in (SafetyAction.FLY, SafetyAction.HOVER, SafetyAction.STOP)
+
+
+def clamp_command(cmd: VelocityCommand, cfg: SafetyConfig) -> VelocityCommand:
+    """The platform's limits applied to a pilot's command (teaching, a baseline); NaN becomes 0."""
+    def c(v: float, lo: float, hi: float) -> float:
+        return min(max(v, lo), hi) if math.isfinite(v) else 0.0
+
+    yaw = cfg.max_yaw_rate_rad_s
+    return VelocityCommand(c(cmd.forward_m_s, -cfg.max_backward_m_s, cfg.max_forward_m_s),
+                           c(cmd.right_m_s, -cfg.max_lateral_m_s, cfg.max_lateral_m_s),
+                           c(cmd.down_m_s, -cfg.max_vertical_m_s, cfg.max_vertical_m_s),
+                           c(cmd.yaw_rate_rad_s, -yaw, yaw))
 
 
 def _finite(value) -> Optional[float]:

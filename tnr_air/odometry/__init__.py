@@ -6,11 +6,11 @@ import logging
 from typing import Optional
 
 from tnr_air.config import OdometryConfig
-from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate, Pose, wrap_angle
+from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate
 from tnr_air.odometry.dead_reckoning import DeadReckoning, first_order_distance_m
 from tnr_air.odometry.telemetry import TelemetryOdometry, reports_motion
 from tnr_air.odometry.wheel import WHEEL_SPEED_KEY, WHEEL_YAW_RATE_KEY, WheelOdometry
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.values import Pose, Telemetry, VelocityCommand, wrap_angle
 
 __all__ = ["AutoOdometry", "DeadReckoning", "Odometry", "OdometryError", "OdometryEstimate", "Pose",
            "TelemetryOdometry", "WHEEL_SPEED_KEY", "WHEEL_YAW_RATE_KEY", "WheelOdometry", "create_odometry",

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.values import Pose, Telemetry, VelocityCommand, wrap_angle  # noqa: F401 (re-exported)
 
 
 class OdometryError(RuntimeError):
@@ -20,26 +20,10 @@ class OdometryError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class Pose:
-    x_m: float = 0.0
-    y_m: float = 0.0
-    z_m: float = 0.0
-    yaw_rad: float = 0.0
-
-    def as_tuple(self) -> tuple[float, float, float, float]:
-        return (self.x_m, self.y_m, self.z_m, self.yaw_rad)
-
-
-@dataclass(frozen=True)
 class OdometryEstimate:
     stamp_s: float
     distance_m: float
     pose: Pose
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2 * math.pi) - math.pi
 
 
 class Odometry(abc.ABC):

@@ -14,8 +14,8 @@ from typing import Optional
 
 import numpy as np
 
-from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate, Pose, wrap_angle
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate
+from tnr_air.values import Pose, Telemetry, VelocityCommand, wrap_angle
 
 
 class DeadReckoning(Odometry):

@@ -12,8 +12,8 @@ from typing import Optional
 
 import numpy as np
 
-from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate, Pose
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate
+from tnr_air.values import Pose, Telemetry, VelocityCommand
 
 
 def reports_motion(telemetry: Optional[Telemetry]) -> bool:

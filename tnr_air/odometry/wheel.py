@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate, Pose, wrap_angle
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.odometry.base import Odometry, OdometryError, OdometryEstimate
+from tnr_air.values import Pose, Telemetry, VelocityCommand, wrap_angle
 
 WHEEL_SPEED_KEY = "wheel_speed_m_s"
 WHEEL_YAW_RATE_KEY = "wheel_yaw_rate_rad_s"

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 from tnr_air.config import CaptureConfig
-from tnr_air.odometry.base import wrap_angle
+from tnr_air.values import wrap_angle
 
 DISTANCE_STEP_M = 0.01  # resolution of the heading-over-distance history
 

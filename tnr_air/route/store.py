@@ -27,11 +27,10 @@ import numpy as np
 
 from tnr_air.config import ConfigError, RouteStorageConfig, from_dict
 from tnr_air.features.base import Features
-from tnr_air.odometry.base import Pose
 from tnr_air.route import codec
 from tnr_air.route.errors import RouteError
 from tnr_air.route.metadata import SCHEMA_VERSION, RouteMetadata, utc_now
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import Pose, VelocityCommand
 
 log = logging.getLogger(__name__)
 

@@ -11,10 +11,9 @@ import numpy as np
 
 from tnr_air.config import RouteStorageConfig
 from tnr_air.features.base import Features
-from tnr_air.odometry.base import Pose
 from tnr_air.route.metadata import CameraIntrinsics, RouteMetadata, utc_now
 from tnr_air.route.store import NodeShift, RouteWriter
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import Pose, VelocityCommand
 
 
 def synthetic_metadata(extractor: str = "xfeat", weights_hash: str = "0123456789abcdef", descriptor_dim: int = 64,

@@ -9,7 +9,7 @@
 The vehicle backend is tnr_air.vehicles.sim.SimVehicle.
 """
 
-from tnr_air.sim.geometry import PinholeCamera, Pose, project
+from tnr_air.sim.geometry import PinholeCamera, project
 from tnr_air.sim.lighting import Lighting
 from tnr_air.sim.pilot import Segment, ideal_path, pilot_commands, pose_along
 from tnr_air.sim.render import Renderer
@@ -17,6 +17,7 @@ from tnr_air.sim.scenario import Scenario, load_scenario, scenario_from_dict, sc
 from tnr_air.sim.scenes import SceneConfig, build_world, straight_path
 from tnr_air.sim.vehicle import Dynamics, VehicleModel, WindConfig
 from tnr_air.sim.world import Quad, World
+from tnr_air.values import Pose
 
 __all__ = ["Dynamics", "Lighting", "PinholeCamera", "Pose", "Quad", "Renderer", "Scenario", "SceneConfig",
            "Segment", "VehicleModel", "WindConfig", "World", "build_world", "ideal_path", "load_scenario",

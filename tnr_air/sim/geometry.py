@@ -14,60 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from tnr_air.config import CameraConfig
+from tnr_air.values import Pose, rot_x, rot_y, rot_z, wrap_angle  # noqa: F401 (re-exported for the simulator)
 
 # rows are the camera axes written in body coordinates: cam x = body y (right), cam y = body z (down),
 # cam z = body x (forward)
 CAM_FROM_BODY = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-
-
-def wrap_angle(a_rad: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (a_rad + math.pi) % (2 * math.pi) - math.pi
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-@dataclass(frozen=True)
-class Pose:
-    """A body pose in the world frame: position NED (m) and yaw/pitch/roll (rad)."""
-
-    x_m: float = 0.0
-    y_m: float = 0.0
-    z_m: float = 0.0
-    yaw_rad: float = 0.0
-    pitch_rad: float = 0.0
-    roll_rad: float = 0.0
-
-    @property
-    def position(self) -> np.ndarray:
-        return np.array([self.x_m, self.y_m, self.z_m])
-
-    @property
-    def altitude_m(self) -> float:
-        return -self.z_m
-
-    def world_from_body(self) -> np.ndarray:
-        return rot_z(self.yaw_rad) @ rot_y(self.pitch_rad) @ rot_x(self.roll_rad)
-
-    def moved(self, forward_m: float = 0.0, right_m: float = 0.0, down_m: float = 0.0,
-              yaw_rad: float = 0.0) -> "Pose":
-        """This pose moved in its own level (yaw-only) frame and turned by `yaw_rad` (positive right)."""
-        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
-        return Pose(self.x_m + c * forward_m - s * right_m, self.y_m + s * forward_m + c * right_m,
-                    self.z_m + down_m, wrap_angle(self.yaw_rad + yaw_rad), self.pitch_rad, self.roll_rad)
 
 
 @dataclass(frozen=True)

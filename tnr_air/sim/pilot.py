@@ -11,8 +11,7 @@ from typing import Iterator, Literal, Optional, Sequence
 import numpy as np
 
 from tnr_air.config import ConfigError
-from tnr_air.sim.geometry import Pose, wrap_angle
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import Pose, VelocityCommand, wrap_angle
 
 
 @dataclass(frozen=True)

@@ -28,11 +28,12 @@ import cv2
 import numpy as np
 
 from tnr_air.config import CameraConfig
-from tnr_air.sim.geometry import PinholeCamera, Pose
+from tnr_air.sim.geometry import PinholeCamera
 from tnr_air.sim.lighting import Lighting
 from tnr_air.sim.pilot import pose_along
 from tnr_air.sim.render import Renderer
 from tnr_air.sim.scenario import Scenario, load_scenario
+from tnr_air.values import Pose
 
 PROTOCOL_CONDITIONS = ("day", "night", "indoor")
 OFFSETS_M = (-0.36, 0.0, 0.36)

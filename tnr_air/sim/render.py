@@ -14,10 +14,10 @@ from typing import Optional, Sequence
 import cv2
 import numpy as np
 
-from tnr_air.sim.geometry import PinholeCamera, Pose, cam_from_world
-from tnr_air.sim.lighting import (Lighting, Look, corner_light, finish, fog_amount, headlight_on, look_for,
-                                  noise_bank)
+from tnr_air.sim.geometry import PinholeCamera, cam_from_world
+from tnr_air.sim.lighting import Lighting, Look, corner_light, finish, fog_amount, headlight_on, look_for, noise_bank
 from tnr_air.sim.world import Quad, World
+from tnr_air.values import Pose
 
 NEAR_M = 0.05
 

@@ -16,12 +16,12 @@ import numpy as np
 import yaml
 
 from tnr_air.config import CameraConfig, ConfigError, from_dict
-from tnr_air.sim.geometry import Pose
 from tnr_air.sim.lighting import Lighting
 from tnr_air.sim.pilot import Segment, ideal_path, pilot_commands, pose_along, route_seconds
 from tnr_air.sim.scenes import SceneConfig, build_world
 from tnr_air.sim.vehicle import Dynamics, WindConfig, preset, with_overrides
 from tnr_air.sim.world import World
+from tnr_air.values import Pose
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 

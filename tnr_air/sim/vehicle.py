@@ -15,8 +15,7 @@ from typing import Literal, Optional
 import numpy as np
 
 from tnr_air.config import ConfigError
-from tnr_air.sim.geometry import Pose, wrap_angle
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import Pose, VelocityCommand, wrap_angle
 
 GRAVITY_M_S2 = 9.81
 

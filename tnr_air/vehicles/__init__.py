@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Optional
 
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand
+from tnr_air.values import Frame, Telemetry, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VehicleError
 
 __all__ = ["BACKENDS", "Frame", "Telemetry", "Vehicle", "VehicleError", "VelocityCommand", "create_vehicle"]
 

@@ -1,12 +1,6 @@
 """The vehicle interface. Teach and repeat talk to vehicles only through this.
 
-Frames and conventions:
-- Velocity commands are body-frame FRD: `forward_m_s` (x, ahead), `right_m_s` (y, to the right),
-  `down_m_s` (z, downwards; climbing is negative), `yaw_rate_rad_s` (about z-down: positive turns right,
-  clockwise seen from above). This is MAVLink's body frame, so the MAVLink backend passes it through.
-- Telemetry positions are local NED in metres from the takeoff point, yaw in radians (0 = north/start
-  heading, positive clockwise). Anything a vehicle does not report is None.
-- Camera frames are RGB uint8 (H, W, 3) with a monotonic timestamp in seconds (time.monotonic()).
+The values it passes (VelocityCommand, Frame, Telemetry) and their frames and units are in tnr_air.values.
 """
 
 from __future__ import annotations
@@ -14,56 +8,15 @@ from __future__ import annotations
 import abc
 import logging
 import time
-from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import numpy as np
+from tnr_air.values import Frame, Telemetry, VelocityCommand
 
 log = logging.getLogger(__name__)
 
 
 class VehicleError(RuntimeError):
     """A vehicle refused or failed an action; the message carries the vehicle's own words where it has them."""
-
-
-@dataclass(frozen=True)
-class VelocityCommand:
-    forward_m_s: float = 0.0
-    right_m_s: float = 0.0
-    down_m_s: float = 0.0
-    yaw_rate_rad_s: float = 0.0
-
-    @staticmethod
-    def zero() -> "VelocityCommand":
-        return VelocityCommand()
-
-    def as_array(self) -> np.ndarray:
-        return np.array([self.forward_m_s, self.right_m_s, self.down_m_s, self.yaw_rate_rad_s], float)
-
-
-@dataclass(frozen=True)
-class Frame:
-    image: np.ndarray  # (H, W, 3) uint8 RGB
-    stamp: float  # time.monotonic() seconds at capture (or arrival, where the camera gives no stamp)
-    seq: int = 0
-
-
-@dataclass
-class Telemetry:
-    stamp: float = 0.0
-    battery_pct: Optional[float] = None
-    altitude_m: Optional[float] = None  # above takeoff (or ground, for a range sensor), positive up
-    roll_rad: Optional[float] = None
-    pitch_rad: Optional[float] = None
-    yaw_rad: Optional[float] = None
-    velocity_ned_m_s: Optional[tuple[float, float, float]] = None
-    position_ned_m: Optional[tuple[float, float, float]] = None
-    armed: bool = False
-    flying: bool = False
-    link_ok: bool = True
-    pilot_override: bool = False  # the pilot took control (mode switch, stick input); stop commanding
-    mode: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 class Vehicle(abc.ABC):

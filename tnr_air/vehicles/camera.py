@@ -11,30 +11,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from typing import Callable, Optional, Protocol
 
 import numpy as np
 
-from tnr_air.vehicles.base import Frame, VehicleError
+from tnr_air.values import Frame
+from tnr_air.vehicles.base import VehicleError
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class CameraPose:
-    """Where a rendered camera looks from: local NED (m) from the takeoff point, yaw/pitch/roll (rad)."""
-
-    x_m: float
-    y_m: float
-    z_m: float
-    yaw_rad: float
-    pitch_rad: float = 0.0
-    roll_rad: float = 0.0
-
-    @property
-    def altitude_m(self) -> float:
-        return -self.z_m
 
 
 class CameraSource(Protocol):
@@ -143,29 +127,16 @@ class RenderedCamera:
             self._thread.join(timeout=2.0)
 
 
-def sim_frame_source(scenario: str = "default") -> Callable[[object], np.ndarray]:
-    """The simulator's world seen from a pose (any object with x_m, y_m, z_m, yaw_rad, pitch_rad, roll_rad in
-    local NED from the takeoff point), placed at the scenario's start. Building the world takes a few seconds."""
-    from tnr_air.sim.geometry import Pose
-    from tnr_air.vehicles.sim import SimVehicle
-
-    sim = SimVehicle(scenario)
-    sim.connect()
-    origin = sim.start_pose
-
-    def render(pose) -> np.ndarray:
-        return sim.render(Pose(origin.x_m + pose.x_m, origin.y_m + pose.y_m, pose.z_m, pose.yaw_rad,
-                               pose.pitch_rad, pose.roll_rad))
-
-    return render
-
-
 def start_camera(spec: str, frame_source=None, pose_fn=None):
     """The camera a MAVLink-family backend's `camera` setting names, started; None for "" (no camera).
     "sim" renders the simulator's world from `pose_fn()` (the pose the autopilot reports); anything else is
     an OpenCV source (device index, file, RTSP or GStreamer URL)."""
     if not spec:
         return None
-    cam = RenderedCamera(frame_source or sim_frame_source(), pose_fn) if spec == "sim" else OpenCvCamera(spec)
+    if spec == "sim" and frame_source is None:
+        from tnr_air.vehicles.sim import sim_frame_source  # the simulator's world: only the sim backend knows it
+
+        frame_source = sim_frame_source()
+    cam = RenderedCamera(frame_source, pose_fn) if spec == "sim" else OpenCvCamera(spec)
     cam.start()
     return cam

@@ -37,8 +37,8 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.vehicles.base import (Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_for_climb,
-                                   wait_until)
+from tnr_air.values import Frame, Telemetry, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VehicleError, wait_for_climb, wait_until
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink's import: MAVLink 2 (signing, extensions)
 
@@ -624,10 +624,7 @@ class MavlinkVehicle(Vehicle):
         return self._link.position_t > 0 and time.monotonic() - self._link.position_t < 2.0
 
     def _pose_for_camera(self):
-        t = self.telemetry()
-        if t.position_ned_m is None or t.yaw_rad is None:
-            return None
-        return _camera_pose(t)
+        return self.telemetry().pose()
 
     def latest_frame(self) -> Optional[Frame]:
         return self._camera.latest() if self._camera is not None else None
@@ -654,10 +651,3 @@ class MavlinkVehicle(Vehicle):
                                     "override_reason": self._override_reason or None,
                                     "commanding": self.commanding})
 
-
-def _camera_pose(t: Telemetry):
-    """The pose the renderer takes, from the autopilot's local position (NED from the EKF origin) and attitude."""
-    from tnr_air.vehicles.camera import CameraPose
-
-    n, e, d = t.position_ned_m
-    return CameraPose(n, e, d, t.yaw_rad, t.pitch_rad or 0.0, t.roll_rad or 0.0)

@@ -42,8 +42,8 @@ from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.vehicles.base import (Frame, Telemetry, Vehicle, VehicleError, VelocityCommand, wait_for_climb,
-                                   wait_until)
+from tnr_air.values import Frame, Telemetry, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VehicleError, wait_for_climb, wait_until
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger(__name__ + ".mavsdk")
@@ -535,13 +535,7 @@ class MavsdkVehicle(Vehicle):
         return self._state.position_t > 0 and time.monotonic() - self._state.position_t < 2.0
 
     def _pose_for_camera(self):
-        from tnr_air.vehicles.camera import CameraPose
-
-        t = self.telemetry()
-        if t.position_ned_m is None or t.yaw_rad is None:
-            return None
-        n, e, d = t.position_ned_m
-        return CameraPose(n, e, d, t.yaw_rad, t.pitch_rad or 0.0, t.roll_rad or 0.0)
+        return self.telemetry().pose()
 
     def latest_frame(self) -> Optional[Frame]:
         return self._camera.latest() if self._camera is not None else None

@@ -17,18 +17,19 @@ from __future__ import annotations
 import logging
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
 from tnr_air.config import CameraConfig
-from tnr_air.sim.geometry import PinholeCamera, Pose
+from tnr_air.sim.geometry import PinholeCamera
 from tnr_air.sim.lighting import Lighting
 from tnr_air.sim.render import Renderer
 from tnr_air.sim.scenario import Scenario, load_scenario
 from tnr_air.sim.vehicle import Battery, VehicleModel
 from tnr_air.sim.world import World
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand
+from tnr_air.values import Frame, Pose, Telemetry, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VehicleError
 
 log = logging.getLogger(__name__)
 
@@ -240,3 +241,17 @@ class SimVehicle(Vehicle):
     def _require_connected(self) -> None:
         if not self._connected:
             raise VehicleError("sim: not connected (use the vehicle as a context manager or call connect())")
+
+
+def sim_frame_source(scenario: str = "default") -> Callable[[object], np.ndarray]:
+    """The simulator's world seen from a pose (any object with x_m, y_m, z_m, yaw_rad, pitch_rad, roll_rad in
+    local NED from the takeoff point), placed at the scenario's start. Building the world takes a few seconds."""
+    sim = SimVehicle(scenario)
+    sim.connect()
+    origin = sim.start_pose
+
+    def render(pose) -> np.ndarray:
+        return sim.render(Pose(origin.x_m + pose.x_m, origin.y_m + pose.y_m, pose.z_m, pose.yaw_rad,
+                               pose.pitch_rad, pose.roll_rad))
+
+    return render

@@ -22,7 +22,8 @@ import time
 from typing import Optional
 
 from tnr_air.config import TelloConfig
-from tnr_air.vehicles.base import Frame, Telemetry, Vehicle, VehicleError, VelocityCommand
+from tnr_air.values import Frame, Telemetry, VelocityCommand
+from tnr_air.vehicles.base import Vehicle, VehicleError
 
 log = logging.getLogger(__name__)
 

@@ -39,7 +39,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from tnr_air.vehicles.peers.flight import PeerUav  # noqa: E402
+from tnr_air.standins.flight import PeerUav  # noqa: E402
 
 log = logging.getLogger(__name__)
 M = mavutil.mavlink

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from tnr_air.sim.geometry import Pose
+from tnr_air.values import Pose
 
 
 class PanoramaScene:

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import threading
 
-from tnr_air.sim.geometry import Pose
 from tnr_air.sim.vehicle import Dynamics, VehicleModel, preset, with_overrides
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import Pose, VelocityCommand
 
 
 class PeerUav:

@@ -25,9 +25,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from tnr_air.sim.geometry import Pose
-from tnr_air.vehicles.peers.flight import PeerUav
-from tnr_air.vehicles.peers.scene import PanoramaScene
+from tnr_air.values import Pose
+from tnr_air.standins.flight import PeerUav
+from tnr_air.standins.scene import PanoramaScene
 
 log = logging.getLogger(__name__)
 
