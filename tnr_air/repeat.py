@@ -21,12 +21,13 @@ from tnr_air.control.controller import Controller
 from tnr_air.control.profile import TaughtProfile
 from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
 from tnr_air.features import create_extractor
+from tnr_air.flight import FlightClock, bring_to_rest, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
 from tnr_air.values import VelocityCommand
-from tnr_air.vehicles.base import Vehicle, vehicle_clock
+from tnr_air.vehicles.base import Vehicle
 from tnr_air.vpr.recognizer import PlaceRecognizer
 
 log = logging.getLogger(__name__)
@@ -47,18 +48,13 @@ def _with_request(decision: SafetyDecision, request) -> tuple[SafetyDecision, bo
 
 
 def _outcome(vehicle: Vehicle, action: Optional[SafetyAction], took_over: bool) -> str:
-    """What the vehicle did after a console request, in words (from its telemetry)."""
-    try:
-        tel = vehicle.telemetry()
-        alt = f", altitude {round(tel.altitude_m, 1) + 0.0:.1f} m" if tel.altitude_m is not None else ""  # no -0.0
-        state = "on the ground" if not tel.flying else "flying"
-    except Exception as exc:  # the report must not fail the stop
-        alt, state = "", f"telemetry unavailable ({exc})"
+    """What the vehicle did after a console request, in words."""
+    where = vehicle_state(vehicle)
     if took_over:
-        return f"hover sent once, tnr-air stopped commanding; {state}{alt}"
+        return f"hover sent once, tnr-air stopped commanding; {where}"
     if action is SafetyAction.LAND:
-        return f"landed: {state}{alt}"
-    return f"{action.value if action else 'stopped'}: tnr-air stopped commanding; {state}{alt}"
+        return f"landed: {where}"
+    return f"{action.value if action else 'stopped'}: tnr-air stopped commanding; {where}"
 
 
 @dataclass
@@ -173,7 +169,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
     # the geofence needs a position in the taught frame, which dead reckoning from an arbitrary start lacks
     odometry = create_odometry(cfg.odometry)
-    clock, simulated = vehicle_clock(vehicle)
+    loop = FlightClock(vehicle, period_s, max_seconds)
+    clock = loop.clock
     flight_log = FlightLogWriter(log_path) if log_path else None
     if flight_log:
         flight_log.route(route.distances, route.poses()[:, :2])
@@ -183,23 +180,21 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     last_cmd = VelocityCommand.zero()
     last_seq = None
     prev_odo = None
-    steps = 0
-    wall0 = time.monotonic()
     reason, completed = "", False
     match_sim, dx, dy, n_cand = 0.0, None, None, 0
     true_path = []
-    t_start = None
     last_action: Optional[SafetyAction] = None
     acted_on = None  # the console request pending when the flight ended
     took_over = False  # the console's PILOT TAKES OVER (not the RC override) ended it
     try:
         if takeoff:
             vehicle.takeoff()
-        t_start = clock()
+        t_start = loop.start()
         while True:
             now = clock()
-            if max_seconds is not None and now - t_start > max_seconds:
-                reason = f"time limit {max_seconds:.0f} s"
+            over = loop.time_up(now)
+            if over:
+                reason = over
                 break
             stage_ms = {}
             tel = vehicle.telemetry()
@@ -259,7 +254,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                             match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
                             decision.clamped, n_cand, stage_ms, tel.battery_pct, tel.altitude_m, tel.link_ok,
                             pf.particles, true_pose, frame.image if new_frame else None)
-            steps += 1
+            loop.count_tick()
             if flight_log:
                 jpeg = None
                 if new_frame and frame.seq % flight_log.image_every == 0:
@@ -268,31 +263,26 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 flight_log.step(info.record(), jpeg)
             if on_step is not None:
                 on_step(info)
-            if decision.action in TERMINAL:
-                reason = "; ".join(decision.reasons) or decision.action.value
-                break
+            # reaching the end is success whatever the end action (hover, or a LAND decision)
             if any(r.startswith("end of the route") for r in decision.reasons):
                 completed, reason = True, "end of the route"
                 break
-            if not simulated:
-                time.sleep(max(0.0, period_s - (clock() - now)))
-    except KeyboardInterrupt:
-        reason = "interrupted (Ctrl-C)"
+            if decision.action in TERMINAL:
+                reason = "; ".join(decision.reasons) or decision.action.value
+                break
+            loop.pace(now)
+    except KeyboardInterrupt as exc:
+        reason = interrupted_reason(exc)
     finally:
-        try:
-            # the pilot or the autopilot has the vehicle after a hand-back or an override: command nothing
-            if last_action not in (SafetyAction.HAND_BACK, SafetyAction.PILOT):
-                vehicle.hover()
-                if vehicle.telemetry().flying and (reason != "end of the route" or cfg.safety.end_action == "land"):
-                    vehicle.land()
-            elif took_over:
-                vehicle.hover()  # once, so that the vehicle holds still while the pilot takes the sticks
-        except Exception:
-            log.exception("repeat: stopping the vehicle failed")
+        # the pilot or the autopilot has the vehicle after a hand-back or an override: command nothing, except
+        # the one hover of a console take-over, so that the vehicle holds still while the pilot takes the sticks
+        if last_action not in (SafetyAction.HAND_BACK, SafetyAction.PILOT):
+            bring_to_rest(vehicle, land=not completed or cfg.safety.end_action == "land", who="repeat")
+        elif took_over:
+            bring_to_rest(vehicle, land=False, who="repeat")
         if acted_on is not None:
             requests.done(acted_on, _outcome(vehicle, last_action, took_over))
         if flight_log:
             flight_log.close()
-    seconds = (clock() - t_start) if t_start is not None else 0.0
-    return RepeatResult(completed, reason, steps, seconds, steps / max(time.monotonic() - wall0, 1e-9),
+    return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
                         float(pf.estimate().distance_m), route_length, true_path)

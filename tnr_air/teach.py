@@ -8,7 +8,6 @@ pilot's "land" the loop stops the vehicle, lands it and closes the route, which 
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional, Protocol
@@ -16,10 +15,11 @@ from typing import Callable, Iterator, Optional, Protocol
 from tnr_air.config import Config
 from tnr_air.control.safety import clamp_command
 from tnr_air.features import create_extractor
+from tnr_air.flight import FlightClock, bring_to_rest, interrupted_reason, vehicle_state
 from tnr_air.odometry import create_odometry
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
-from tnr_air.values import Pose, VelocityCommand
-from tnr_air.vehicles.base import Vehicle, vehicle_clock
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import Vehicle
 from tnr_air.vpr.global_descriptor import pooled_descriptor
 from tnr_air.vpr.hos import HistogramOfShifts
 
@@ -77,13 +77,8 @@ class TeachResult:
 
 
 def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool) -> str:
-    """What the vehicle did after a console request, in words (from its telemetry)."""
-    try:
-        tel = vehicle.telemetry()
-        where = ("on the ground" if not tel.flying else "flying") + \
-            (f", altitude {round(tel.altitude_m, 1) + 0.0:.1f} m" if tel.altitude_m is not None else "")  # no -0.0
-    except Exception as exc:  # the report must not fail the stop
-        where = f"telemetry unavailable ({exc})"
+    """What the vehicle did after a console request, in words."""
+    where = vehicle_state(vehicle)
     if passive:
         return f"recording stopped (the pilot flies with the transmitter); {where}"
     if hand_over:
@@ -100,8 +95,8 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
 
     The vehicle takes off first and lands at the end. `passive=True` (a MAVLink vehicle the pilot flies with
     the RC transmitter) sends nothing to the vehicle at all: no takeoff, no setpoints, no landing; tnr-air
-    only records, with odometry from the vehicle's telemetry. Simulated vehicles (with a `clock()`) run as fast as they can; real
-    ones are paced at `period_s`.
+    only records, with odometry from the vehicle's telemetry. Simulated vehicles (with a `clock()`) run as fast
+    as they can; real ones are paced at `period_s`.
 
     `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every tick; "land" finishes as
     the pilot's own land does, "take_over" sends hover once and ends without landing (the route is kept);
@@ -110,14 +105,13 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     odometry = create_odometry(cfg.odometry)
     policy = CapturePolicy(cfg.route.capture)
     hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor)) if store_node_shifts else None
-    clock, simulated = vehicle_clock(vehicle)
+    loop = FlightClock(vehicle, period_s, max_seconds)
+    clock = loop.clock
     meta = RouteMetadata.from_setup(cfg, extractor, odometry_source=cfg.odometry.source)
     status = TeachStatus()
     completed, reason = False, ""
     node_distances: list[float] = []
     t0 = clock()
-    ticks = 0
-    wall0 = time.monotonic()
     prev_feats = None
     writer = RouteWriter.create(route_path, meta, cfg.route.storage)
     last_est = None
@@ -136,7 +130,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             r = hos.compare(feats, [prev_feats])[0]
             if r.has_shift:
                 shift = NodeShift(r.dx, r.dy, r.similarity)
-        idx = writer.add_node(distance_m=est.distance_m, time_s=est.stamp_s - t0, pose=Pose(*est.pose.as_tuple()),
+        idx = writer.add_node(distance_m=est.distance_m, time_s=est.stamp_s - t0, pose=est.pose,
                               command=cmd, image=frame.image, features=feats,
                               global_descriptor=pooled_descriptor(feats), shift_from_previous=shift)
         status.last_spacing_m = est.distance_m - (node_distances[-1] if node_distances else 0.0)
@@ -149,12 +143,12 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     try:
         if takeoff and not passive:
             vehicle.takeoff()
-        t_start = clock()
+        loop.start()
         while True:
             now = clock()
-            if max_seconds is not None and now - t_start > max_seconds:
-                reason = f"time limit {max_seconds:.0f} s"
-                completed = True
+            over = loop.time_up(now)
+            if over:
+                completed, reason = True, over
                 break
             pc = pilot.next_command(now)
             if pc is None or pc.land:
@@ -179,31 +173,25 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             sample = CaptureSample(est.distance_m, est.pose.yaw_rad, est.stamp_s)
             if policy.decide(sample).capture and capture(sample, est, cmd):
                 policy.mark_captured(sample)
-            ticks += 1
-            status.nodes, status.distance_m, status.seconds = len(writer), est.distance_m, now - t_start
+            status.nodes, status.distance_m, status.seconds = len(writer), est.distance_m, loop.elapsed_s(now)
             status.battery_pct = tel.battery_pct
             status.altitude_m, status.link_ok, status.command = tel.altitude_m, tel.link_ok, cmd
-            status.loop_hz = ticks / max(time.monotonic() - wall0, 1e-9)
+            loop.count_tick()
+            status.loop_hz = loop.loop_hz
             if on_status is not None:
                 on_status(status)
-            if not simulated:
-                time.sleep(max(0.0, period_s - (clock() - now)))
+            loop.pace(now)
         # the route ends where the flight ended, not at the last spacing-driven node
         if completed and last_est is not None and node_distances and \
                 last_est.distance_m - node_distances[-1] >= 0.25 * cfg.route.capture.min_spacing_m:
             capture(CaptureSample(last_est.distance_m, last_est.pose.yaw_rad, last_est.stamp_s), last_est,
                     VelocityCommand.zero())
-    except KeyboardInterrupt:
-        reason = "interrupted (Ctrl-C)"
+    except KeyboardInterrupt as exc:
+        reason = interrupted_reason(exc)
         completed = True  # what was recorded is a valid, shorter route
     finally:
-        try:
-            if not passive:
-                vehicle.hover()  # after a take-over, the one hover before the pilot flies
-                if vehicle.telemetry().flying and not hand_over:
-                    vehicle.land()
-        except Exception:  # landing must not hide the original error nor lose the route
-            log.exception("teach: stopping the vehicle failed")
+        if not passive:  # after a take-over, the one hover before the pilot flies
+            bring_to_rest(vehicle, land=not hand_over, who="teach")
         if acted_on is not None:
             requests.done(acted_on, _outcome(vehicle, hand_over, passive))
         writer.close(complete=completed and len(writer) >= 2)

@@ -1,0 +1,92 @@
+"""What the teach and repeat loops share: the clock a flight runs on, its time limit and pacing, the loop rate,
+and how a flight ends (hover, land, or leave the vehicle to the pilot) with the outcome in words.
+
+A simulated vehicle brings its own clock (`clock()`): the loop then runs as fast as it can and nothing sleeps.
+Any other vehicle runs on time.monotonic() and the loop paces itself to `period_s`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Optional
+
+from tnr_air.vehicles.base import Vehicle, vehicle_clock
+
+log = logging.getLogger(__name__)
+
+
+class FlightClock:
+    """The loop's clock, time limit and pacing. Call `start()` when the flight proper begins (after the
+    takeoff), `time_up(now)` at the top of each tick, `count_tick()` once its work is done and `pace(now)`
+    before the next one."""
+
+    def __init__(self, vehicle: Vehicle, period_s: float, max_seconds: Optional[float] = None):
+        self.clock, self.simulated = vehicle_clock(vehicle)
+        self.period_s = period_s
+        self.max_seconds = max_seconds
+        self.t_start: Optional[float] = None
+        self.ticks = 0
+        self._wall_start = time.monotonic()
+
+    def start(self) -> float:
+        self.t_start = self.clock()
+        self._wall_start = time.monotonic()
+        return self.t_start
+
+    def now(self) -> float:
+        return self.clock()
+
+    def elapsed_s(self, now: Optional[float] = None) -> float:
+        """Seconds of flight since start() (0 before it)."""
+        if self.t_start is None:
+            return 0.0
+        return (self.clock() if now is None else now) - self.t_start
+
+    def time_up(self, now: float) -> Optional[str]:
+        """The reason to stop when the time limit has passed, else None."""
+        if self.max_seconds is not None and self.elapsed_s(now) > self.max_seconds:
+            return f"time limit {self.max_seconds:.0f} s"
+        return None
+
+    def count_tick(self) -> None:
+        self.ticks += 1
+
+    def pace(self, now: float) -> None:
+        """On a real vehicle, sleep out the rest of the period that began at `now`."""
+        if not self.simulated:
+            time.sleep(max(0.0, self.period_s - (self.clock() - now)))
+
+    @property
+    def loop_hz(self) -> float:
+        """Ticks per second of wall time since start()."""
+        return self.ticks / max(time.monotonic() - self._wall_start, 1e-9)
+
+
+def interrupted_reason(exc: BaseException) -> str:
+    """How a KeyboardInterrupt (Ctrl-C, or SIGTERM/SIGHUP turned into one by the CLI) reads in a result."""
+    return f"interrupted ({exc})" if str(exc) else "interrupted (Ctrl-C)"
+
+
+def bring_to_rest(vehicle: Vehicle, *, land: bool, hover: bool = True, who: str = "flight") -> None:
+    """The end of a flight: hover once, then land if `land` and the vehicle is flying. A failure is logged,
+    never raised, so that it does not hide why the flight ended nor lose what was recorded."""
+    try:
+        if hover:
+            vehicle.hover()
+        if land and vehicle.telemetry().flying:
+            vehicle.land()
+    except Exception:
+        log.exception("%s: stopping the vehicle failed", who)
+
+
+def vehicle_state(vehicle: Vehicle) -> str:
+    """Where the vehicle is, in words, from its telemetry: 'on the ground, altitude 0.0 m'."""
+    try:
+        tel = vehicle.telemetry()
+    except Exception as exc:  # the report must not fail the stop
+        return f"telemetry unavailable ({exc})"
+    where = "on the ground" if not tel.flying else "flying"
+    if tel.altitude_m is not None:
+        where += f", altitude {round(tel.altitude_m, 1) + 0.0:.1f} m"  # + 0.0: no -0.0
+    return where
