@@ -279,6 +279,7 @@ class TelloConfig:
     retry_count: int = 3
     keepalive_hz: float = 20.0  # rc re-send rate; the Tello lands by itself after 15 s without a command
     command_timeout_s: float = 0.5  # no send_velocity for this long: the keep-alive sends zero (hover)
+    hang_timeout_s: float = 3.0  # no send_velocity for this long (tnr-air's loop hung): the dead-man lands
     link_timeout_s: float = 2.0  # no state packet for this long: link lost, land
     low_battery_pct: float = 15.0  # at or below: land
     takeoff_height_m: float = 1.0  # the Tello's own takeoff height is about 0.8-1 m; climb to reach this
@@ -298,6 +299,8 @@ class TelloConfig:
                      "rc_per_deg_s_yaw"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         _check(self.retry_count >= 1, f"{key}.retry_count", "must be at least 1")
+        _check(self.hang_timeout_s > self.command_timeout_s, f"{key}.hang_timeout_s",
+               "must exceed command_timeout_s")
         _check(0 <= self.low_battery_pct < 100, f"{key}.low_battery_pct", "must be in [0, 100)")
         _check(0.3 <= self.takeoff_height_m <= 10, f"{key}.takeoff_height_m", "must be in [0.3, 10]")
 
@@ -313,6 +316,10 @@ class MavlinkConfig:
     heartbeat_timeout_s: float = 10.0  # waiting for the autopilot's first heartbeat
     link_timeout_s: float = 3.0  # no heartbeat for this long: link lost, stop commanding
     command_timeout_s: float = 0.5  # no send_velocity for this long: the keep-alive sends zero velocity
+    # no send_velocity for this long (tnr-air's loop hung): the dead-man hands the vehicle back (PX4: setpoints
+    # stop, its offboard-loss failsafe acts; ArduPilot: hand_back_mode)
+    hang_timeout_s: float = 3.0
+    hand_back_mode: str = "LAND"  # ArduPilot: the mode a hand-back switches to (LAND, RTL, SMART_RTL, BRAKE...)
     setpoint_hz: float = 20.0  # keep-alive re-send rate of the current setpoint (PX4 needs > 2 Hz)
     telemetry_hz: float = 10.0  # rate requested for position, attitude and battery messages
     arm_timeout_s: float = 30.0  # retry arming this long while the autopilot refuses (e.g. no position yet)
@@ -332,6 +339,10 @@ class MavlinkConfig:
                      "ack_timeout_s", "takeoff_timeout_s"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         _check(self.link_timeout_s >= 1.5, f"{key}.link_timeout_s", "must be at least 1.5 s (heartbeats come at 1 Hz)")
+        _check(self.hang_timeout_s > self.command_timeout_s, f"{key}.hang_timeout_s",
+               "must exceed command_timeout_s")
+        _check(self.hand_back_mode in ("LAND", "RTL", "SMART_RTL", "BRAKE", "LOITER", "POSHOLD", "HOLD"),
+               f"{key}.hand_back_mode", "must be one of LAND, RTL, SMART_RTL, BRAKE, LOITER, POSHOLD, HOLD (Rover)")
         _check(self.setpoint_hz > 2, f"{key}.setpoint_hz", "must exceed 2 Hz (PX4 leaves OFFBOARD below that)")
         _check(0.5 <= self.takeoff_height_m <= 100, f"{key}.takeoff_height_m", "must be in [0.5, 100]")
 

@@ -29,6 +29,8 @@ class PeerUav:
             self._cmd = VelocityCommand(forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
 
     def step(self, dt_s: float) -> None:
+        if dt_s <= 0:
+            return
         with self._lock:
             model = self._model
             cmd = self._cmd if self.motors_on else VelocityCommand.zero()

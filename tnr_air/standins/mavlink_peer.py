@@ -288,11 +288,13 @@ class MavlinkPeer:
                 log.exception("mavlink peer: handling %s failed", msg.get_type())
 
     def _tx_loop(self) -> None:
-        dt = 0.02
-        next_hb = time.monotonic()
+        tick_s = 0.02
+        next_hb = last_t = time.monotonic()
         while self._alive():
             t0 = time.monotonic()
-            self._physics(dt, t0)
+            # the flight model advances by the time that really passed (a loaded machine runs late), at most 0.1 s
+            self._physics(min(0.1, t0 - last_t), t0)
+            last_t = t0
             if t0 >= next_hb:
                 next_hb = t0 + 1.0
                 self._send_heartbeat()
@@ -300,7 +302,7 @@ class MavlinkPeer:
                 if period > 0 and t0 >= self._next_send_t.get(msg_id, 0.0):
                     self._next_send_t[msg_id] = t0 + period
                     self._send_stream(msg_id)
-            time.sleep(max(0.0, dt - (time.monotonic() - t0)))
+            time.sleep(max(0.0, tick_s - (time.monotonic() - t0)))
 
     def _physics(self, dt: float, now: float) -> None:
         if self._target_alt_m is not None:

@@ -244,10 +244,12 @@ class TelloPeer:
                 f"agx:0.00;agy:0.00;agz:-1000.00;\r\n")
 
     def _physics_loop(self) -> None:
-        dt = 0.02
-        next_state_t = time.monotonic()
+        period = 0.02
+        next_state_t = last_t = time.monotonic()
         while self._alive():
             t0 = time.monotonic()
+            dt = min(0.1, t0 - last_t)  # the time that really passed (a loaded machine runs late), at most 0.1 s
+            last_t = t0
             self.uav.step(dt)
             if self._flying:
                 self._motor_time_s += dt
@@ -262,7 +264,7 @@ class TelloPeer:
                     self._out.sendto(self.state_line().encode("ascii"), (self._client_ip, self.client_state_port))
                 except OSError:
                     pass
-            time.sleep(max(0.0, dt - (time.monotonic() - t0)))
+            time.sleep(max(0.0, period - (time.monotonic() - t0)))
 
     # --- video ---------------------------------------------------------------------------------------------
 

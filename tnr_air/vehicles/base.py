@@ -52,6 +52,11 @@ class Vehicle(abc.ABC):
     @abc.abstractmethod
     def telemetry(self) -> Telemetry: ...
 
+    def hand_back(self, reason: str) -> None:
+        """Stop commanding for good and leave the vehicle to its autopilot (the safety layer's HAND_BACK, and the
+        dead-man's); land() and hover() do nothing afterwards. A vehicle with no autopilot to hand to lands."""
+        self.land()
+
     def emergency_stop(self) -> None:
         """Stop the motors at once (a UAV falls). Default: land."""
         self.land()

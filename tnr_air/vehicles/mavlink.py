@@ -1,4 +1,4 @@
-"""MAVLink backend (pymavlink) for PX4 and ArduPilot multicopters.
+"""MAVLink backend (pymavlink) for PX4 and ArduPilot multicopters (and ArduPilot Rover, through ground/).
 
 Connection strings are pymavlink's/MAVProxy's: `udpin:0.0.0.0:14550`, `udpout:192.168.1.10:14550`,
 `tcp:127.0.0.1:5760`, `/dev/ttyACM0,57600` (serial, baud after the comma).
@@ -6,22 +6,34 @@ Connection strings are pymavlink's/MAVProxy's: `udpin:0.0.0.0:14550`, `udpout:19
 The companion identifies itself with its own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, component 191) at 1 Hz,
 waits for the autopilot's, and tells PX4 from ArduPilot by the heartbeat's autopilot field.
 
-- ArduPilot: velocity commands in GUIDED. It streams nothing until asked: the backend sets
-  SET_MESSAGE_INTERVAL for every message it reads, and falls back to REQUEST_DATA_STREAM when refused.
-- PX4: velocity commands in OFFBOARD, which PX4 only enters while setpoints already stream, and leaves
-  when they stop (< 2 Hz, COM_OF_LOSS_T). A keep-alive thread re-sends the current setpoint at `setpoint_hz`.
+Starting together with the autopilot (a companion that powers up with the vehicle) is the normal case:
+- Streams: ArduPilot sends nothing until asked, and forgets what it was asked while it initialises; PX4 streams
+  by default at its own rates. The backend asks with SET_MESSAGE_INTERVAL (ArduPilot: also REQUEST_DATA_STREAM
+  where that is refused), and asks again whenever ATTITUDE or SYS_STATUS stop arriving (boot, reboot, link gap).
+- Modes: pymavlink's names (PX4: POSCTL, OFFBOARD, LOITER = Hold, TAKEOFF, LAND, RTL; ArduPilot: STABILIZE,
+  GUIDED, LAND...). The mode is what the autopilot's HEARTBEAT says, never what an ACK implies. A mode change is confirmed
+  by the next heartbeat; ArduPilot applies the RC mode switch a few seconds after boot, so GUIDED is set and
+  confirmed right before the takeoff and again before engaging, and a change nobody at tnr-air asked for is
+  logged in plain words.
+- Arming is retried while the autopilot refuses (pre-arm checks, no position estimate yet) until arm_timeout_s;
+  PX4 is first put in Hold when it sits in a mode it refuses to arm in (OFFBOARD after a landing, RTL).
+- A refusal quotes what the autopilot said about that command only (its STATUSTEXTs since it was sent).
+- The takeoff is done when the autopilot says so (tnr_air.vehicles.autopilot.wait_for_takeoff).
 
-Setpoints: SET_POSITION_TARGET_LOCAL_NED with velocity and yaw rate only (type mask ignores position,
-acceleration and yaw). Our command is body FRD, which is MAVLink's body frame, so it passes through
-unchanged. The frame: ArduPilot documents MAV_FRAME_BODY_OFFSET_NED for "speed forward, right and down"
-(it treats BODY_NED velocities the same in 4.x, but older releases read BODY_NED as NED); PX4 rotates
-velocities by heading for MAV_FRAME_BODY_NED, its documented body frame for offboard velocity.
+Commanding: ArduPilot in GUIDED, PX4 in OFFBOARD, which PX4 only enters while setpoints already stream, and
+leaves when they stop (< 2 Hz, COM_OF_LOSS_T). Setpoints: SET_POSITION_TARGET_LOCAL_NED with velocity and yaw
+rate only (type mask ignores position, acceleration and yaw). Our command is body FRD, which is MAVLink's body
+frame, so it passes through unchanged. The frame: ArduPilot documents MAV_FRAME_BODY_OFFSET_NED for "speed
+forward, right and down" (it treats BODY_NED velocities the same in 4.x, but older releases read BODY_NED as
+NED); PX4 rotates velocities by heading for MAV_FRAME_BODY_NED, its documented body frame for offboard velocity.
 
-Safety: the keep-alive sends zero velocity when the caller has not sent a command for `command_timeout_s`
-(tnr-air hung), and it is a daemon thread with a stop event, so when tnr-air dies the setpoints stop and the
-autopilot's own failsafe acts. When the mode leaves GUIDED/OFFBOARD (the pilot's switch, or a failsafe) the
+Safety: the keep-alive (tnr_air/vehicles/keepalive.py) re-sends the setpoint at `setpoint_hz`, sends zero
+velocity when the caller has not commanded for `command_timeout_s`, and when it has been silent for
+`hang_timeout_s` hands the vehicle back: PX4's setpoint stream stops (PX4's offboard-loss failsafe acts),
+ArduPilot is switched to `hand_back_mode` (LAND). It is a daemon thread: when tnr-air dies the setpoints stop and
+the autopilot's own failsafe acts. When the mode leaves GUIDED/OFFBOARD (the pilot's switch, or a failsafe) the
 backend stops commanding at once, sets `telemetry().pilot_override` and never takes control back by itself;
-land() and hover() do nothing then. No heartbeat for `link_timeout_s`: it stops commanding as well.
+land() and hover() do nothing then, nor after a hand-back. No heartbeat for `link_timeout_s`: it stops commanding.
 """
 
 from __future__ import annotations
@@ -31,14 +43,15 @@ import math
 import os
 import threading
 import time
-from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.values import Frame, Telemetry, VelocityCommand
-from tnr_air.vehicles.base import Vehicle, VehicleError, wait_for_climb, wait_until
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.autopilot import PX4_ARMING_MODE, PX4_NOT_ARMABLE, AutopilotState, AutopilotVehicle, \
+    wait_for_takeoff
+from tnr_air.vehicles.base import VehicleError, wait_until
+from tnr_air.vehicles.keepalive import HandedBack, KeepAlive
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink's import: MAVLink 2 (signing, extensions)
 
@@ -56,14 +69,16 @@ FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even i
 TELEMETRY_MESSAGES = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_SYS_STATUS,
                       M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
                       M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+# sent by both autopilots whenever streams are on, whatever the estimator's state: their silence means "ask again"
+ALWAYS_STREAMED = ("ATTITUDE", "SYS_STATUS")
+STREAM_RETRY_S = 2.0
 ARDUPILOT_STREAM_GROUPS = (M.MAV_DATA_STREAM_EXTENDED_STATUS, M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1,
                            M.MAV_DATA_STREAM_EXTRA3)
 FLAVOURS = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
-COMMAND_MODE = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
-# after an accepted mode change, a heartbeat still showing the old mode within this time was sent before the
-# switch (UDP may reorder), not a pilot override; the next heartbeat (1 Hz) decides
-STALE_HEARTBEAT_S = 1.2
-IN_AIR_STATES = (M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_TAKEOFF, M.MAV_LANDED_STATE_LANDING)
+MODE_CONFIRM_S = 2.5  # a mode change is confirmed by a heartbeat (1 Hz) within this time
+LANDED_STATE_NAMES = {M.MAV_LANDED_STATE_UNDEFINED: "", M.MAV_LANDED_STATE_ON_GROUND: "ON_GROUND",
+                      M.MAV_LANDED_STATE_IN_AIR: "IN_AIR", M.MAV_LANDED_STATE_TAKEOFF: "TAKEOFF",
+                      M.MAV_LANDED_STATE_LANDING: "LANDING"}
 
 
 def result_name(result: Optional[int]) -> str:
@@ -101,67 +116,28 @@ def load_signing_key(path: str) -> bytes:
                        f"(found {len(raw)} bytes)")
 
 
-@dataclass
-class _Link:
-    """What the reader thread has learnt; guarded by MavlinkVehicle._lock."""
-
-    autopilot: Optional[int] = None
-    vehicle_type: Optional[int] = None
-    base_mode: int = 0
-    custom_mode: int = 0
-    mode: str = ""
-    armed: bool = False
-    heartbeat_t: float = 0.0
-    landed_state: Optional[int] = None
-    firmware: str = ""
-    battery_pct: Optional[float] = None
-    position_ned: Optional[tuple[float, float, float]] = None
-    velocity_ned: Optional[tuple[float, float, float]] = None
-    position_t: float = 0.0
-    attitude: Optional[tuple[float, float, float]] = None  # roll, pitch, yaw (rad)
-    attitude_t: float = 0.0
-    relative_alt_m: Optional[float] = None
-    acks: dict = field(default_factory=dict)  # command -> (result, monotonic time)
-    params: dict = field(default_factory=dict)
-    statustexts: deque = field(default_factory=lambda: deque(maxlen=50))  # (monotonic time, severity, text)
-    bad_data: int = 0
-    messages: int = 0
-
-
-class MavlinkVehicle(Vehicle):
+class MavlinkVehicle(AutopilotVehicle):
     name = "mavlink"
 
     def __init__(self, config: MavlinkConfig | None = None,
                  frame_source: Optional[Callable[[object], object]] = None):
         """`frame_source(pose) -> RGB` renders the camera for `camera: sim` (default: the simulator's world)."""
-        self.cfg = config or MavlinkConfig()
-        self._frame_source = frame_source
+        super().__init__(config or MavlinkConfig(), frame_source)
         self._conn = None
-        self._camera = None
-        self._lock = threading.Lock()
         self._send_lock = threading.Lock()  # pymavlink's sequence numbers and signing are not thread-safe
         self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
-        self._link = _Link()
-        self._flavour = ""
+        self._rx_thread: Optional[threading.Thread] = None
         self._target = (1, 1)
-        self._setpoint = VelocityCommand.zero()
-        self._setpoint_t = 0.0
-        self._streaming = False  # the keep-alive sends setpoints
-        self._engaged = False  # in GUIDED/OFFBOARD under our command
-        self._override = False
-        self._override_reason = ""
-        self._link_ok = False
+        self._autopilot: Optional[int] = None
+        self._vehicle_type: Optional[int] = None
+        self._heartbeat_t = 0.0
+        self._acks: dict = {}  # command -> (result, monotonic time)
+        self._streaming = False  # the keep-alive sends setpoints (PX4: before OFFBOARD, to be allowed into it)
         self._connected = False
-        self._previous_mode = ""  # the mode before our last accepted mode change, and when it was accepted:
-        self._mode_set_t = 0.0  # a heartbeat sent before the switch may still arrive (see STALE_HEARTBEAT_S)
+        self._next_heartbeat_t = 0.0
+        self._streams_asked_t = 0.0
 
     # --- connection -----------------------------------------------------------------------------------------
-
-    @property
-    def flavour(self) -> str:
-        """'ardupilot' or 'px4' once connected."""
-        return self._flavour
 
     def connect(self) -> None:
         cfg = self.cfg
@@ -174,11 +150,15 @@ class MavlinkVehicle(Vehicle):
             raise VehicleError(f"mavlink: cannot open {cfg.connect!r}: {exc}") from exc
         if key is not None:
             self._conn.setup_signing(key, sign_outgoing=True)
+        self._state = AutopilotState()
         self._stop.clear()
-        self._threads = [threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True),
-                         threading.Thread(target=self._tx_loop, name="mavlink-keepalive", daemon=True)]
-        for t in self._threads:
-            t.start()
+        self._keepalive = KeepAlive("mavlink", period_s=1.0 / cfg.setpoint_hz, command_timeout_s=cfg.command_timeout_s,
+                                    hang_timeout_s=cfg.hang_timeout_s, send=self._send_setpoint,
+                                    active=lambda: self._streaming and self._link_ok and not self._override,
+                                    hand_back=self._hand_back, housekeeping=self._housekeeping)
+        self._rx_thread = threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True)
+        self._rx_thread.start()
+        self._keepalive.start()
         try:
             self._wait_autopilot()
             self._request_version()
@@ -188,20 +168,19 @@ class MavlinkVehicle(Vehicle):
             self.close()
             raise
         self._connected = True
-        log.info("mavlink: %s %s on %s (system %d), mode %s", self._flavour, self._link.firmware or "",
-                 cfg.connect, self._target[0], self._link.mode)
+        log.info("mavlink: %s %s on %s (system %d), mode %s", self.flavour, self._state.firmware or "",
+                 cfg.connect, self._target[0], self._state.mode)
 
     def _wait_autopilot(self) -> None:
         deadline = time.monotonic() + self.cfg.heartbeat_timeout_s
         while time.monotonic() < deadline:
-            with self._lock:
-                autopilot = self._link.autopilot
+            autopilot = self._autopilot
             if autopilot is not None:
                 if autopilot not in FLAVOURS:
                     name = M.enums["MAV_AUTOPILOT"].get(autopilot)
                     raise VehicleError(f"mavlink: autopilot {name.name if name else autopilot} is not supported "
                                        f"(PX4 and ArduPilot are)")
-                self._flavour = FLAVOURS[autopilot]
+                self.flavour = FLAVOURS[autopilot]
                 self._link_ok = True
                 return
             time.sleep(0.02)
@@ -214,45 +193,63 @@ class MavlinkVehicle(Vehicle):
         for command, params in ((M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)),
                                 (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1,))):
             self._command_long(command, *params)
-            if wait_until(lambda: bool(self._link.firmware), min(1.0, self.cfg.ack_timeout_s)):
+            if wait_until(lambda: bool(self._state.firmware), min(1.0, self.cfg.ack_timeout_s)):
                 return
         log.warning("mavlink: no AUTOPILOT_VERSION; firmware version unknown")
 
     def _request_streams(self) -> None:
-        """ArduPilot sends nothing until asked; PX4 streams by default, but at its own rates."""
+        """Ask for the telemetry, one message at a time (the ACKs differ only by their order). What is lost here
+        (an autopilot still starting) the keep-alive's stream watch asks for again."""
         interval_us = 1e6 / self.cfg.telemetry_hz
         refused = []
-        for msg_id in TELEMETRY_MESSAGES:  # one at a time: the ACKs differ only by their order
+        self._streams_asked_t = time.monotonic()
+        for msg_id in TELEMETRY_MESSAGES:
             result = self._command_ack(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
             if result != M.MAV_RESULT_ACCEPTED:
                 refused.append((msg_id, result))
                 if result is None:  # no answer at all: it will not answer the others either
                     break
-        if refused and self._flavour == "ardupilot":
+        if refused and self.flavour == "ardupilot":
             log.warning("mavlink: SET_MESSAGE_INTERVAL refused (%s); using REQUEST_DATA_STREAM",
                         ", ".join(f"{i}: {result_name(r)}" for i, r in refused))
-            for group in ARDUPILOT_STREAM_GROUPS:
-                self._send("request_data_stream_send", *self._target, group, int(self.cfg.telemetry_hz), 1)
+            self._request_data_streams()
         elif refused:
             log.warning("mavlink: message intervals refused: %s",
                         ", ".join(f"{i}: {result_name(r)}" for i, r in refused))
 
-    def _start_camera(self) -> None:
-        from tnr_air.vehicles.camera import start_camera
+    def _request_data_streams(self) -> None:
+        for group in ARDUPILOT_STREAM_GROUPS:
+            self._send("request_data_stream_send", *self._target, group, int(self.cfg.telemetry_hz), 1)
 
-        self._camera = start_camera(self.cfg.camera, self._frame_source, self._pose_for_camera)
+    def _watch_streams(self, now: float) -> None:
+        """Ask for the streams again while the messages every autopilot streams once asked do not arrive:
+        ArduPilot drops what it was asked while it initialises, after a reboot, and after a link gap."""
+        if not self._link_ok or now - self._streams_asked_t < STREAM_RETRY_S:
+            return
+        with self._lock:
+            last = [self._state.arrivals[n][-1] if self._state.arrivals.get(n) else 0.0 for n in ALWAYS_STREAMED]
+        silent = [n for n, t in zip(ALWAYS_STREAMED, last) if now - t > STREAM_RETRY_S]
+        if not silent:
+            return
+        log.info("mavlink: no %s for %.0f s: asking for the telemetry streams again (the autopilot may be "
+                 "starting up)", " or ".join(silent), STREAM_RETRY_S)
+        self._streams_asked_t = now
+        interval_us = 1e6 / self.cfg.telemetry_hz
+        for msg_id in TELEMETRY_MESSAGES:  # without waiting for the ACKs: this runs on the keep-alive thread
+            self._command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        if self.flavour == "ardupilot":
+            self._request_data_streams()
 
     def close(self) -> None:
         self._streaming = False
         self._engaged = False
         self._stop.set()
-        for t in self._threads:
-            if t.is_alive() and t is not threading.current_thread():
-                t.join(timeout=2.0)
-        self._threads = []
-        if self._camera is not None:
-            self._camera.close()
-            self._camera = None
+        if self._keepalive is not None:
+            self._keepalive.stop()
+        if self._rx_thread is not None and self._rx_thread is not threading.current_thread():
+            self._rx_thread.join(timeout=2.0)
+        self._rx_thread = None
+        self._close_camera()
         if self._conn is not None:
             try:
                 self._conn.close()
@@ -269,7 +266,7 @@ class MavlinkVehicle(Vehicle):
                 msg = self._conn.recv_match(blocking=True, timeout=0.1)
             except Exception as exc:  # a broken frame must never kill the reader
                 with self._lock:
-                    self._link.bad_data += 1
+                    self._state.bad_data += 1
                 log.debug("mavlink: receive error: %s", exc)
                 time.sleep(0.01)
                 msg = None
@@ -278,31 +275,21 @@ class MavlinkVehicle(Vehicle):
                     self._on_message(msg)
                 except Exception:
                     log.exception("mavlink: handling %s failed", msg.get_type())
-            self._check_link()
 
-    def _tx_loop(self) -> None:
-        period = 1.0 / self.cfg.setpoint_hz
-        next_hb = 0.0
-        while not self._stop.wait(period):
-            now = time.monotonic()
-            if now >= next_hb:
-                next_hb = now + 1.0
-                self._send("heartbeat_send", M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
-                           M.MAV_STATE_ACTIVE)
-            if self._streaming and self._link_ok and not self._override:
-                fresh = now - self._setpoint_t <= self.cfg.command_timeout_s
-                self._send_setpoint(self._setpoint if fresh else VelocityCommand.zero())
-
-    def _check_link(self) -> None:
-        with self._lock:
-            hb_t = self._link.heartbeat_t
-        if self._link_ok and hb_t and time.monotonic() - hb_t > self.cfg.link_timeout_s:
+    def _housekeeping(self, now: float) -> None:
+        """The keep-alive thread's other duties: our heartbeat at 1 Hz, the link watch, the stream watch."""
+        if now >= self._next_heartbeat_t:
+            self._next_heartbeat_t = now + 1.0
+            self._send("heartbeat_send", M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                       M.MAV_STATE_ACTIVE)
+        hb_t = self._heartbeat_t
+        if self._link_ok and hb_t and now - hb_t > self.cfg.link_timeout_s:
             self._link_ok = False
             was_commanding = self._streaming
-            self._streaming = False
-            self._engaged = False
+            self._stop_commanding()
             log.error("mavlink: link lost: no heartbeat for %.1f s; %s", self.cfg.link_timeout_s,
                       "stopped commanding, the autopilot's failsafe is in charge" if was_commanding else "")
+        self._watch_streams(now)
 
     # --- incoming -------------------------------------------------------------------------------------------
 
@@ -310,85 +297,61 @@ class MavlinkVehicle(Vehicle):
         kind = msg.get_type()
         if kind == "BAD_DATA":
             with self._lock:
-                self._link.bad_data += 1
+                self._state.bad_data += 1
             return
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         now = time.monotonic()
+        if kind == "HEARTBEAT":
+            if msg.type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER) or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+                return  # a ground station or another companion, not the autopilot
+            if self._autopilot is None:
+                self._target = (src_sys, src_comp)
+            elif (src_sys, src_comp) != self._target:
+                return
+            self._on_heartbeat(msg, now)
+            return
+        if src_sys != self._target[0]:
+            return
         with self._lock:
-            link = self._link
-            link.messages += 1
-            if kind == "HEARTBEAT":
-                if msg.type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER) or \
-                        msg.autopilot == M.MAV_AUTOPILOT_INVALID:
-                    return  # a ground station or another companion, not the autopilot
-                if link.autopilot is None:
-                    self._target = (src_sys, src_comp)
-                elif (src_sys, src_comp) != self._target:
-                    return
-                link.autopilot, link.vehicle_type = msg.autopilot, msg.type
-                link.base_mode, link.custom_mode = msg.base_mode, msg.custom_mode
-                link.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-                new_mode = mavutil.mode_string_v10(msg)
-                old_mode, link.mode = link.mode, new_mode
-                link.heartbeat_t = now
-            elif src_sys != self._target[0]:
-                return
-            elif kind == "COMMAND_ACK":
+            s = self._state
+            s.arrived(kind, now)
+            if kind == "COMMAND_ACK":
                 if src_comp == self._target[1]:  # not a camera's or gimbal's answer
-                    link.acks[msg.command] = (msg.result, now)
-                return
+                    self._acks[msg.command] = (msg.result, now)
             elif kind == "STATUSTEXT":
-                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-                link.statustexts.append((now, msg.severity, text.rstrip("\0")))
-                level = logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.INFO
-                log.log(level, "autopilot: %s", text)
-                return
+                text = (msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")).rstrip("\0")
+                s.statustexts.append((now, msg.severity, text))
+                log.log(logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.INFO,
+                        "autopilot: %s", text)
             elif kind == "LOCAL_POSITION_NED":
-                link.position_ned = (msg.x, msg.y, msg.z)
-                link.velocity_ned = (msg.vx, msg.vy, msg.vz)
-                link.position_t = now
-                return
+                s.position_ned, s.velocity_ned, s.position_t = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now
             elif kind == "GLOBAL_POSITION_INT":
-                link.relative_alt_m = msg.relative_alt / 1000.0
-                return
+                s.relative_alt_m = msg.relative_alt / 1000.0
             elif kind == "ATTITUDE":
-                link.attitude = (msg.roll, msg.pitch, msg.yaw)
-                link.attitude_t = now
-                return
-            elif kind == "SYS_STATUS":
+                s.attitude, s.attitude_t = (msg.roll, msg.pitch, msg.yaw), now
+            elif kind in ("SYS_STATUS", "BATTERY_STATUS"):
                 if msg.battery_remaining >= 0:
-                    link.battery_pct = float(msg.battery_remaining)
-                return
-            elif kind == "BATTERY_STATUS":
-                if msg.battery_remaining >= 0:
-                    link.battery_pct = float(msg.battery_remaining)
-                return
+                    s.battery_pct = float(msg.battery_remaining)
             elif kind == "EXTENDED_SYS_STATE":
-                link.landed_state = msg.landed_state
-                return
+                s.landed_state = LANDED_STATE_NAMES.get(msg.landed_state, "")
             elif kind == "AUTOPILOT_VERSION":
                 v = msg.flight_sw_version
-                link.firmware = f"{v >> 24 & 0xFF}.{v >> 16 & 0xFF}.{v >> 8 & 0xFF}"
-                return
+                s.firmware = f"{v >> 24 & 0xFF}.{v >> 16 & 0xFF}.{v >> 8 & 0xFF}"
             elif kind == "PARAM_VALUE":
                 pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-                link.params[pid.rstrip("\0")] = msg.param_value
-                return
-            else:
-                return
-        # a heartbeat: was it a mode change away from ours?
-        if kind == "HEARTBEAT":
-            if not self._link_ok and self._connected:
-                log.warning("mavlink: heartbeat back; not commanding until engage()")
-                self._link_ok = True
-            command_mode = COMMAND_MODE.get(FLAVOURS.get(msg.autopilot, ""), "")
-            stale = new_mode == self._previous_mode and time.monotonic() - self._mode_set_t < STALE_HEARTBEAT_S
-            if self._engaged and new_mode != command_mode and not stale:
-                self._engaged = False
-                self._streaming = False
-                self._override = True
-                self._override_reason = f"mode changed {old_mode or command_mode} -> {new_mode}"
-                log.warning("mavlink: pilot override: %s; stopped commanding", self._override_reason)
+                s.params[pid.rstrip("\0")] = msg.param_value
+
+    def _on_heartbeat(self, msg, now: float) -> None:
+        with self._lock:
+            self._autopilot, self._vehicle_type = msg.autopilot, msg.type
+            self._state.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._state.arrived("HEARTBEAT", now)
+        self._heartbeat_t = now
+        if not self._link_ok and self._connected:
+            log.warning("mavlink: heartbeat back; not commanding until engage()")
+            self._link_ok = True
+            self._streams_asked_t = 0.0  # after a gap, make sure the streams still come
+        self._mode_reported(mavutil.mode_string_v10(msg), now)
 
     # --- outgoing -------------------------------------------------------------------------------------------
 
@@ -406,7 +369,7 @@ class MavlinkVehicle(Vehicle):
         """Send; returns the send time for matching the ACK."""
         p = list(params) + [0.0] * (7 - len(params))
         with self._lock:
-            self._link.acks.pop(command, None)
+            self._acks.pop(command, None)
         t = time.monotonic()
         self._send("command_long_send", *self._target, command, 0, *p)
         return t
@@ -416,238 +379,240 @@ class MavlinkVehicle(Vehicle):
         deadline = sent_t + (timeout_s if timeout_s is not None else self.cfg.ack_timeout_s)
         while time.monotonic() < deadline:
             with self._lock:
-                ack = self._link.acks.get(command)
+                ack = self._acks.get(command)
             if ack is not None and ack[1] >= sent_t and ack[0] != M.MAV_RESULT_IN_PROGRESS:
                 return ack[0]
             time.sleep(0.01)
         return None
 
-    def _texts_since(self, t: float) -> list[str]:
-        with self._lock:
-            return [text for (st, sev, text) in self._link.statustexts if st >= t and sev <= M.MAV_SEVERITY_WARNING]
-
-    def _refusal(self, what: str, result: Optional[int], since_t: float) -> VehicleError:
-        texts = self._texts_since(since_t)
-        words = "; ".join(dict.fromkeys(texts)) if texts else "no STATUSTEXT"
-        return VehicleError(f"{self._flavour or 'autopilot'} refused {what}: {result_name(result)}: {words}")
-
     def _send_setpoint(self, cmd: VelocityCommand) -> None:
         frame = {"body_ned": M.MAV_FRAME_BODY_NED, "body_offset_ned": M.MAV_FRAME_BODY_OFFSET_NED}.get(
             self.cfg.velocity_frame,
-            M.MAV_FRAME_BODY_OFFSET_NED if self._flavour == "ardupilot" else M.MAV_FRAME_BODY_NED)
+            M.MAV_FRAME_BODY_OFFSET_NED if self.flavour == "ardupilot" else M.MAV_FRAME_BODY_NED)
         boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
         # body FRD in, body FRD out: forward = x, right = y, down = z, yaw rate clockwise-positive about z
         self._send("set_position_target_local_ned_send", boot_ms, *self._target, frame, VELOCITY_YAW_RATE_MASK,
                    0.0, 0.0, 0.0, cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s, 0.0, 0.0, 0.0, 0.0,
                    cmd.yaw_rate_rad_s)
 
+    def _stop_commanding(self) -> None:
+        self._streaming = False
+        self._engaged = False
+
     # --- modes, arming, takeoff, landing --------------------------------------------------------------------
 
-    def set_mode(self, name: str, timeout_s: Optional[float] = None) -> None:
-        """Switch mode (pymavlink's names: GUIDED, LOITER, LAND...; PX4: OFFBOARD, POSCTL, LOITER, LAND...),
-        retrying while the autopilot refuses, until `timeout_s` (default: ack_timeout_s)."""
-        self._require_link()
-        if self._flavour == "px4":
+    def _mode_params(self, name: str) -> tuple[float, ...]:
+        if self.flavour == "px4":
             if name not in mavutil.px4_map:
                 raise VehicleError(f"px4: unknown mode {name!r} (known: {', '.join(sorted(mavutil.px4_map))})")
-            base, main, sub = mavutil.px4_map[name]
-            params = (float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub))
-        else:
-            modes = mavutil.mode_mapping_byname(self._link.vehicle_type) or mavutil.mode_mapping_acm
-            if name not in modes:
-                raise VehicleError(f"ardupilot: unknown mode {name!r} (known: {', '.join(sorted(modes))})")
-            params = (float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(modes[name]))
+            _base, main, sub = mavutil.px4_map[name]
+            return float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)
+        modes = mavutil.mode_mapping_byname(self._vehicle_type) or mavutil.mode_mapping_acm
+        if name not in modes:
+            raise VehicleError(f"ardupilot: unknown mode {name!r} (known: {', '.join(sorted(modes))})")
+        return float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(modes[name])
+
+    def set_mode(self, name: str, timeout_s: Optional[float] = None) -> None:
+        """Switch mode (pymavlink's names: GUIDED, LOITER, LAND...; PX4: OFFBOARD, POSCTL, LOITER...) and
+        wait until the autopilot's heartbeat shows it; retry while the autopilot refuses, until `timeout_s`
+        (default: ack_timeout_s), then fail with its words."""
+        self._require_link()
+        params = self._mode_params(name)
         start = time.monotonic()
         deadline = start + (timeout_s if timeout_s is not None else self.cfg.ack_timeout_s)
-        result = None
+        self._asked_mode = name
         while True:
-            if self._link.mode == name:
+            if self._state.mode == name:
                 return
             attempt_t = time.monotonic()
             result = self._command_ack(M.MAV_CMD_DO_SET_MODE, *params)
-            if result == M.MAV_RESULT_ACCEPTED:  # both autopilots acknowledge after the switch
-                with self._lock:
-                    self._previous_mode, self._link.mode = self._link.mode, name
-                    self._mode_set_t = time.monotonic()
-                return
+            if result == M.MAV_RESULT_ACCEPTED:
+                if self.wait_for_mode(name, attempt_t, MODE_CONFIRM_S):
+                    return
+                words = f"accepted, but the heartbeat still shows {self._state.mode}"
+            else:
+                words = f"{result_name(result)}: {'; '.join(self.statustexts_since(attempt_t)) or 'no reason given'}"
             if time.monotonic() + 0.5 > deadline:
-                raise self._refusal(f"mode {name}", result, start)
-            log.info("mavlink: mode %s refused (%s: %s); retrying", name, result_name(result),
-                     "; ".join(self._texts_since(attempt_t)) or "no reason given")
+                if result == M.MAV_RESULT_ACCEPTED:
+                    raise VehicleError(f"{self.flavour}: mode {name} {words}")
+                raise self._refusal(f"mode {name}", result_name(result), attempt_t)
+            log.info("mavlink: mode %s refused (%s); retrying", name, words)
             time.sleep(0.5)
 
     def arm(self) -> None:
-        """Arm, retrying while the autopilot refuses (e.g. no position estimate yet) until arm_timeout_s; then
-        fail with the autopilot's own words."""
+        """Arm, retrying while the autopilot refuses (pre-arm checks, no position estimate yet) until
+        arm_timeout_s; then fail with what it said about the last attempt. PX4 is first put in Hold when it is in
+        a mode it refuses to arm in."""
         self._require_link()
-        start = time.monotonic()
-        deadline = start + self.cfg.arm_timeout_s
+        if self.flavour == "px4" and self._state.mode in PX4_NOT_ARMABLE and not self._state.armed:
+            log.warning("px4: in %s, where PX4 refuses to arm; switching to Hold (%s) first", self._state.mode,
+                        PX4_ARMING_MODE)
+            self.set_mode(PX4_ARMING_MODE)
+        deadline = time.monotonic() + self.cfg.arm_timeout_s
         while True:
-            if self._link.armed:
+            if self._state.armed:
                 return
             attempt_t = time.monotonic()
             result = self._command_ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
             if result == M.MAV_RESULT_ACCEPTED:  # both autopilots acknowledge once armed
                 with self._lock:
-                    self._link.armed = True  # until the next heartbeat says otherwise
-                log.info("mavlink: armed")
+                    self._state.armed = True  # until the next heartbeat says otherwise
+                log.info("mavlink: armed in %s", self._state.mode)
                 return
             if time.monotonic() + 1.0 > deadline:
-                raise self._refusal(f"to arm (for {self.cfg.arm_timeout_s:.0f} s)", result, start)
+                raise self._refusal(f"to arm (for {self.cfg.arm_timeout_s:.0f} s, in {self._state.mode})",
+                                    result_name(result), attempt_t)
             log.info("mavlink: arming refused (%s: %s); retrying", result_name(result),
-                     "; ".join(self._texts_since(attempt_t)) or "no reason given")
+                     "; ".join(self.statustexts_since(attempt_t)) or "no reason given")
             time.sleep(1.0)
 
     def takeoff(self, height_m: float | None = None) -> None:
-        """Take off to `height_m` above home and engage (GUIDED / OFFBOARD) for velocity commands."""
+        """Take off to `height_m` above home, wait until the autopilot says the takeoff is done, and engage
+        (GUIDED / OFFBOARD) for velocity commands."""
         self._require_link()
         target = self.cfg.takeoff_height_m if height_m is None else height_m
         if self.telemetry().flying:
             self.engage()
             return
-        start = time.monotonic()
-        if self._flavour == "ardupilot":
-            self.set_mode("GUIDED", timeout_s=self.cfg.arm_timeout_s)
-            self.arm()
-            result = self._command_ack(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, target)
+        if self.flavour == "ardupilot":
+            self._ardupilot_takeoff(target)
         else:
             self._set_param("MIS_TAKEOFF_ALT", target)
             self.arm()
+            attempt_t = time.monotonic()
             # PX4 reads param7 as AMSL; NaN means "MIS_TAKEOFF_ALT above home"
             result = self._command_ack(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-        if result != M.MAV_RESULT_ACCEPTED:
-            raise self._refusal("takeoff", result, start)
-        wait_for_climb(self, target, self.cfg.takeoff_timeout_s, self._flavour)
+            if result != M.MAV_RESULT_ACCEPTED:
+                raise self._refusal("the takeoff", result_name(result), attempt_t)
+        wait_for_takeoff(self, target, self.cfg.takeoff_timeout_s)
         self.engage()
 
+    def _ardupilot_takeoff(self, target_m: float) -> None:
+        """GUIDED (set and confirmed right before the takeoff: ArduPilot applies the RC mode switch a few
+        seconds after boot), armed, then NAV_TAKEOFF; repeated while the mode or the arming was undone."""
+        deadline = time.monotonic() + self.cfg.arm_timeout_s
+        for _ in range(5):
+            if self._state.mode != "GUIDED":
+                # GUIDED needs a position estimate: ArduPilot refuses it before, so this waits for one as well
+                self.set_mode("GUIDED", timeout_s=max(self.cfg.ack_timeout_s, deadline - time.monotonic()))
+            self.arm()
+            mode = self._state.mode
+            if mode != "GUIDED":
+                log.warning("ardupilot: the mode went from GUIDED to %s after arming (the RC mode switch?); "
+                            "setting GUIDED again", mode)
+                continue
+            attempt_t = time.monotonic()
+            result = self._command_ack(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, target_m)
+            if result == M.MAV_RESULT_ACCEPTED:
+                return
+            mode, armed = self._state.mode, self._state.armed
+            if (mode != "GUIDED" or not armed) and time.monotonic() < deadline:
+                log.warning("ardupilot: takeoff refused (%s) %s; trying again", result_name(result),
+                            f"in {mode}, not GUIDED" if mode != "GUIDED" else "because it disarmed")
+                continue
+            raise self._refusal("the takeoff", result_name(result), attempt_t,
+                                hint=f"mode {mode}, {'armed' if armed else 'disarmed'}; ArduCopter takes off only "
+                                     f"armed in GUIDED")
+        raise VehicleError(f"ardupilot: could not keep GUIDED and armed for the takeoff (mode {self._state.mode})")
+
     def engage(self) -> None:
-        """Take command: stream zero setpoints, then switch to GUIDED/OFFBOARD. Clears a pilot override, so
-        call it only when the pilot hands control back."""
+        """Take command: stream zero setpoints, then switch to GUIDED/OFFBOARD, confirmed by the heartbeat.
+        Clears a pilot override and a hand-back, so call it only when the pilot hands control back."""
         self._require_link()
-        mode = COMMAND_MODE[self._flavour]
         self._override = False
         self._override_reason = ""
-        self._set_cmd(VelocityCommand.zero())
+        self._keepalive.restart()
         self._streaming = True
-        if self._flavour == "px4":
+        if self.flavour == "px4":
             time.sleep(max(0.5, 10 / self.cfg.setpoint_hz))  # PX4 enters OFFBOARD only with a live stream
         try:
-            self.set_mode(mode)
+            self.set_mode(self.command_mode)
         except VehicleError:
             self._streaming = False
             raise
         self._engaged = True
 
+    def hand_back(self, reason: str) -> None:
+        """Stop commanding for good and give the vehicle to the autopilot: PX4's setpoints stop (its offboard-loss
+        failsafe acts, COM_OF_LOSS_T then COM_OBL_RC_ACT); ArduPilot is switched to `hand_back_mode`."""
+        self._keepalive.mark_handed_back(reason)
+        self._hand_back(reason)
+
+    def _hand_back(self, reason: str) -> None:
+        was_engaged = self._engaged
+        self._stop_commanding()
+        if not was_engaged or not self._link_ok:
+            return
+        if self.flavour == "px4":
+            log.error("px4: handed back (%s): setpoints stopped; PX4's offboard-loss failsafe acts", reason)
+            return
+        mode = self.cfg.hand_back_mode
+        log.error("ardupilot: handed back (%s): switching to %s", reason, mode)
+        try:
+            self.set_mode(mode)
+        except VehicleError as exc:
+            log.error("ardupilot: %s not taken (%s); in GUIDED without setpoints it stops and holds", mode, exc)
+
     def land(self) -> None:
-        if self._override:
-            log.warning("mavlink: not landing: the pilot has control (%s)", self._override_reason)
+        if self._leave_to_others("landing"):
             return
-        if not self._link_ok:
-            log.error("mavlink: not landing: link lost; the autopilot's failsafe is in charge")
-            return
-        start = time.monotonic()
-        self._set_cmd(VelocityCommand.zero())
+        self._keepalive.command(VelocityCommand.zero())
         was_engaged, self._engaged = self._engaged, False  # the mode change to LAND is ours, not the pilot's
+        self._asked_mode = "LAND"
+        attempt_t = time.monotonic()
         result = self._command_ack(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, 0)
         if result != M.MAV_RESULT_ACCEPTED:
             self._engaged = was_engaged  # still in command: keep hovering
-            raise self._refusal("to land", result, start)
+            raise self._refusal("to land", result_name(result), attempt_t)
         self._streaming = False
         if not wait_until(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
-            raise VehicleError(f"{self._flavour}: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
+            raise VehicleError(f"{self.flavour}: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
 
     def disarm(self, force: bool = False) -> None:
-        start = time.monotonic()
+        attempt_t = time.monotonic()
         result = self._command_ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, FORCE_DISARM_MAGIC if force else 0.0)
         if result != M.MAV_RESULT_ACCEPTED:
-            raise self._refusal("to disarm", result, start)
+            raise self._refusal("to disarm", result_name(result), attempt_t)
 
     def emergency_stop(self) -> None:
         """Motors off now, even in flight: the vehicle falls."""
-        self._streaming = False
-        self._engaged = False
+        self._stop_commanding()
         self.disarm(force=True)
 
     def _set_param(self, name: str, value: float) -> None:
         with self._lock:
-            self._link.params.pop(name, None)
+            self._state.params.pop(name, None)
         self._send("param_set_send", *self._target, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
-        if not wait_until(lambda: name in self._link.params, self.cfg.ack_timeout_s):
-            raise VehicleError(f"{self._flavour}: no PARAM_VALUE after setting {name}")
-        if abs(self._link.params[name] - value) > 1e-3:
-            raise VehicleError(f"{self._flavour}: {name} stays {self._link.params[name]} after setting {value}")
+        if not wait_until(lambda: name in self._state.params, self.cfg.ack_timeout_s):
+            raise VehicleError(f"{self.flavour}: no PARAM_VALUE after setting {name}")
+        if abs(self._state.params[name] - value) > 1e-3:
+            raise VehicleError(f"{self.flavour}: {name} stays {self._state.params[name]} after setting {value}")
+
+    def read_params(self, names, timeout_s: float = 2.0) -> dict[str, Optional[float]]:
+        names = list(names)
+        with self._lock:
+            for n in names:
+                self._state.params.pop(n, None)
+        for n in names:
+            self._send("param_request_read_send", *self._target, n.encode(), -1)
+        wait_until(lambda: all(n in self._state.params for n in names), timeout_s)
+        with self._lock:
+            return {n: self._state.params.get(n) for n in names}
 
     # --- velocity -------------------------------------------------------------------------------------------
 
     def send_velocity(self, cmd: VelocityCommand) -> None:
-        if self._override:
-            raise VehicleError(f"{self._flavour}: pilot override ({self._override_reason}); not commanding")
-        self._require_link()
-        if not self._engaged:
-            raise VehicleError(f"{self._flavour}: not in {COMMAND_MODE[self._flavour]} under our command; "
-                               f"take off or engage() first")
-        self._set_cmd(cmd)
-        self._send_setpoint(cmd)
+        self._check_can_command()
+        try:
+            self._keepalive.command(cmd, send_now=True)
+        except HandedBack as exc:
+            raise VehicleError(f"{self.flavour}: the vehicle was handed back ({exc}); not commanding") from None
 
     def hover(self) -> None:
-        if self._engaged and self._link_ok and not self._override:
-            self._set_cmd(VelocityCommand.zero())
-            self._send_setpoint(VelocityCommand.zero())
-
-    def _set_cmd(self, cmd: VelocityCommand) -> None:
-        self._setpoint = cmd
-        self._setpoint_t = time.monotonic()
-
-    def _require_link(self) -> None:
-        if self._conn is None or not self._flavour:
-            raise VehicleError("mavlink: not connected")
-        if not self._link_ok:
-            raise VehicleError(f"{self._flavour}: link lost (no heartbeat for {self.cfg.link_timeout_s:.1f} s)")
+        if self.commanding:
+            self._keepalive.command(VelocityCommand.zero(), send_now=True)
 
     # --- readings -------------------------------------------------------------------------------------------
 
-    @property
-    def commanding(self) -> bool:
-        """True while setpoints flow from this backend."""
-        return self._streaming and self._link_ok and not self._override
-
     def info(self) -> dict:
-        with self._lock:
-            link = self._link
-            return {"autopilot": self._flavour, "firmware": link.firmware, "system": self._target[0],
-                    "component": self._target[1], "mode": link.mode, "armed": link.armed,
-                    "battery_pct": link.battery_pct, "position_estimate": self.position_estimate_ok(),
-                    "messages": link.messages, "bad_data": link.bad_data}
-
-    def position_estimate_ok(self) -> bool:
-        """Both autopilots publish LOCAL_POSITION_NED only with a valid local position."""
-        return self._link.position_t > 0 and time.monotonic() - self._link.position_t < 2.0
-
-    def _pose_for_camera(self):
-        return self.telemetry().pose()
-
-    def latest_frame(self) -> Optional[Frame]:
-        return self._camera.latest() if self._camera is not None else None
-
-    def camera_fps(self) -> Optional[float]:
-        return getattr(self._camera, "fps", None) if self._camera is not None else None
-
-    def telemetry(self) -> Telemetry:
-        with self._lock:
-            link = self._link
-            altitude = -link.position_ned[2] if link.position_ned is not None else link.relative_alt_m
-            if link.landed_state is not None:
-                flying = link.landed_state in IN_AIR_STATES
-            else:
-                flying = link.armed and (altitude or 0.0) > 0.3
-            roll, pitch, yaw = link.attitude if link.attitude is not None else (None, None, None)
-            return Telemetry(stamp=max(link.position_t, link.attitude_t) or link.heartbeat_t,
-                             battery_pct=link.battery_pct,
-                             altitude_m=altitude, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-                             velocity_ned_m_s=link.velocity_ned, position_ned_m=link.position_ned,
-                             armed=link.armed, flying=flying, link_ok=self._link_ok,
-                             pilot_override=self._override, mode=link.mode,
-                             extra={"autopilot": self._flavour, "landed_state": link.landed_state,
-                                    "override_reason": self._override_reason or None,
-                                    "commanding": self.commanding})
-
+        return {**super().info(), "system": self._target[0], "component": self._target[1]}

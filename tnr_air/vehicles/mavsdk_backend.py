@@ -14,16 +14,21 @@ pymavlink forms are translated (`udpin:0.0.0.0:14550` -> `udpin://0.0.0.0:14550`
 Commanding: Offboard with VelocityBodyYawspeed (forward, right, down in m/s, yaw speed in deg/s clockwise:
 our body FRD, the yaw rate converted from rad/s). MAVSDK re-sends the current setpoint at 20 Hz by itself;
 PX4 enters OFFBOARD only while setpoints already stream, so engage() sets a zero setpoint first, lets it
-stream, then starts offboard.
+stream, then starts offboard. Modes are named as pymavlink names PX4's (MAVSDK's HOLD is LOITER, RETURN_TO_LAUNCH
+is RTL), so that both backends read the same.
 
-Safety, as the MAVLink backend:
-- a watchdog thread sets zero velocity when the caller has not sent a command for `command_timeout_s`
-  (tnr-air hung; MAVSDK would otherwise repeat the last setpoint for ever);
+Safety, as the MAVLink backend (the shared half is tnr_air/vehicles/autopilot.py, the keep-alive with its
+dead-man tnr_air/vehicles/keepalive.py):
+- zero velocity when the caller has not sent a command for `command_timeout_s` (MAVSDK would otherwise repeat
+  the last setpoint for ever); after `hang_timeout_s` the dead-man hands the vehicle back: MAVSDK's setpoint
+  stream ends and PX4's own offboard-loss failsafe acts;
 - a flight mode leaving OFFBOARD (the pilot's switch, or a failsafe) stops commanding at once and sets
   `telemetry().pilot_override`; the backend never takes control back by itself, land() and hover() do nothing;
 - no telemetry for `link_timeout_s` (or MAVSDK's own heartbeat timeout): it stops commanding.
 Stopping means dropping MAVSDK's Offboard plugin, which ends its setpoint stream without a mode change
 (Offboard.stop() would switch PX4 to Hold, over the pilot's choice).
+- PX4 in a mode it refuses to arm in (OFFBOARD after a landing, RTL) is first put in Hold; the takeoff is done when
+  PX4 says so (its takeoff mode ended with the vehicle in the air).
 
 MAVSDK's own log (one per process) goes to the `tnr_air.vehicles.mavsdk_backend.mavsdk` logger, not stderr.
 
@@ -35,26 +40,27 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
-from collections import deque
-from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Optional
 
 from tnr_air.config import MavlinkConfig
-from tnr_air.values import Frame, Telemetry, VelocityCommand
-from tnr_air.vehicles.base import Vehicle, VehicleError, wait_for_climb, wait_until
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.autopilot import PX4_ARMING_MODE, PX4_NOT_ARMABLE, AutopilotState, AutopilotVehicle, \
+    wait_for_takeoff
+from tnr_air.vehicles.base import VehicleError, wait_until
+from tnr_air.vehicles.keepalive import HandedBack, KeepAlive
 
 log = logging.getLogger(__name__)
 mavsdk_log = logging.getLogger(__name__ + ".mavsdk")
 
-# after offboard starts, a flight mode report still showing the old mode within this time was sent before the
-# switch, not a pilot override; PX4's next heartbeat (1 Hz) decides
-STALE_MODE_S = 1.2
 PRE_STREAM_S = 0.5  # zero setpoints streamed before the switch to OFFBOARD
 WATCHDOG_PERIOD_S = 0.05
-STATUSTEXT_WARNING_TYPES = ("WARNING", "ERROR", "CRITICAL", "ALERT", "EMERGENCY")
-IN_AIR_STATES = ("IN_AIR", "TAKING_OFF", "LANDING")
+# MAVSDK's STATUSTEXT types as MAV_SEVERITY numbers (0 emergency .. 7 debug)
+SEVERITY = {"EMERGENCY": 0, "ALERT": 1, "CRITICAL": 2, "ERROR": 3, "WARNING": 4, "NOTICE": 5, "INFO": 6,
+            "DEBUG": 7}
+# MAVSDK's flight modes under pymavlink's names for PX4's
+MODE_NAMES = {"HOLD": "LOITER", "RETURN_TO_LAUNCH": "RTL", "FOLLOW_ME": "FOLLOWME", "UNKNOWN": ""}
+LANDED_STATES = {"TAKING_OFF": "TAKEOFF", "UNKNOWN": ""}
 
 
 def mavsdk_url(connect: str, default_baud: int) -> str:
@@ -87,6 +93,7 @@ class _Api(NamedTuple):
     action: object
     info: object
     offboard: object
+    param: object
     telemetry: object
 
 
@@ -96,6 +103,7 @@ def _import_mavsdk() -> _Api:
         from mavsdk.plugins.action import action
         from mavsdk.plugins.info import info
         from mavsdk.plugins.offboard import offboard
+        from mavsdk.plugins.param import param
         from mavsdk.plugins.telemetry import telemetry
     except ImportError as exc:
         raise VehicleError(f"mavsdk backend: the MAVSDK binding is not installed ({exc}); "
@@ -103,7 +111,7 @@ def _import_mavsdk() -> _Api:
     if not hasattr(mavsdk, "Configuration"):  # the gRPC MAVSDK-Python (mavsdk < 4) has another API
         raise VehicleError(f"mavsdk backend: needs mavsdk >= 4 (the native binding), found "
                            f"{getattr(mavsdk, '__version__', 'an older version')}")
-    return _Api(mavsdk, action, info, offboard, telemetry)
+    return _Api(mavsdk, action, info, offboard, param, telemetry)
 
 
 def _route_mavsdk_log(mavsdk) -> None:
@@ -117,55 +125,25 @@ def _route_mavsdk_log(mavsdk) -> None:
     mavsdk.log_subscribe(handler)
 
 
-@dataclass
-class _State:
-    """What MAVSDK's callbacks report; guarded by MavsdkVehicle._lock."""
-
-    mode: str = ""
-    armed: bool = False
-    in_air: bool = False
-    landed_state: str = ""
-    battery_pct: Optional[float] = None
-    position_ned: Optional[tuple[float, float, float]] = None
-    velocity_ned: Optional[tuple[float, float, float]] = None
-    position_t: float = 0.0
-    attitude: Optional[tuple[float, float, float]] = None  # roll, pitch, yaw (rad)
-    attitude_t: float = 0.0
-    rx_t: float = 0.0  # the last report of any kind: the link is alive
-    connected: bool = True  # MAVSDK's own heartbeat watch
-    statustexts: deque = field(default_factory=lambda: deque(maxlen=50))  # (monotonic time, type name, text)
-
-
-class MavsdkVehicle(Vehicle):
+class MavsdkVehicle(AutopilotVehicle):
     name = "mavsdk"
+    flavour = ""
 
     def __init__(self, config: MavlinkConfig | None = None,
                  frame_source: Optional[Callable[[object], object]] = None):
         """`frame_source(pose) -> RGB` renders the camera for `camera: sim` (default: the simulator's world)."""
-        self.cfg = config or MavlinkConfig()
-        self._frame_source = frame_source
+        super().__init__(config or MavlinkConfig(), frame_source)
         self._api: Optional[_Api] = None
         self._mavsdk = None
         self._system = None
         self._action = None
         self._telemetry = None
         self._info = None
+        self._param = None
         self._offboard = None  # exists only while we command: dropping it ends MAVSDK's setpoint stream
-        self._camera = None
-        self._lock = threading.Lock()
-        self._offboard_lock = threading.RLock()  # the Offboard plugin and the setpoint's age change together
-        self._stop = threading.Event()
-        self._watchdog: Optional[threading.Thread] = None
-        self._state = _State()
-        self._firmware = ""
-        self._setpoint_t = 0.0
-        self._setpoint_zeroed = False
-        self._engaged = False
-        self._engaged_t = 0.0
-        self._mode_before_engage = ""
-        self._override = False
-        self._override_reason = ""
-        self._link_ok = False
+        self._last_set: Optional[VelocityCommand] = None  # what MAVSDK repeats now
+        self._connected = True  # MAVSDK's own heartbeat watch
+        self._reported_mode: Optional[tuple[str, float]] = None  # from MAVSDK's thread, for the keep-alive's
 
     # --- connection -----------------------------------------------------------------------------------------
 
@@ -183,6 +161,7 @@ class MavsdkVehicle(Vehicle):
         configuration.system_id, configuration.component_id = cfg.source_system, cfg.source_component
         self._mavsdk = mavsdk.Mavsdk(configuration)
         configuration.destroy()  # MAVSDK copied it
+        self._state = AutopilotState()
         try:
             result = self._mavsdk.add_any_connection(url)
             if result != mavsdk.ConnectionResult.SUCCESS:
@@ -194,45 +173,52 @@ class MavsdkVehicle(Vehicle):
             if autopilot.name != "PX4":
                 raise VehicleError(f"mavsdk backend: autopilot {autopilot.name} is not supported (PX4 is; "
                                    f"--vehicle mavlink flies ArduPilot)")
+            self.flavour = "px4"
             self._action = api.action.Action(self._system)
             self._telemetry = api.telemetry.Telemetry(self._system)
             self._info = api.info.Info(self._system)
+            self._param = api.param.Param(self._system)
             self._subscribe()
             self._seed_state()
             self._request_rates()
             self._read_version()
             self._link_ok = True
-            self._stop.clear()
-            self._watchdog = threading.Thread(target=self._watchdog_loop, name="mavsdk-watchdog", daemon=True)
-            self._watchdog.start()
+            self._keepalive = KeepAlive("mavsdk", period_s=WATCHDOG_PERIOD_S, command_timeout_s=cfg.command_timeout_s,
+                                        hang_timeout_s=cfg.hang_timeout_s, send=self._set_setpoint,
+                                        active=lambda: self._offboard is not None and self._link_ok
+                                        and not self._override,
+                                        hand_back=self._hand_back, housekeeping=self._housekeeping)
+            self._keepalive.start()
             self._start_camera()
         except Exception:
             self.close()
             raise
-        log.info("mavsdk: PX4 %s on %s (system %d), mode %s", self._firmware, url, self._system.get_system_id(),
-                 self._state.mode)
+        log.info("mavsdk: PX4 %s on %s (system %d), mode %s", self._state.firmware, url,
+                 self._system.get_system_id(), self._state.mode)
 
     def _subscribe(self) -> None:
         tel = self._telemetry
         tel.subscribe_flight_mode(lambda mode, _: self._on_mode(mode.name))
-        tel.subscribe_armed(lambda armed, _: self._update(armed=bool(armed)))
-        tel.subscribe_in_air(lambda in_air, _: self._update(in_air=bool(in_air)))
-        tel.subscribe_landed_state(lambda state, _: self._update(landed_state=state.name))
+        tel.subscribe_armed(lambda armed, _: self._update("ARMED", armed=bool(armed)))
+        tel.subscribe_in_air(lambda in_air, _: self._update("IN_AIR", in_air=bool(in_air)))
+        tel.subscribe_landed_state(lambda state, _: self._update(
+            "EXTENDED_SYS_STATE", landed_state=LANDED_STATES.get(state.name, state.name)))
         tel.subscribe_battery(lambda b, _: self._on_battery(b.remaining_percent))
         tel.subscribe_position_velocity_ned(lambda pv, _: self._on_position(pv))
         tel.subscribe_attitude_euler(lambda a, _: self._on_attitude(a))
         tel.subscribe_status_text(lambda s, _: self._on_statustext(s.type.name, s.text))
-        self._system.subscribe_is_connected(lambda connected, _: self._update(connected=bool(connected)))
+        self._system.subscribe_is_connected(lambda connected, _: setattr(self, "_connected", bool(connected)))
 
     def _seed_state(self) -> None:
         """What MAVSDK knows already (the subscriptions report only what comes next); the mode at the latest
         with PX4's next heartbeat."""
         tel = self._telemetry
+        if self._reported_mode is None:
+            self._on_mode(tel.flight_mode().name)
         with self._lock:
-            if not self._state.mode or self._state.mode == "UNKNOWN":
-                self._state.mode = tel.flight_mode().name
             self._state.armed = bool(tel.armed())
-        if not wait_until(lambda: self._state.mode not in ("", "UNKNOWN"), 1.5):
+        self._take_reported_mode()
+        if not wait_until(lambda: self._take_reported_mode() not in ("", "UNKNOWN"), 1.5):
             log.warning("mavsdk: flight mode unknown")
 
     def _request_rates(self) -> None:
@@ -248,127 +234,116 @@ class MavsdkVehicle(Vehicle):
     def _read_version(self) -> None:
         try:
             v = self._info.get_version()
-            self._firmware = f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}"
+            self._state.firmware = f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}"
         except self._api.info.InfoError as exc:
             log.warning("mavsdk: firmware version unknown: %s", exc)
 
-    def _start_camera(self) -> None:
-        from tnr_air.vehicles.camera import start_camera
-
-        self._camera = start_camera(self.cfg.camera, self._frame_source, self._pose_for_camera)
-
     def close(self) -> None:
         self._engaged = False
-        self._stop.set()
-        if self._watchdog is not None and self._watchdog is not threading.current_thread():
-            self._watchdog.join(timeout=2.0)
-        self._watchdog = None
+        if self._keepalive is not None:
+            self._keepalive.stop()
         self._drop_offboard()
-        if self._camera is not None:
-            self._camera.close()
-            self._camera = None
+        self._close_camera()
+        for plugin in (self._param,):
+            if plugin is not None:
+                plugin.destroy()
         if self._mavsdk is not None:
             self._mavsdk.destroy()  # its systems, plugins and subscriptions go with it
             self._mavsdk = None
-        self._system = self._action = self._telemetry = self._info = None
+        self._system = self._action = self._telemetry = self._info = self._param = None
         self._link_ok = False
 
     # --- callbacks (MAVSDK's thread: record only, never call back into MAVSDK) -------------------------------
 
-    def _update(self, **values) -> None:
+    def _update(self, message: str, **values) -> None:
         with self._lock:
             for name, value in values.items():
-                setattr(self._state, name, value)
-            self._state.rx_t = time.monotonic()
+                if hasattr(self._state, name):
+                    setattr(self._state, name, value)
+            self._state.arrived(message, time.monotonic())
 
     def _on_mode(self, mode: str) -> None:
-        self._update(mode=mode)
+        self._reported_mode = (MODE_NAMES.get(mode, mode), time.monotonic())
+        with self._lock:
+            self._state.arrived("HEARTBEAT", time.monotonic())
 
     def _on_battery(self, remaining_pct: float) -> None:
         if math.isfinite(remaining_pct) and remaining_pct >= 0:
-            self._update(battery_pct=float(remaining_pct))
+            self._update("BATTERY_STATUS", battery_pct=float(remaining_pct))
 
     def _on_position(self, pv) -> None:
         p, v = pv.position, pv.velocity
-        self._update(position_ned=(p.north_m, p.east_m, p.down_m), velocity_ned=(v.north_m_s, v.east_m_s, v.down_m_s),
-                     position_t=time.monotonic())
+        self._update("LOCAL_POSITION_NED", position_ned=(p.north_m, p.east_m, p.down_m),
+                     velocity_ned=(v.north_m_s, v.east_m_s, v.down_m_s), position_t=time.monotonic())
 
     def _on_attitude(self, a) -> None:
-        self._update(attitude=(math.radians(a.roll_deg), math.radians(a.pitch_deg), math.radians(a.yaw_deg)),
-                     attitude_t=time.monotonic())
+        self._update("ATTITUDE", attitude=(math.radians(a.roll_deg), math.radians(a.pitch_deg),
+                                           math.radians(a.yaw_deg)), attitude_t=time.monotonic())
 
     def _on_statustext(self, kind: str, text: str) -> None:
+        severity = SEVERITY.get(kind, 6)
         with self._lock:
-            self._state.statustexts.append((time.monotonic(), kind, text))
-        log.log(logging.WARNING if kind in STATUSTEXT_WARNING_TYPES else logging.INFO, "autopilot: %s", text)
+            self._state.statustexts.append((time.monotonic(), severity, text))
+            self._state.arrived("STATUSTEXT", time.monotonic())
+        log.log(logging.WARNING if severity <= 4 else logging.INFO, "autopilot: %s", text)
 
-    # --- watchdog -------------------------------------------------------------------------------------------
+    # --- the keep-alive's duties ----------------------------------------------------------------------------
 
-    def _watchdog_loop(self) -> None:
-        while not self._stop.wait(WATCHDOG_PERIOD_S):
-            try:
-                self._check_link()
-                self._check_mode()
-                self._check_command_age()
-            except Exception:  # the watchdog must keep watching
-                log.exception("mavsdk: watchdog step failed")
+    def _housekeeping(self, now: float) -> None:
+        self._take_reported_mode()
+        self._check_link(now)
 
-    def _check_link(self) -> None:
-        with self._lock:
-            rx_t, connected = self._state.rx_t, self._state.connected
-        silent_s = time.monotonic() - rx_t
-        if self._link_ok and (not connected or silent_s > self.cfg.link_timeout_s):
+    def _take_reported_mode(self) -> str:
+        """Hand a mode report from MAVSDK's thread to the shared mode logic (which may stop commanding, and so
+        calls into MAVSDK: not allowed on its own thread)."""
+        reported = self._reported_mode
+        if reported is not None and (reported[0] != self._state.mode or reported[1] > self._state.mode_t):
+            self._mode_reported(*reported)
+        return self._state.mode
+
+    def _check_link(self, now: float) -> None:
+        silent_s = now - self._state.rx_t
+        if self._link_ok and (not self._connected or silent_s > self.cfg.link_timeout_s):
             self._link_ok = False
             was_commanding = self._engaged
             self._stop_commanding()
             log.error("mavsdk: link lost (%s); %s",
-                      "MAVSDK: heartbeats timed out" if not connected else f"nothing for {silent_s:.1f} s",
+                      "MAVSDK: heartbeats timed out" if not self._connected else f"nothing for {silent_s:.1f} s",
                       "stopped commanding, the autopilot's failsafe is in charge" if was_commanding else "")
-        elif not self._link_ok and connected and silent_s < 1.0 and self._system is not None:
+        elif not self._link_ok and self._connected and silent_s < 1.0 and self._system is not None:
             log.warning("mavsdk: link back; not commanding until engage()")
             self._link_ok = True
-
-    def _check_mode(self) -> None:
-        if not self._engaged:
-            return
-        mode = self._state.mode
-        stale = mode == self._mode_before_engage and time.monotonic() - self._engaged_t < STALE_MODE_S
-        if mode != "OFFBOARD" and not stale:
-            self._override = True
-            self._override_reason = f"mode changed OFFBOARD -> {mode}"
-            self._stop_commanding()
-            log.warning("mavsdk: pilot override: %s; stopped commanding", self._override_reason)
-
-    def _check_command_age(self) -> None:
-        with self._offboard_lock:  # a command arriving meanwhile must not be overwritten with zero
-            if self._engaged and not self._setpoint_zeroed and \
-                    time.monotonic() - self._setpoint_t > self.cfg.command_timeout_s:
-                self._set_setpoint(VelocityCommand.zero())
-                self._setpoint_zeroed = True
 
     # --- commanding -----------------------------------------------------------------------------------------
 
     def _set_setpoint(self, cmd: VelocityCommand) -> None:
-        """Hand the setpoint to MAVSDK, which repeats it at 20 Hz."""
+        """Hand the setpoint to MAVSDK, which repeats it at 20 Hz (so only a change is handed over)."""
         offboard_mod = self._api.offboard
-        # body FRD in, body FRD out; MAVSDK takes the yaw speed in deg/s, clockwise-positive like ours
-        setpoint = offboard_mod.VelocityBodyYawspeed(cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s,
-                                                     math.degrees(cmd.yaw_rate_rad_s))
-        with self._offboard_lock:
-            if self._offboard is None:
+        with self._keepalive.lock:
+            if self._offboard is None or cmd == self._last_set:
                 return
+            # body FRD in, body FRD out; MAVSDK takes the yaw speed in deg/s, clockwise-positive like ours
+            setpoint = offboard_mod.VelocityBodyYawspeed(cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s,
+                                                         math.degrees(cmd.yaw_rate_rad_s))
             try:
                 self._offboard.set_velocity_body(setpoint)
             except offboard_mod.OffboardError as exc:
                 raise VehicleError(f"px4: setpoint not taken: {exc.result.name}") from exc
+            self._last_set = cmd
 
     def _stop_commanding(self) -> None:
         self._engaged = False
         self._drop_offboard()
 
     def _drop_offboard(self) -> None:
-        with self._offboard_lock:
-            offboard, self._offboard = self._offboard, None
+        lock = self._keepalive.lock if self._keepalive is not None else None
+        if lock is not None:
+            lock.acquire()
+        try:
+            offboard, self._offboard, self._last_set = self._offboard, None, None
+        finally:
+            if lock is not None:
+                lock.release()
         if offboard is not None:
             offboard.destroy()  # ends the setpoint stream; no mode change, unlike Offboard.stop()
 
@@ -376,66 +351,80 @@ class MavsdkVehicle(Vehicle):
 
     def arm(self) -> None:
         """Arm, retrying while PX4 refuses (e.g. no position estimate yet) until arm_timeout_s; then fail with
-        PX4's own words."""
+        what PX4 said about the last attempt. PX4 is first put in Hold when it is in a mode it refuses to arm in."""
         self._require_link()
         action_mod = self._api.action
-        start = time.monotonic()
-        deadline = start + self.cfg.arm_timeout_s
+        if self._state.mode in PX4_NOT_ARMABLE and not self._state.armed:
+            log.warning("px4: in %s, where PX4 refuses to arm; switching to Hold first", self._state.mode)
+            self._asked_mode = PX4_ARMING_MODE
+            attempt_t = time.monotonic()
+            try:
+                self._action.hold()
+            except action_mod.ActionError as exc:
+                raise self._refusal("Hold", exc.result.name, attempt_t) from exc
+            if not self.wait_for_mode(PX4_ARMING_MODE, attempt_t, 2.5):
+                raise VehicleError(f"px4: Hold accepted, but the mode stays {self._state.mode}")
+        deadline = time.monotonic() + self.cfg.arm_timeout_s
         while True:
             if self._state.armed:
                 return
             attempt_t = time.monotonic()
             try:
                 self._action.arm()
-                self._update(armed=True)  # until telemetry says otherwise
-                log.info("mavsdk: armed")
+                with self._lock:
+                    self._state.armed = True  # until telemetry says otherwise
+                log.info("mavsdk: armed in %s", self._state.mode)
                 return
             except action_mod.ActionError as exc:
                 result = exc.result
             if time.monotonic() + 1.0 > deadline:
-                raise self._refusal(f"to arm (for {self.cfg.arm_timeout_s:.0f} s)", result.name, start)
+                raise self._refusal(f"to arm (for {self.cfg.arm_timeout_s:.0f} s, in {self._state.mode})",
+                                    result.name, attempt_t)
             log.info("mavsdk: arming refused (%s: %s); retrying", result.name,
-                     "; ".join(self._texts_since(attempt_t)) or "no reason given")
+                     "; ".join(self.statustexts_since(attempt_t)) or "no reason given")
             time.sleep(1.0)
 
     def takeoff(self, height_m: float | None = None) -> None:
-        """Take off to `height_m` above home (PX4's AUTO.TAKEOFF), then engage OFFBOARD for velocity commands."""
+        """Take off to `height_m` above home (PX4's TAKEOFF mode), wait until PX4 says the takeoff is done, then
+        engage OFFBOARD for velocity commands."""
         self._require_link()
         action_mod = self._api.action
         target_m = self.cfg.takeoff_height_m if height_m is None else height_m
         if self.telemetry().flying:
             self.engage()
             return
-        start = time.monotonic()
+        attempt_t = time.monotonic()
         try:
             self._action.set_takeoff_altitude(target_m)  # MIS_TAKEOFF_ALT
         except action_mod.ActionError as exc:
-            raise self._refusal(f"takeoff altitude {target_m:.1f} m", exc.result.name, start) from exc
+            raise self._refusal(f"takeoff altitude {target_m:.1f} m", exc.result.name, attempt_t) from exc
         self.arm()
+        attempt_t = time.monotonic()
         try:
             self._action.takeoff()
         except action_mod.ActionError as exc:
-            raise self._refusal("takeoff", exc.result.name, start) from exc
-        wait_for_climb(self, target_m, self.cfg.takeoff_timeout_s, "px4")
+            raise self._refusal("the takeoff", exc.result.name, attempt_t) from exc
+        wait_for_takeoff(self, target_m, self.cfg.takeoff_timeout_s)
         self.engage()
 
     def engage(self) -> None:
-        """Take command: a zero setpoint first (MAVSDK streams it), then OFFBOARD. Clears a pilot override, so
-        call it only when the pilot hands control back."""
+        """Take command: a zero setpoint first (MAVSDK streams it), then OFFBOARD, confirmed by PX4's heartbeat.
+        Clears a pilot override and a hand-back, so call it only when the pilot hands control back."""
         self._require_link()
         offboard_mod = self._api.offboard
         self._override = False
         self._override_reason = ""
-        with self._offboard_lock:
+        self._keepalive.restart()
+        with self._keepalive.lock:
             if self._offboard is None:
                 self._offboard = offboard_mod.Offboard(self._system)
-        self._setpoint_t, self._setpoint_zeroed = time.monotonic(), True
         self._set_setpoint(VelocityCommand.zero())
         time.sleep(PRE_STREAM_S)  # PX4 enters OFFBOARD only with a live setpoint stream
         start = time.monotonic()
         deadline = start + self.cfg.ack_timeout_s
-        self._mode_before_engage = self._state.mode
+        self._asked_mode = "OFFBOARD"
         while True:
+            attempt_t = time.monotonic()
             try:
                 self._offboard.start()
                 break
@@ -443,29 +432,37 @@ class MavsdkVehicle(Vehicle):
                 result = exc.result
             if time.monotonic() + 0.5 > deadline:
                 self._drop_offboard()
-                raise self._refusal("OFFBOARD", result.name, start)
+                raise self._refusal("OFFBOARD", result.name, attempt_t)
             time.sleep(0.5)
-        with self._lock:
-            self._state.mode = "OFFBOARD"  # PX4 acknowledged the switch; until its next heartbeat says otherwise
-        self._engaged_t = time.monotonic()
+        if not self.wait_for_mode("OFFBOARD", attempt_t, 2.5):
+            self._drop_offboard()
+            raise VehicleError(f"px4: OFFBOARD accepted, but the mode stays {self._state.mode}")
         self._engaged = True
 
+    def hand_back(self, reason: str) -> None:
+        """Stop commanding for good: MAVSDK's setpoint stream ends and PX4's offboard-loss failsafe acts."""
+        self._keepalive.mark_handed_back(reason)
+        self._hand_back(reason)
+
+    def _hand_back(self, reason: str) -> None:
+        was_engaged = self._engaged
+        self._stop_commanding()
+        if was_engaged:
+            log.error("px4: handed back (%s): setpoints stopped; PX4's offboard-loss failsafe acts", reason)
+
     def land(self) -> None:
-        if self._override:
-            log.warning("mavsdk: not landing: the pilot has control (%s)", self._override_reason)
-            return
-        if not self._link_ok:
-            log.error("mavsdk: not landing: link lost; the autopilot's failsafe is in charge")
+        if self._leave_to_others("landing"):
             return
         action_mod = self._api.action
-        start = time.monotonic()
+        attempt_t = time.monotonic()
         was_engaged, self._engaged = self._engaged, False  # the mode change to LAND is ours, not the pilot's
-        self._set_setpoint(VelocityCommand.zero())
+        self._asked_mode = "LAND"
+        self._keepalive.command(VelocityCommand.zero(), send_now=True)
         try:
             self._action.land()
         except action_mod.ActionError as exc:
             self._engaged = was_engaged  # still in command: keep hovering
-            raise self._refusal("to land", exc.result.name, start) from exc
+            raise self._refusal("to land", exc.result.name, attempt_t) from exc
         self._drop_offboard()
         if not wait_until(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
             raise VehicleError(f"px4: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
@@ -473,86 +470,43 @@ class MavsdkVehicle(Vehicle):
     def emergency_stop(self) -> None:
         """Motors off now, even in flight: the vehicle falls."""
         self._stop_commanding()
+        attempt_t = time.monotonic()
         try:
             self._action.kill()
         except self._api.action.ActionError as exc:
-            raise self._refusal("to kill the motors", exc.result.name, time.monotonic() - 1.0) from exc
+            raise self._refusal("to kill the motors", exc.result.name, attempt_t) from exc
+
+    def read_params(self, names, timeout_s: float = 2.0) -> dict[str, Optional[float]]:
+        out: dict[str, Optional[float]] = {}
+        for name in names:
+            out[name] = None
+            for getter in (self._param.get_param_int, self._param.get_param_float):
+                try:
+                    out[name] = float(getter(name))
+                    break
+                except Exception:  # ParamError: no such parameter, or of the other type
+                    continue
+        return out
 
     # --- velocity -------------------------------------------------------------------------------------------
 
     def send_velocity(self, cmd: VelocityCommand) -> None:
-        if self._override:
-            raise VehicleError(f"px4: pilot override ({self._override_reason}); not commanding")
-        self._require_link()
-        if not self._engaged:
-            raise VehicleError("px4: not in OFFBOARD under our command; take off or engage() first")
-        with self._offboard_lock:
-            self._setpoint_t, self._setpoint_zeroed = time.monotonic(), False
-            self._set_setpoint(cmd)
+        self._check_can_command()
+        try:
+            self._keepalive.command(cmd, send_now=True)
+        except HandedBack as exc:
+            raise VehicleError(f"px4: the vehicle was handed back ({exc}); not commanding") from None
 
     def hover(self) -> None:
-        if self._engaged and self._link_ok and not self._override:
-            with self._offboard_lock:
-                self._setpoint_t, self._setpoint_zeroed = time.monotonic(), True
-                self._set_setpoint(VelocityCommand.zero())
-
-    # --- helpers --------------------------------------------------------------------------------------------
-
-    def _require_link(self) -> None:
-        if self._system is None:
-            raise VehicleError("mavsdk: not connected")
-        if not self._link_ok:
-            raise VehicleError(f"px4: link lost (nothing for {self.cfg.link_timeout_s:.1f} s)")
-
-    def _texts_since(self, t: float) -> list[str]:
-        with self._lock:
-            return [text for (st, kind, text) in self._state.statustexts
-                    if st >= t and kind in STATUSTEXT_WARNING_TYPES]
-
-    def _refusal(self, what: str, result: str, since_t: float) -> VehicleError:
-        time.sleep(0.05)  # the STATUSTEXT explaining a refusal may trail the COMMAND_ACK
-        texts = self._texts_since(since_t)
-        words = "; ".join(dict.fromkeys(texts)) if texts else "no STATUSTEXT"
-        return VehicleError(f"px4 refused {what}: {result}: {words}")
+        if self.commanding:
+            self._keepalive.command(VelocityCommand.zero(), send_now=True)
 
     # --- readings -------------------------------------------------------------------------------------------
 
     @property
     def commanding(self) -> bool:
         """True while MAVSDK streams our setpoints."""
-        return self._offboard is not None and self._link_ok and not self._override
+        return self._offboard is not None and self._link_ok and not self._override and not self.handed_back
 
     def info(self) -> dict:
-        with self._lock:
-            s = self._state
-            return {"autopilot": "px4", "firmware": self._firmware,
-                    "system": self._system.get_system_id() if self._system is not None else None,
-                    "mode": s.mode, "armed": s.armed, "battery_pct": s.battery_pct,
-                    "position_estimate": self.position_estimate_ok()}
-
-    def position_estimate_ok(self) -> bool:
-        """PX4 publishes LOCAL_POSITION_NED only with a valid local position."""
-        return self._state.position_t > 0 and time.monotonic() - self._state.position_t < 2.0
-
-    def _pose_for_camera(self):
-        return self.telemetry().pose()
-
-    def latest_frame(self) -> Optional[Frame]:
-        return self._camera.latest() if self._camera is not None else None
-
-    def camera_fps(self) -> Optional[float]:
-        return getattr(self._camera, "fps", None) if self._camera is not None else None
-
-    def telemetry(self) -> Telemetry:
-        with self._lock:
-            s = self._state
-            altitude = -s.position_ned[2] if s.position_ned is not None else None
-            flying = s.landed_state in IN_AIR_STATES if s.landed_state not in ("", "UNKNOWN") else s.in_air
-            roll, pitch, yaw = s.attitude if s.attitude is not None else (None, None, None)
-            return Telemetry(stamp=max(s.position_t, s.attitude_t) or s.rx_t, battery_pct=s.battery_pct,
-                             altitude_m=altitude, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-                             velocity_ned_m_s=s.velocity_ned, position_ned_m=s.position_ned, armed=s.armed,
-                             flying=flying, link_ok=self._link_ok, pilot_override=self._override, mode=s.mode,
-                             extra={"autopilot": "px4", "landed_state": s.landed_state or None,
-                                    "override_reason": self._override_reason or None,
-                                    "commanding": self.commanding})
+        return {**super().info(), "system": self._system.get_system_id() if self._system is not None else None}

@@ -1,0 +1,286 @@
+"""What the two autopilot backends (MAVLink through pymavlink, PX4 through MAVSDK) share.
+
+- `AutopilotState`: what the backend's receiver has learnt of the autopilot (mode, arming, position, attitude,
+  battery, landed state, STATUSTEXTs, parameters, message arrival times), guarded by the backend's lock.
+- `AutopilotVehicle`: the Vehicle built on it: telemetry, the preflight report's readings (message rates,
+  failsafe parameters), the camera, refusals in the autopilot's own words, a mode change told in plain words,
+  the pilot override, the hand-back, and the keep-alive with its dead-man (tnr_air/vehicles/keepalive.py).
+- `wait_for_takeoff`: a takeoff is done when the autopilot says so (PX4: its takeoff mode ended with the vehicle
+  in the air; ArduPilot: near the target and no longer climbing), with the altitude as a sanity check.
+
+Both backends name modes as pymavlink does, for PX4 (POSCTL, OFFBOARD, LOITER = Hold, TAKEOFF, LAND, RTL,
+MISSION...) and for ArduPilot (STABILIZE, GUIDED, LAND...), and landed states as MAVLink does without its prefix
+(ON_GROUND, TAKEOFF, IN_AIR, LANDING).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+from tnr_air.values import Frame, Telemetry
+from tnr_air.vehicles.base import Vehicle, VehicleError, wait_until
+from tnr_air.vehicles.keepalive import KeepAlive
+
+log = logging.getLogger(__name__)
+
+IN_AIR_STATES = ("IN_AIR", "TAKEOFF", "LANDING")
+SEVERITY_WARNING = 4  # MAV_SEVERITY_WARNING: this and the more severe (lower) levels explain refusals
+COMMAND_MODE = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
+# PX4 refuses to arm in these modes (OFFBOARD without a setpoint stream, and the automatic modes that end a
+# flight); it arms in Hold
+PX4_NOT_ARMABLE = ("OFFBOARD", "RTL", "LAND", "UNKNOWN")
+PX4_ARMING_MODE = "LOITER"  # Hold
+# the autopilots' own answer to a lost companion, read by `tnr-air vehicle check`
+FAILSAFE_PARAMS = {"px4": ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"),
+                   "ardupilot": ("GUID_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "SYSID_MYGCS", "MAV_GCS_SYSID")}
+
+
+@dataclass
+class AutopilotState:
+    """What the receiver has learnt of the autopilot; guarded by AutopilotVehicle._lock."""
+
+    mode: str = ""
+    mode_t: float = 0.0  # when the autopilot last reported `mode` (its heartbeat)
+    armed: bool = False
+    landed_state: str = ""  # ON_GROUND, TAKEOFF, IN_AIR, LANDING; "" while unknown
+    battery_pct: Optional[float] = None
+    position_ned: Optional[tuple[float, float, float]] = None
+    velocity_ned: Optional[tuple[float, float, float]] = None
+    position_t: float = 0.0
+    attitude: Optional[tuple[float, float, float]] = None  # roll, pitch, yaw (rad)
+    attitude_t: float = 0.0
+    relative_alt_m: Optional[float] = None
+    rx_t: float = 0.0  # anything from the autopilot: the link is alive
+    firmware: str = ""
+    params: dict = field(default_factory=dict)
+    statustexts: deque = field(default_factory=lambda: deque(maxlen=100))  # (monotonic time, severity, text)
+    arrivals: dict = field(default_factory=dict)  # message name -> deque of monotonic arrival times
+    bad_data: int = 0
+    messages: int = 0
+
+    def arrived(self, name: str, now: float) -> None:
+        self.arrivals.setdefault(name, deque(maxlen=64)).append(now)
+        self.messages += 1
+        self.rx_t = now
+
+
+class AutopilotVehicle(Vehicle):
+    """The shared half of the MAVLink and MAVSDK backends. A subclass receives (filling `_state` under `_lock`,
+    and calling `_mode_reported` for each mode report), sends, and implements the abstract actions."""
+
+    flavour: str = ""  # "px4" or "ardupilot" once connected
+
+    def __init__(self, cfg, frame_source: Optional[Callable[[object], object]] = None):
+        self.cfg = cfg
+        self._frame_source = frame_source
+        self._camera = None
+        self._lock = threading.Lock()
+        self._state = AutopilotState()
+        self._link_ok = False
+        self._engaged = False  # in GUIDED/OFFBOARD under our command
+        self._override = False
+        self._override_reason = ""
+        self._asked_mode = ""  # the mode tnr-air asked for last, to tell its own changes from others'
+        self._keepalive: Optional[KeepAlive] = None
+
+    # --- modes ----------------------------------------------------------------------------------------------
+
+    @property
+    def command_mode(self) -> str:
+        return COMMAND_MODE.get(self.flavour, "")
+
+    def _mode_reported(self, mode: str, now: float) -> None:
+        """A mode report from the autopilot (HEARTBEAT or MAVSDK's flight mode): the only source of the mode.
+        A change nobody at tnr-air asked for is told in plain words; one away from GUIDED/OFFBOARD while
+        commanding is the pilot's (or a failsafe's) and stops commanding at once."""
+        with self._lock:
+            old, self._state.mode, self._state.mode_t = self._state.mode, mode, now
+        if not old or old == mode:
+            return
+        if self._engaged and mode != self.command_mode:
+            self._take_override(f"mode changed {old} -> {mode}")
+        elif old == self._asked_mode and mode != old:  # it left the mode tnr-air asked for
+            log.warning("%s: the mode changed %s -> %s, not by tnr-air (the pilot's mode switch, or the "
+                        "autopilot itself)", self.flavour, old, mode)
+        else:
+            log.info("%s: mode %s -> %s", self.flavour, old, mode)
+
+    def _take_override(self, reason: str) -> None:
+        self._override = True
+        self._override_reason = reason
+        self._stop_commanding()
+        log.warning("%s: pilot override: %s; tnr-air stopped commanding and leaves the vehicle to the pilot or "
+                    "the autopilot", self.flavour, reason)
+
+    def wait_for_mode(self, mode: str, since_t: float, timeout_s: float) -> bool:
+        """Whether the autopilot reported `mode` after `since_t` within `timeout_s` (heartbeats come at 1 Hz)."""
+        return wait_until(lambda: self._state.mode == mode and self._state.mode_t >= since_t, timeout_s)
+
+    # --- commanding -----------------------------------------------------------------------------------------
+
+    def _stop_commanding(self) -> None:
+        """Stop every setpoint at once (subclass: also its own stream)."""
+        self._engaged = False
+
+    @property
+    def handed_back(self) -> str:
+        return self._keepalive.handed_back if self._keepalive is not None else ""
+
+    def _check_can_command(self) -> None:
+        if self._override:
+            raise VehicleError(f"{self.flavour}: pilot override ({self._override_reason}); not commanding")
+        if self.handed_back:
+            raise VehicleError(f"{self.flavour}: the vehicle was handed back ({self.handed_back}); not commanding")
+        self._require_link()
+        if not self._engaged:
+            raise VehicleError(f"{self.flavour}: not in {self.command_mode} under our command; "
+                               f"take off or engage() first")
+
+    def _leave_to_others(self, action: str) -> bool:
+        """True (and says why) when the pilot or the autopilot has the vehicle: land() and hover() then do
+        nothing."""
+        if self._override:
+            log.warning("%s: not %s: the pilot has control (%s)", self.flavour, action, self._override_reason)
+            return True
+        if self.handed_back:
+            log.warning("%s: not %s: the vehicle was handed back (%s)", self.flavour, action, self.handed_back)
+            return True
+        if not self._link_ok:
+            log.error("%s: not %s: link lost; the autopilot's failsafe is in charge", self.flavour, action)
+            return True
+        return False
+
+    def _require_link(self) -> None:
+        if not self.flavour:
+            raise VehicleError(f"{self.name}: not connected")
+        if not self._link_ok:
+            raise VehicleError(f"{self.flavour}: link lost (nothing from the autopilot for "
+                               f"{self.cfg.link_timeout_s:.1f} s)")
+
+    # --- refusals in the autopilot's words --------------------------------------------------------------------
+
+    def statustexts_since(self, t: float) -> list[str]:
+        """The autopilot's warnings and errors since monotonic time `t`, oldest first, each once."""
+        with self._lock:
+            texts = [text for (st, sev, text) in self._state.statustexts if st >= t and sev <= SEVERITY_WARNING]
+        return list(dict.fromkeys(texts))
+
+    def _refusal(self, what: str, result: str, attempt_t: float, hint: str = "") -> VehicleError:
+        """A refusal quoting only what the autopilot said since this attempt was sent."""
+        time.sleep(0.05)  # the STATUSTEXT explaining a refusal may trail the COMMAND_ACK
+        texts = self.statustexts_since(attempt_t)
+        words = "; ".join(texts) if texts else "it gave no reason"
+        return VehicleError(f"{self.flavour or 'autopilot'} refused {what}: {result}: {words}"
+                            + (f" ({hint})" if hint and not texts else ""))
+
+    # --- readings -------------------------------------------------------------------------------------------
+
+    def position_estimate_ok(self) -> bool:
+        """Both autopilots publish a local position only while their estimator has one."""
+        return self._state.position_t > 0 and time.monotonic() - self._state.position_t < 2.0
+
+    def message_rates(self, window_s: float = 5.0) -> dict[str, float]:
+        """Measured arrival rate (Hz) of each message over the last `window_s`."""
+        now = time.monotonic()
+        with self._lock:
+            rates = {}
+            for name, times in self._state.arrivals.items():
+                recent = [t for t in times if now - t <= window_s]
+                rates[name] = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 2 and \
+                    recent[-1] > recent[0] else 0.0
+            return rates
+
+    def read_params(self, names, timeout_s: float = 2.0) -> dict[str, Optional[float]]:
+        """The autopilot's values of `names` (None for a parameter it does not have)."""
+        raise NotImplementedError
+
+    def info(self) -> dict:
+        with self._lock:
+            s = self._state
+            return {"autopilot": self.flavour, "firmware": s.firmware, "mode": s.mode, "armed": s.armed,
+                    "battery_pct": s.battery_pct, "position_estimate": self.position_estimate_ok(),
+                    "messages": s.messages, "bad_data": s.bad_data}
+
+    @property
+    def commanding(self) -> bool:
+        """True while setpoints flow from this backend."""
+        return self._engaged and self._link_ok and not self._override and not self.handed_back
+
+    def telemetry(self) -> Telemetry:
+        with self._lock:
+            s = self._state
+            altitude = -s.position_ned[2] if s.position_ned is not None else s.relative_alt_m
+            if s.landed_state:
+                flying = s.landed_state in IN_AIR_STATES
+            else:
+                flying = s.armed and (altitude or 0.0) > 0.3
+            roll, pitch, yaw = s.attitude if s.attitude is not None else (None, None, None)
+            return Telemetry(stamp=max(s.position_t, s.attitude_t) or s.rx_t, battery_pct=s.battery_pct,
+                             altitude_m=altitude, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+                             velocity_ned_m_s=s.velocity_ned, position_ned_m=s.position_ned, armed=s.armed,
+                             flying=flying, link_ok=self._link_ok, pilot_override=self._override, mode=s.mode,
+                             extra={"autopilot": self.flavour, "landed_state": s.landed_state or None,
+                                    "override_reason": self._override_reason or None,
+                                    "handed_back": self.handed_back or None, "commanding": self.commanding})
+
+    # --- camera ---------------------------------------------------------------------------------------------
+
+    def _start_camera(self) -> None:
+        from tnr_air.vehicles.camera import start_camera
+
+        self._camera = start_camera(self.cfg.camera, self._frame_source, lambda: self.telemetry().pose())
+
+    def _close_camera(self) -> None:
+        if self._camera is not None:
+            self._camera.close()
+            self._camera = None
+
+    def latest_frame(self) -> Optional[Frame]:
+        return self._camera.latest() if self._camera is not None else None
+
+    def camera_fps(self) -> Optional[float]:
+        return getattr(self._camera, "fps", None) if self._camera is not None else None
+
+
+def wait_for_takeoff(vehicle: AutopilotVehicle, target_m: float, timeout_s: float) -> None:
+    """After an accepted takeoff: wait until the autopilot says the takeoff is done, else raise VehicleError.
+
+    PX4: its takeoff mode (TAKEOFF) has ended and the vehicle is in the air. PX4 settles where its own
+    controller ends the takeoff, often below the target (1.7 m of 2.0 m), which is done, not a failure.
+    ArduPilot: near the target and no longer climbing for a second. Either way the altitude must be at least
+    half the target: a takeoff that ends near the ground is a failure."""
+    start = time.monotonic()
+    deadline = start + timeout_s
+    seen_takeoff_mode = False
+    still_since = None
+    while time.monotonic() < deadline:
+        t = vehicle.telemetry()
+        alt = t.altitude_m if t.altitude_m is not None and math.isfinite(t.altitude_m) else None
+        climb = -t.velocity_ned_m_s[2] if t.velocity_ned_m_s is not None else None
+        if vehicle.flavour == "px4":
+            seen_takeoff_mode |= t.mode == "TAKEOFF"
+            # a takeoff mode that ended (or never showed within 2 s) with the vehicle in the air
+            ended = t.mode != "TAKEOFF" and (seen_takeoff_mode or time.monotonic() - start > 2.0)
+            if ended and t.flying and alt is not None:
+                if alt < 0.5 * target_m:
+                    raise VehicleError(f"px4: takeoff ended at {alt:.2f} m of {target_m:.1f} m (mode {t.mode})")
+                if abs(alt - target_m) > 0.1 * target_m:
+                    log.info("px4: takeoff done at %.2f m (target %.1f m; PX4 settles where its takeoff ends)",
+                             alt, target_m)
+                return
+        else:
+            near = alt is not None and alt >= target_m - max(0.3, 0.2 * target_m)
+            still = climb is not None and abs(climb) < 0.15
+            still_since = (still_since or time.monotonic()) if near and still else None
+            if still_since is not None and time.monotonic() - still_since >= 1.0:
+                return
+        time.sleep(0.05)
+    t = vehicle.telemetry()
+    raise VehicleError(f"{vehicle.flavour}: takeoff to {target_m:.1f} m not done within {timeout_s:.0f} s "
+                       f"(altitude {t.altitude_m}, mode {t.mode or 'unknown'})")
