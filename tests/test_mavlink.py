@@ -140,7 +140,8 @@ def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour
     peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=60.0))
 
     def estimate_after_first_refusal():  # the EKF converges right after the first refused attempt
-        if wait_until(lambda: any("position" in s.lower() for s in peer.statustexts), 5.0):
+        if wait_until(lambda: any(c == M.MAV_CMD_COMPONENT_ARM_DISARM and r != M.MAV_RESULT_ACCEPTED
+                                  for c, r in peer.acks), 5.0):
             peer.position_estimate_after_s = 0.0
 
     helper = threading.Thread(target=estimate_after_first_refusal, daemon=True)
@@ -179,7 +180,10 @@ def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour
             expected_frame = M.MAV_FRAME_BODY_OFFSET_NED if flavour == "ardupilot" else M.MAV_FRAME_BODY_NED
             assert peer.setpoint_frames == {expected_frame}
         assert not peer.uav.is_airborne()  # leaving the block landed
-        assert peer.mode_history[-1] in ("LAND", "AUTO.LAND")
+        if flavour == "ardupilot":
+            assert peer.mode_history[-1] == "LAND"
+        else:  # PX4 lands in AUTO.LAND, then goes back to the mode it was in: OFFBOARD, as PX4 SITL does
+            assert peer.mode_history[-2:] == ["AUTO.LAND", "OFFBOARD"]
     finally:
         peer.stop()
 

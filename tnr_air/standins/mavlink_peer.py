@@ -14,13 +14,26 @@ Both flavours:
 ArduPilot: custom_mode is the ArduCopter mode number (STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6,
 LAND 9, POSHOLD 16, BRAKE 17); it sends nothing but HEARTBEAT (and replies) until streams are requested with
 REQUEST_DATA_STREAM or SET_MESSAGE_INTERVAL; mode changes are unchecked while disarmed (the arming checks
-catch it, as in ArduCopter); setpoints act only in GUIDED; a velocity setpoint older than 3 s stops the
-vehicle.
+catch it, as in ArduCopter); setpoints act only in GUIDED; a velocity setpoint older than GUID_TIMEOUT (3 s)
+stops the vehicle; NAV_TAKEOFF is refused (MAV_RESULT_FAILED, no text) unless armed in GUIDED. Started with
+`boot_s` > 0 it boots as ArduCopter SITL started together with the companion:
+- stream requests during the boot are acknowledged, then forgotten when the initialisation ends;
+- arming is refused, "Arm: System not initialised" during the boot, then with the pre-arm checks' words
+  ("PreArm: Gyros inconsistent", "PreArm: EKF attitude is bad", "PreArm: Need Position Estimate", which it also
+  repeats every `prearm_period_s`) until the position estimate is ready (`position_estimate_after_s`);
+- `rc_start_s` after boot its RC input comes up and the mode switch's position (`rc_mode`, STABILIZE) applies,
+  undoing a GUIDED set before.
+Rover (`rover=True`): GUIDED is refused while armed without a position estimate ("Flight mode change failed"),
+and a takeoff is answered MAV_RESULT_UNSUPPORTED.
 
 PX4: custom_mode = main_mode << 16 | sub_mode << 24 (MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 with sub modes
 READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6; OFFBOARD 6); it streams by default; OFFBOARD is
-refused unless setpoints are already streaming, and it leaves OFFBOARD for Hold (AUTO.LOITER) when they stop
-for more than `offboard_timeout_s`; NAV_TAKEOFF climbs to MIS_TAKEOFF_ALT in AUTO.TAKEOFF, then holds.
+refused unless setpoints are already streaming, and it leaves OFFBOARD when they stop for more than
+`offboard_timeout_s` (COM_OF_LOSS_T) for the mode COM_OBL_RC_ACT names (Hold by default here); NAV_TAKEOFF climbs
+in AUTO.TAKEOFF and ends the takeoff (Hold) at `takeoff_settle_fraction` of MIS_TAKEOFF_ALT, as PX4 SIH settles
+short of it; its vertical response is slow (first-order, 0.9 s). After a landing it goes back to the mode it
+was in before (OFFBOARD, when tnr-air landed it from there), where it refuses to arm
+(MAV_RESULT_TEMPORARILY_REJECTED, no text); it refuses in RTL as well.
 
 Test hooks: `pilot_set_mode(name)` (the pilot's mode switch), `go_silent()` (link loss: nothing goes out),
 `inject_raw(bytes)` (noise on the link). Every loop is bounded by `stop()` and `max_lifetime_s`.
@@ -75,16 +88,31 @@ class MavlinkPeer:
     def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
                  offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
-                 message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False):
+                 message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False,
+                 boot_s: float = 0.0, rc_start_s: Optional[float] = None, rc_mode: Optional[str] = None,
+                 prearm_period_s: float = 2.0, takeoff_settle_fraction: float = 0.85):
         """`rover=True` (ArduPilot only): an ArduPilot Rover, a ground vehicle with Rover's mode numbers, no
-        takeoff and no auto-disarm on the ground."""
+        takeoff and no auto-disarm on the ground. `boot_s`, `rc_start_s`, `rc_mode` (ArduPilot): the boot of an
+        autopilot started together with tnr-air (see the module's doc); `takeoff_settle_fraction` (PX4): where
+        its takeoff ends, as a share of the target."""
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
         if rover and flavour != "ardupilot":
             raise ValueError("rover=True needs the ardupilot flavour")
         self.flavour = flavour
         self.rover = rover
-        self.uav = uav or PeerUav("ground" if rover else flavour)
+        # PX4 SIH's vertical response is slow; the stand-in's is too
+        self.uav = uav or PeerUav("ground" if rover else flavour,
+                                  **({"vertical_time_constant_s": 0.9} if flavour == "px4" else {}))
+        self.boot_s = boot_s if flavour == "ardupilot" else 0.0
+        self.rc_start_s = rc_start_s if rc_start_s is not None else (boot_s + 2.0 if boot_s > 0 else None)
+        self.rc_mode = rc_mode or ("MANUAL" if rover else "STABILIZE")
+        self.prearm_period_s = prearm_period_s
+        self.takeoff_settle_fraction = takeoff_settle_fraction if flavour == "px4" else 1.0
+        self._booted = self.boot_s <= 0
+        self._rc_started = self.rc_start_s is None or flavour != "ardupilot"
+        self._next_prearm_t = 0.0
+        self._mode_before_land = ""
         self.position_estimate_after_s = position_estimate_after_s
         self.offboard_timeout_s = offboard_timeout_s
         self.climb_m_s = climb_m_s
@@ -95,8 +123,12 @@ class MavlinkPeer:
         self.conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=1)
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
-        self.params = ({"MIS_TAKEOFF_ALT": 2.5} if flavour == "px4"
-                       else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0})
+        # a few parameters, with the autopilots' defaults (the offboard-loss action: Hold, as PX4 without RC)
+        self.params = ({"MIS_TAKEOFF_ALT": 2.5, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0} if flavour == "px4"
+                       else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0, "GUID_TIMEOUT": 3.0,
+                             "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "SYSID_MYGCS": 255.0})
+        if flavour == "px4":
+            self.params["COM_OF_LOSS_T"] = offboard_timeout_s
         self.mode = ("MANUAL" if rover else "STABILIZE") if flavour == "ardupilot" else "POSCTL"
         self.armed = False
         self._send_lock = threading.Lock()
@@ -304,12 +336,48 @@ class MavlinkPeer:
                     self._send_stream(msg_id)
             time.sleep(max(0.0, tick_s - (time.monotonic() - t0)))
 
+    def _boot_events(self, now: float) -> None:
+        """ArduPilot's boot: the end of its initialisation (streams asked for before are forgotten), its RC
+        input coming up (the mode switch applies), and the pre-arm failures it keeps reporting."""
+        since = now - self._boot_t
+        if not self._booted and since >= self.boot_s:
+            self._booted = True
+            self._intervals_s.clear()  # the stream rates asked for during the initialisation are gone
+            self._statustext(M.MAV_SEVERITY_INFO, "ArduCopter V4.7.0 initialised" if not self.rover
+                             else "ArduRover V4.7.0 initialised")
+        if not self._rc_started and since >= self.rc_start_s:
+            self._rc_started = True
+            if self.mode != self.rc_mode:
+                self._set_mode(self.rc_mode, reason="RC mode switch at RC start")
+        if self.flavour == "ardupilot" and not self.armed and now >= self._next_prearm_t and \
+                self._prearm_failure() is not None:
+            self._next_prearm_t = now + self.prearm_period_s
+            self._statustext(M.MAV_SEVERITY_CRITICAL, self._prearm_failure())
+
+    def _prearm_failure(self) -> Optional[str]:
+        """What ArduPilot's pre-arm checks say now (None once they pass)."""
+        if not self._booted:
+            return "Arm: System not initialised"
+        if self.position_ok or self.rover:
+            return None
+        if self.boot_s <= 0:  # booted long ago: only the position estimate is missing
+            return "PreArm: Need Position Estimate"
+        ready_t = max(self.position_estimate_after_s - self.boot_s, 1e-9)
+        progress = (time.monotonic() - self._boot_t - self.boot_s) / ready_t
+        if progress < 1 / 3:
+            return "PreArm: Gyros inconsistent"
+        if progress < 2 / 3:
+            return "PreArm: EKF attitude is bad"
+        return "PreArm: Need Position Estimate"
+
     def _physics(self, dt: float, now: float) -> None:
+        self._boot_events(now)
         if self._target_alt_m is not None:
             err = self._target_alt_m - self.uav.altitude_m
             rate = self.climb_m_s if err > 0 else self.land_m_s
             self.uav.command(0.0, 0.0, -math.copysign(min(rate, 2 * abs(err) + 0.2), err), 0.0)
-            if self._target_alt_m > 0 and abs(err) < 0.1:
+            settle_m = self._target_alt_m * (1.0 - self.takeoff_settle_fraction)
+            if self._target_alt_m > 0 and err < max(0.1, settle_m):
                 self._target_alt_m = None
                 self.uav.command(0.0, 0.0, 0.0, 0.0)
                 if self.flavour == "px4":
@@ -317,13 +385,19 @@ class MavlinkPeer:
             elif self._target_alt_m <= 0 and self.uav.altitude_m <= 0.0:
                 self._target_alt_m = None
                 self._landed_t = now
-        elif self.in_command_mode and self.armed:
+                if self.flavour == "px4" and self._mode_before_land:  # PX4 returns to where it was
+                    back, self._mode_before_land = self._mode_before_land, ""
+                    self._set_mode(back, reason="landed")
+        elif self.in_command_mode and self.armed and self.uav.is_airborne():
             age = now - self._setpoint_t
             if self.flavour == "px4" and age > self.offboard_timeout_s:
-                self._statustext(M.MAV_SEVERITY_WARNING, "Failsafe: offboard control signal lost, holding")
+                action = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND"}.get(
+                    int(self.params["COM_OBL_RC_ACT"]), "AUTO.LOITER")
+                self._statustext(M.MAV_SEVERITY_WARNING, f"Failsafe: offboard control signal lost, "
+                                                         f"{'holding' if action == 'AUTO.LOITER' else action}")
                 self.uav.command(0.0, 0.0, 0.0, 0.0)
-                self._set_mode("AUTO.LOITER", reason="offboard loss")
-            elif self.flavour == "ardupilot" and age > 3.0:
+                self._set_mode(action, reason="offboard loss")
+            elif self.flavour == "ardupilot" and age > self.params["GUID_TIMEOUT"]:
                 self.uav.command(0.0, 0.0, 0.0, 0.0)  # ArduCopter's guided velocity timeout
             else:
                 self.uav.command(*self._setpoint)
@@ -432,15 +506,16 @@ class MavlinkPeer:
     def _arm(self) -> int:
         if self.armed:
             return M.MAV_RESULT_ACCEPTED
-        if not self.position_ok:
-            if self.flavour == "ardupilot":
-                self._statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
+        if self.flavour == "ardupilot":
+            failure = self._prearm_failure()
+            if failure is not None:
+                self._statustext(M.MAV_SEVERITY_CRITICAL, failure)
                 return M.MAV_RESULT_FAILED
+        elif not self.position_ok:
             self._statustext(M.MAV_SEVERITY_CRITICAL, "Arming denied: no valid position estimate")
             return M.MAV_RESULT_DENIED
-        if self.flavour == "px4" and self.mode == "OFFBOARD" and time.monotonic() - self._setpoint_t > 0.5:
-            self._statustext(M.MAV_SEVERITY_CRITICAL, "Arming denied: offboard signal lost")
-            return M.MAV_RESULT_DENIED
+        elif self.mode == "AUTO.RTL" or (self.mode == "OFFBOARD" and time.monotonic() - self._setpoint_t > 0.5):
+            return M.MAV_RESULT_TEMPORARILY_REJECTED  # as PX4 SITL after a landing: no text at all
         self.armed = True
         self.uav.motors_on = True
         self._armed_t = time.monotonic()
@@ -483,7 +558,8 @@ class MavlinkPeer:
         if self.flavour == "ardupilot":
             needs_position = ARDUROVER_NEEDS_POSITION if self.rover else ARDUCOPTER_NEEDS_POSITION
             if self.armed and name in needs_position and not self.position_ok:
-                self._statustext(M.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: requires position")
+                self._statustext(M.MAV_SEVERITY_WARNING, "Flight mode change failed" if self.rover
+                                 else f"Mode change to {name} failed: requires position")
                 return M.MAV_RESULT_FAILED
         elif name == "OFFBOARD" and time.monotonic() - self._setpoint_t > self.offboard_timeout_s:
             self._statustext(M.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
@@ -493,6 +569,8 @@ class MavlinkPeer:
 
     def _set_mode(self, name: str, reason: str) -> None:
         if name != self.mode:
+            if name in ("LAND", "AUTO.LAND"):
+                self._mode_before_land = self.mode
             log.info("%s peer: mode %s -> %s (%s)", self.flavour, self.mode, name, reason)
             self.mode = name
             self.mode_history.append(name)

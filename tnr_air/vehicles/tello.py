@@ -1,11 +1,17 @@
 """DJI Tello backend, wrapping djitellopy.
 
 Velocity commands (body FRD, m/s and rad/s) become `rc <right> <forward> <up> <yaw>` in -100..100 through the
-per-axis scale factors of `TelloConfig`. A keep-alive thread re-sends the current rc command at
-`keepalive_hz`, sends zero when no command came for `command_timeout_s` (the caller hung), watches the state
-packets (no packet for `link_timeout_s`: link lost) and the battery (at or below `low_battery_pct`: land).
-It is a daemon thread with a stop event: when tnr-air dies nothing keeps flowing, and the Tello lands by
-itself 15 s after its last command.
+per-axis scale factors of `TelloConfig`. The shared keep-alive (tnr_air/vehicles/keepalive.py) re-sends the
+current rc command at `keepalive_hz`, sends zero when no command came for `command_timeout_s`, and lands when
+none came for `hang_timeout_s` (tnr-air's loop hung: the dead-man); it also watches the state packets (no packet
+for `link_timeout_s`: link lost, land) and the battery (at or below `low_battery_pct`: land). It is a daemon
+thread with a stop event: when tnr-air dies nothing keeps flowing, and the Tello lands by itself 15 s after its
+last command.
+
+Video: a Tello that answers commands but sends no video still connects (`video_error` says why there is none),
+so that `tnr-air vehicle check` can report everything else; the loops refuse to take off without a frame.
+Frames are stamped with their arrival time minus `video_latency_s` (the stream's lag, measured by `tnr-air
+vehicle check --fly`), so that the safety layer sees how old a picture really is.
 
 djitellopy binds its command-reply and state sockets once per process, at module level, on the ports set in
 its class attributes when the first `Tello` is made; a later backend in the same process must use the same
@@ -24,6 +30,7 @@ from typing import Optional
 from tnr_air.config import TelloConfig
 from tnr_air.values import Frame, Telemetry, VelocityCommand
 from tnr_air.vehicles.base import Vehicle, VehicleError
+from tnr_air.vehicles.keepalive import HandedBack, KeepAlive
 
 log = logging.getLogger(__name__)
 
@@ -56,10 +63,7 @@ class TelloVehicle(Vehicle):
         self._reader = None  # djitellopy BackgroundFrameRead
         self._cmd_lock = threading.Lock()  # one request/response command at a time (djitellopy has one queue)
         self._state_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: Optional[threading.Thread] = None
-        self._cmd = VelocityCommand.zero()
-        self._cmd_t = 0.0
+        self._keepalive: Optional[KeepAlive] = None
         self._flying = False
         self._link_ok = True
         self._landed_reason = ""  # why the backend landed on its own (battery, link)
@@ -68,6 +72,7 @@ class TelloVehicle(Vehicle):
         self._last_image = None
         self._frame: Optional[Frame] = None
         self._frame_seq = 0
+        self.video_error = ""  # why there is no video ('' while there is, or none was asked for)
 
     # --- connection -----------------------------------------------------------------------------------------
 
@@ -83,14 +88,22 @@ class TelloVehicle(Vehicle):
         self._tello = tello
         self._link_ok, self._landed_reason, self._flying = True, "", False
         self._last_state, self._last_image, self._frame = None, None, None
+        self.video_error = ""
         try:
             self._run("command", timeout_s=cfg.response_timeout_s)
             self._wait_first_state()
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._keepalive_loop, name="tello-keepalive", daemon=True)
-            self._thread.start()
+            self._keepalive = KeepAlive("tello", period_s=1.0 / cfg.keepalive_hz,
+                                        command_timeout_s=cfg.command_timeout_s,
+                                        hang_timeout_s=cfg.hang_timeout_s, send=self._send_rc,
+                                        active=lambda: self._link_ok and self._flying and not self._landed_reason,
+                                        hand_back=self._auto_land, housekeeping=self._housekeeping)
+            self._keepalive.start()
             if cfg.video:
-                self._start_video(dt)
+                try:
+                    self._start_video(dt)
+                except VehicleError as exc:  # the rest of the Tello works: report it, refuse to fly on it
+                    self.video_error = str(exc)
+                    log.error("%s", exc)
         except Exception:
             self.close()  # leaves no entry in djitellopy's tables and no thread behind
             raise
@@ -132,10 +145,8 @@ class TelloVehicle(Vehicle):
         self._reader.start()
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        if self._keepalive is not None:
+            self._keepalive.stop()
         tello, self._tello = self._tello, None
         if tello is None:
             return
@@ -185,23 +196,25 @@ class TelloVehicle(Vehicle):
         if isinstance(bat, (int, float)) and bat <= self.cfg.low_battery_pct:
             raise VehicleError(f"tello: battery {bat}% is at or below tello.low_battery_pct "
                                f"({self.cfg.low_battery_pct:.0f}%): not taking off")
-        self._run("takeoff", timeout_s=self.cfg.takeoff_timeout_s)
-        self._flying = True
-        self._tello.is_flying = True
-        climb_cm = int(round((target - (self._altitude() or 0.0)) * 100))
-        if climb_cm >= 20:  # the Tello's 'up' takes 20..500 cm
-            self._run(f"up {min(500, climb_cm)}", timeout_s=self.cfg.takeoff_timeout_s)
+        with self._keepalive.paused():  # no rc, and no dead-man, while the Tello climbs on its own
+            self._keepalive.restart()
+            self._run("takeoff", timeout_s=self.cfg.takeoff_timeout_s)
+            self._flying = True
+            self._tello.is_flying = True
+            climb_cm = int(round((target - (self._altitude() or 0.0)) * 100))
+            if climb_cm >= 20:  # the Tello's 'up' takes 20..500 cm
+                self._run(f"up {min(500, climb_cm)}", timeout_s=self.cfg.takeoff_timeout_s)
         self.send_velocity(VelocityCommand.zero())
 
     def land(self) -> None:
         if not self._flying:
             return
-        self._set_cmd(VelocityCommand.zero())
         if not self._link_ok:  # no reply will come: send and go (the keep-alive already sent it on the loss)
             log.error("tello: link lost; 'land' sent without waiting for an answer")
             self._tello.send_command_without_return("land")
             return
-        self._run("land", timeout_s=self.cfg.takeoff_timeout_s)
+        with self._keepalive.paused():
+            self._run("land", timeout_s=self.cfg.takeoff_timeout_s)
         self._flying = False
         if self._tello is not None:
             self._tello.is_flying = False
@@ -213,16 +226,21 @@ class TelloVehicle(Vehicle):
 
     def send_velocity(self, cmd: VelocityCommand) -> None:
         self._check_can_command()
-        self._set_cmd(cmd)
+        try:
+            self._keepalive.command(cmd)  # the keep-alive sends it with its next rc (keepalive_hz)
+        except HandedBack as exc:
+            raise VehicleError(f"tello: landed by itself: {exc}") from None
 
     def hover(self) -> None:
-        if self._link_ok and not self._landed_reason:
-            self._set_cmd(VelocityCommand.zero())
+        if self._link_ok and not self._landed_reason and self._keepalive is not None:
+            try:
+                self._keepalive.command(VelocityCommand.zero())
+            except HandedBack:
+                pass
 
-    def _set_cmd(self, cmd: VelocityCommand) -> None:
-        with self._state_lock:
-            self._cmd = cmd
-            self._cmd_t = time.monotonic()
+    def hand_back(self, reason: str) -> None:
+        """No autopilot to hand to: land."""
+        self._auto_land(reason)
 
     def _check_can_command(self) -> None:
         if self._tello is None:
@@ -232,32 +250,28 @@ class TelloVehicle(Vehicle):
         if self._landed_reason:
             raise VehicleError(f"tello: landed by itself: {self._landed_reason}")
 
-    # --- the keep-alive thread -------------------------------------------------------------------------------
+    # --- the keep-alive's duties ----------------------------------------------------------------------------
 
-    def _keepalive_loop(self) -> None:
-        period = 1.0 / self.cfg.keepalive_hz
-        while not self._stop.wait(period):
-            now = time.monotonic()
-            self._poll_state()
-            self._poll_frame()
-            if self._link_ok and now - self._last_state_t > self.cfg.link_timeout_s:
-                self._on_link_lost()
-                continue
-            if not (self._link_ok and self._flying) or self._landed_reason:
-                continue
-            bat = self._state().get("bat")
-            if isinstance(bat, (int, float)) and bat <= self.cfg.low_battery_pct:
-                self._auto_land(f"battery {bat}% <= {self.cfg.low_battery_pct:.0f}%")
-                continue
-            with self._state_lock:
-                cmd = self._cmd if now - self._cmd_t <= self.cfg.command_timeout_s else VelocityCommand.zero()
-            if self._cmd_lock.acquire(blocking=False):  # no rc while a takeoff/up/land is in progress
-                try:
-                    self._tello.send_rc_control(*rc_from_velocity(cmd, self.cfg))
-                except OSError as exc:
-                    log.warning("tello: rc send failed: %s", exc)
-                finally:
-                    self._cmd_lock.release()
+    def _housekeeping(self, now: float) -> None:
+        self._poll_state()
+        self._poll_frame()
+        if self._link_ok and now - self._last_state_t > self.cfg.link_timeout_s:
+            self._on_link_lost()
+            return
+        if not (self._link_ok and self._flying) or self._landed_reason:
+            return
+        bat = self._state().get("bat")
+        if isinstance(bat, (int, float)) and bat <= self.cfg.low_battery_pct:
+            self._auto_land(f"battery {bat}% <= {self.cfg.low_battery_pct:.0f}%")
+
+    def _send_rc(self, cmd: VelocityCommand) -> None:
+        if self._cmd_lock.acquire(blocking=False):  # not while a request/response command is in progress
+            try:
+                self._tello.send_rc_control(*rc_from_velocity(cmd, self.cfg))
+            except OSError as exc:
+                log.warning("tello: rc send failed: %s", exc)
+            finally:
+                self._cmd_lock.release()
 
     def _on_link_lost(self) -> None:
         self._link_ok = False
@@ -271,8 +285,13 @@ class TelloVehicle(Vehicle):
                 log.warning("tello: land on link loss could not be sent: %s", exc)
 
     def _auto_land(self, reason: str) -> None:
+        """Land by itself (battery, the dead-man, a hand-back): nothing is commanded afterwards."""
+        if self._landed_reason:
+            return
         log.error("tello: %s; landing", reason)
         self._landed_reason = reason
+        if self._keepalive is not None:
+            self._keepalive.mark_handed_back(reason)
         try:
             self.land()
         except VehicleError as exc:
