@@ -7,9 +7,6 @@ import math
 import os
 import socket
 import struct
-import subprocess
-import sys
-import textwrap
 import threading
 import time
 
@@ -21,38 +18,14 @@ from tnr_air.config import MavlinkConfig  # noqa: E402
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import VELOCITY_YAW_RATE_MASK, M, MavlinkVehicle, connection_args, load_signing_key  # noqa: E402
-from tnr_air.standins.flight import PeerUav  # noqa: E402
 from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
+from vehicle_helpers import fly, free_port, mavlink_pair, quick_uav, run_cli, start_cli  # noqa: E402
 
 FLAVOURS = ("ardupilot", "px4")
 
 
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def quick_uav(flavour: str) -> PeerUav:
-    """The autopilot's dynamics, climbing and landing faster to keep the tests short."""
-    return PeerUav(flavour, max_vertical_m_s=3.0)
-
-
 def pair(flavour: str, peer_kw: dict | None = None, **cfg_kw):
-    """A started peer sending to a fresh port (as PX4 SITL does to 14550) and a backend config listening there."""
-    port = free_port()
-    peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0, uav=quick_uav(flavour),
-                       **(peer_kw or {})).start()
-    defaults = dict(connect=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=3.0, link_timeout_s=1.5,
-                    arm_timeout_s=5.0, takeoff_height_m=1.2, takeoff_timeout_s=10.0)
-    return peer, MavlinkConfig(**{**defaults, **cfg_kw})
-
-
-def fly(vehicle: MavlinkVehicle, cmd: VelocityCommand, seconds: float) -> None:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        vehicle.send_velocity(cmd)
-        time.sleep(0.05)
+    return mavlink_pair(flavour, peer_kw, **cfg_kw)
 
 
 def test_connection_strings_and_signing_keys(tmp_path):
@@ -235,14 +208,11 @@ def test_px4_offboard_needs_a_prior_setpoint_stream_and_falls_back_when_it_stops
             assert peer.mode == "POSCTL"
             v.takeoff()  # streams first, then switches
             assert peer.mode == "OFFBOARD"
-            # the caller goes quiet: the keep-alive holds OFFBOARD with zero velocity ...
+            # the caller goes quiet: the keep-alive holds OFFBOARD with zero velocity (until the dead-man, whose
+            # hand-back tests/test_faults.py checks on a real hung process)
             v.send_velocity(VelocityCommand(forward_m_s=1.0))
             time.sleep(1.0)
             assert peer.mode == "OFFBOARD" and abs(peer.uav.velocity_ned()[0]) < 0.1
-            # ... and when the stream stops, PX4 leaves OFFBOARD by itself
-            v._streaming = False  # what a dead process looks like to the autopilot
-            assert wait_until(lambda: peer.mode == "AUTO.LOITER", 1.5)
-            assert wait_until(lambda: v.telemetry().pilot_override, 1.6)
     finally:
         peer.stop()
 
@@ -299,40 +269,6 @@ def test_signing_with_a_shared_key_and_refusal_of_unsigned(tmp_path):
             MavlinkVehicle(cfg).connect()
 
 
-def test_killed_process_stops_setpoints_and_px4_leaves_offboard(tmp_path):
-    """Kill tnr-air mid-flight: the setpoint stream stops with it and PX4's own failsafe takes over."""
-    port = free_port()
-    peer = MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", climb_m_s=3.0, uav=quick_uav("px4")).start()
-    script = tmp_path / "fly.py"
-    script.write_text(textwrap.dedent(f"""
-        import time
-        from tnr_air.config import MavlinkConfig
-        from tnr_air.values import VelocityCommand
-        from tnr_air.vehicles.mavlink import MavlinkVehicle
-        v = MavlinkVehicle(MavlinkConfig(connect="udpin:127.0.0.1:{port}", takeoff_height_m=1.5))
-        v.connect()
-        v.takeoff()
-        print("flying", flush=True)
-        for _ in range(600):  # bounded: 30 s
-            v.send_velocity(VelocityCommand(forward_m_s=0.5))
-            time.sleep(0.05)
-    """))
-    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline().strip() == "flying"
-        assert peer.mode == "OFFBOARD"
-        proc.kill()
-        proc.wait(timeout=5)
-        n = peer.received_setpoints
-        time.sleep(0.3)
-        assert peer.received_setpoints == n
-        assert wait_until(lambda: peer.mode == "AUTO.LOITER", 1.5)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        peer.stop()
-
-
 def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
     """`tnr-air vehicle check --vehicle mavlink --fly` end to end against both flavours at once."""
     runs = []
@@ -342,18 +278,17 @@ def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
             peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0,
                                uav=quick_uav(flavour)).start()
             out = tmp_path / f"{flavour}.json"
-            proc = subprocess.Popen([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavlink",
-                                     "--connect", f"udpin:127.0.0.1:{port}", "--fly", "--height", "1.2",
-                                     "--step-s", "1.2", "--json", str(out)],
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            proc = start_cli("vehicle", "check", "--vehicle", "mavlink", "--connect", f"udpin:127.0.0.1:{port}",
+                             "--fly", "--height", "1.2", "--step-s", "1.2", "--json", out)
             runs.append((flavour, peer, proc, out))
         for flavour, peer, proc, out in runs:
             text, _ = proc.communicate(timeout=60)
             assert proc.returncode == 0, f"{flavour}:\n{text}"
             report = __import__("json").loads(out.read_text())
             assert report["ok"] and report["info"]["autopilot"] == flavour
-            assert [s["name"] for s in report["steps"]] == ["connect", "takeoff", "yaw left", "yaw right", "climb",
-                                                            "descend", "land"]
+            assert [s["name"] for s in report["steps"]] == [
+                "link", "streams", "position estimate", "battery", "mode", "failsafe", "camera", "takeoff", "yaw left",
+                "yaw right", "climb", "descend", "camera latency", "land"]
             climb = next(s for s in report["steps"] if s["name"] == "climb")
             assert climb["measured"] == pytest.approx(climb["commanded"], rel=0.5)
             assert not peer.uav.is_airborne()
@@ -390,12 +325,11 @@ def test_vehicle_check_exits_non_zero_with_the_refusal_in_its_json(tmp_path):
     config.write_text("mavlink:\n  arm_timeout_s: 1.0\n  heartbeat_timeout_s: 3.0\n")
     out = tmp_path / "check.json"
     with MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", position_estimate_after_s=60.0):
-        proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavlink",
-                               "--config", str(config), "--connect", f"udpin:127.0.0.1:{port}", "--fly",
-                               "--json", str(out)], capture_output=True, text=True, timeout=60)
+        proc = run_cli("vehicle", "check", "--vehicle", "mavlink", "--config", config, "--connect",
+                       f"udpin:127.0.0.1:{port}", "--fly", "--json", out, timeout=60)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     report = __import__("json").loads(out.read_text())
-    assert not report["ok"] and report["steps"][0] == {**report["steps"][0], "name": "connect", "ok": True}
+    assert not report["ok"] and report["steps"][0] == {**report["steps"][0], "name": "link", "ok": True}
     failed = report["steps"][-1]
     assert not failed["ok"] and "Arming denied: no valid position estimate" in failed["note"]
     assert "FAIL" in proc.stdout

@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
-import socket
-import subprocess
-import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -24,31 +19,13 @@ from tnr_air.vehicles import create_vehicle  # noqa: E402
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import M  # noqa: E402
 from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle, mavsdk_url  # noqa: E402
-from tnr_air.standins.flight import PeerUav  # noqa: E402
 from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from vehicle_helpers import fly, free_port, mavlink_pair, run_cli  # noqa: E402
 
 
 def px4_pair(**cfg_kw):
-    """A started PX4 peer sending to a fresh port (as PX4 SITL does to 14540) and a config listening there."""
-    port = free_port()
-    peer = MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0,
-                       uav=PeerUav("px4", max_vertical_m_s=3.0)).start()
-    defaults = dict(connect=f"udpin://127.0.0.1:{port}", heartbeat_timeout_s=3.0, link_timeout_s=1.5,
-                    arm_timeout_s=5.0, takeoff_height_m=1.2, takeoff_timeout_s=10.0)
-    return peer, MavlinkConfig(**{**defaults, **cfg_kw})
-
-
-def fly(vehicle: MavsdkVehicle, cmd: VelocityCommand, seconds: float) -> None:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        vehicle.send_velocity(cmd)
-        time.sleep(0.05)
+    """A started PX4 stand-in sending to a fresh port (as PX4 SITL does to 14540) and a config listening there."""
+    return mavlink_pair("px4", url="mavsdk", **cfg_kw)
 
 
 def test_connection_urls():
@@ -193,60 +170,19 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-def test_killed_process_leaves_nothing_sending_and_px4_leaves_offboard(tmp_path):
-    """SIGKILL tnr-air mid-flight: MAVSDK runs inside it (no mavsdk_server helper to outlive it), so the
-    setpoints stop and PX4's offboard failsafe holds."""
-    peer, cfg = px4_pair()
-    script = tmp_path / "fly.py"
-    script.write_text(textwrap.dedent(f"""
-        import time
-        from tnr_air.config import MavlinkConfig
-        from tnr_air.values import VelocityCommand
-        from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle
-        v = MavsdkVehicle(MavlinkConfig(connect="{cfg.connect}", takeoff_height_m=1.2))
-        v.connect()
-        v.takeoff()
-        print("flying", flush=True)
-        for _ in range(600):  # bounded: 30 s
-            v.send_velocity(VelocityCommand(forward_m_s=0.5))
-            time.sleep(0.05)
-    """))
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
-                                                        os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True, env=env)
-    try:
-        assert proc.stdout.readline().strip() == "flying"
-        assert peer.mode == "OFFBOARD"
-        assert _children(proc.pid) == []  # no helper process to outlive it
-        proc.kill()  # SIGKILL: no atexit, no finally
-        proc.wait(timeout=5)
-        time.sleep(0.1)
-        n = peer.received_setpoints
-        time.sleep(0.3)
-        assert peer.received_setpoints == n
-        assert wait_until(lambda: peer.mode == "AUTO.LOITER", 1.5)  # PX4's offboard loss: Hold
-        assert any("offboard control signal lost" in s for s in peer.statustexts)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5)
-        peer.stop()
-
-
 def test_vehicle_check_fly_with_mavsdk(tmp_path):
     """`tnr-air vehicle check --vehicle mavsdk --fly` end to end."""
     peer, cfg = px4_pair()
     out = tmp_path / "mavsdk.json"
     try:
-        proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "mavsdk",
-                               "--connect", cfg.connect, "--fly", "--height", "1.2", "--step-s", "1.2",
-                               "--json", str(out)], capture_output=True, text=True, timeout=60)
+        proc = run_cli("vehicle", "check", "--vehicle", "mavsdk", "--connect", cfg.connect, "--fly", "--height", "1.2",
+                       "--step-s", "1.2", "--json", out, timeout=60)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         report = __import__("json").loads(out.read_text())
         assert report["ok"] and report["info"]["autopilot"] == "px4" and report["info"]["backend"] == "mavsdk"
-        assert [s["name"] for s in report["steps"]] == ["connect", "takeoff", "yaw left", "yaw right", "climb",
-                                                        "descend", "land"]
+        assert [s["name"] for s in report["steps"]] == [
+            "link", "streams", "position estimate", "battery", "mode", "failsafe", "camera", "takeoff", "yaw left",
+            "yaw right", "climb", "descend", "camera latency", "land"]
         assert not peer.uav.is_airborne()
     finally:
         peer.stop()

@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import math
-import socket
-import subprocess
-import sys
-import textwrap
 import time
 
 import pytest
@@ -17,36 +13,19 @@ pytest.importorskip("av")
 from tnr_air.config import TelloConfig  # noqa: E402
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
-from tnr_air.standins.flight import PeerUav  # noqa: E402
 from tnr_air.standins.tello_peer import TelloPeer  # noqa: E402
+from vehicle_helpers import free_port, quick_uav, run_cli, tello_config_yaml, tello_pair  # noqa: E402
 from tnr_air.vehicles.tello import TelloVehicle, rc_from_velocity  # noqa: E402
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def state_port() -> int:
     # djitellopy binds its state socket once per process: every backend in this process shares the port
-    return free_udp_port()
-
-
-def quick_uav() -> PeerUav:
-    """The Tello's dynamics, climbing and landing faster to keep the tests short."""
-    return PeerUav("tello", max_vertical_m_s=2.0)
+    return free_port()
 
 
 def make(state_port: int, video: bool = False, **peer_kw):
-    video_port = free_udp_port()
-    peer = TelloPeer(client_state_port=state_port, client_video_port=video_port, climb_m_s=2.0, uav=quick_uav(),
-                     **peer_kw).start()
-    cfg = TelloConfig(host="127.0.0.1", command_port=peer.address[1], local_command_port=0, state_port=state_port,
-                      video_ip="127.0.0.1", video_port=video_port, video=video, response_timeout_s=2.0,
-                      retry_count=1, link_timeout_s=0.6, takeoff_height_m=1.0)
-    return peer, cfg
+    return tello_pair(state_port, video, **peer_kw)
 
 
 def test_rc_mapping_is_frd_to_tello_axes():
@@ -152,69 +131,32 @@ def test_other_ports_in_same_process_are_refused(state_port):
     try:
         with TelloVehicle(cfg):
             pass
-        other = TelloConfig(**{**cfg.__dict__, "state_port": free_udp_port()})
+        other = TelloConfig(**{**cfg.__dict__, "state_port": free_port()})
         with pytest.raises(VehicleError, match="once"):
             TelloVehicle(other).connect()
     finally:
         peer.stop()
 
 
-def test_killed_process_stops_rc_and_the_tello_lands_itself(state_port, tmp_path):
-    """When tnr-air dies mid-flight, no setpoint keeps flowing; the Tello's own 15 s (here 1 s) timeout lands it."""
-    peer = TelloPeer(client_state_port=free_udp_port(), auto_land_s=1.0, climb_m_s=2.0, uav=quick_uav()).start()
-    script = tmp_path / "fly.py"
-    script.write_text(textwrap.dedent(f"""
-        import time
-        from tnr_air.config import TelloConfig
-        from tnr_air.values import VelocityCommand
-        from tnr_air.vehicles.tello import TelloVehicle
-        cfg = TelloConfig(host="127.0.0.1", command_port={peer.address[1]}, local_command_port=0,
-                          state_port={peer.client_state_port}, video=False, response_timeout_s=2, retry_count=1)
-        v = TelloVehicle(cfg)
-        v.connect()
-        v.takeoff()
-        print("flying", flush=True)
-        for _ in range(600):  # bounded: 30 s
-            v.send_velocity(VelocityCommand(forward_m_s=0.2))
-            time.sleep(0.05)
-    """))
-    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline().strip() == "flying"
-        assert wait_until(lambda: len(peer.rc_history) > 5, 3.0)
-        proc.kill()
-        proc.wait(timeout=5)
-        time.sleep(0.2)
-        n = len(peer.rc_history)
-        time.sleep(0.5)
-        assert len(peer.rc_history) == n
-        assert wait_until(lambda: not peer.flying, 4.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        peer.stop()
-
-
 def test_vehicle_check_fly_against_the_stand_in(tmp_path):
     """`tnr-air vehicle check --vehicle tello --fly` end to end, in its own process (djitellopy's ports)."""
-    state = free_udp_port()
-    peer = TelloPeer(client_state_port=state, climb_m_s=2.0, uav=quick_uav()).start()
+    state = free_port()
+    peer = TelloPeer(client_state_port=state, climb_m_s=2.0, uav=quick_uav("tello")).start()
     config = tmp_path / "tello.yaml"
-    config.write_text(f"tello:\n  host: 127.0.0.1\n  command_port: {peer.address[1]}\n  local_command_port: 0\n"
-                      f"  state_port: {state}\n  video: false\n  response_timeout_s: 2.0\n  retry_count: 1\n")
+    config.write_text(tello_config_yaml(peer, state))
     out = tmp_path / "check.json"
     try:
-        proc = subprocess.run([sys.executable, "-m", "tnr_air.cli", "vehicle", "check", "--vehicle", "tello",
-                               "--config", str(config), "--fly", "--height", "1.0", "--step-s", "1.2",
-                               "--json", str(out)], capture_output=True, text=True, timeout=60)
+        proc = run_cli("vehicle", "check", "--vehicle", "tello", "--config", config, "--fly", "--height", "1.0",
+                       "--step-s", "1.2", "--json", out, timeout=60)
     finally:
         peer.stop()
     assert proc.returncode == 0, proc.stdout + proc.stderr
     report = __import__("json").loads(out.read_text())
     names = [s["name"] for s in report["steps"]]
-    assert names == ["connect", "takeoff", "yaw left", "yaw right", "climb", "descend", "land"]
+    assert names == ["link", "sdk", "battery", "state telemetry", "camera", "takeoff", "yaw left", "yaw right",
+                     "climb", "descend", "camera latency", "land"]
     assert report["ok"] and all(s["ok"] for s in report["steps"])
-    yaw_left = report["steps"][2]
+    yaw_left = report["steps"][6]
     assert yaw_left["commanded"] < 0 and yaw_left["measured"] < 0 and yaw_left["unit"] == "deg/s"
     assert "commanded" in proc.stdout and "measured" in proc.stdout  # the table
     assert not peer.flying

@@ -47,19 +47,24 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from tnr_air.config import ConfigError
     from tnr_air.eval.datasets import DatasetError
+    from tnr_air.exit_codes import Exit, for_signal
     from tnr_air.features import FeatureError
     from tnr_air.route import RouteError
+    from tnr_air.signals import signal_number, stop_on_signals
     from tnr_air.vehicles.base import VehicleError
 
+    stop_on_signals()  # SIGTERM and SIGHUP land as Ctrl-C does
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, FeatureError, DatasetError, RouteError, VehicleError, FileNotFoundError,
-            FileExistsError) as exc:
+    except VehicleError as exc:
+        print(f"tnr-air: vehicle error: {exc}", file=sys.stderr)
+        return Exit.VEHICLE
+    except (ConfigError, FeatureError, DatasetError, RouteError, FileNotFoundError, FileExistsError) as exc:
         print(f"tnr-air: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("tnr-air: interrupted", file=sys.stderr)
-        return 130
+        return Exit.USAGE
+    except KeyboardInterrupt as exc:
+        print(f"tnr-air: interrupted ({exc or 'Ctrl-C'})", file=sys.stderr)
+        return for_signal(signal_number(exc))
 
 
 if __name__ == "__main__":

@@ -274,6 +274,9 @@ class TelloConfig:
     video_ip: str = "0.0.0.0"  # the address on this side where the H.264 stream arrives
     video_port: int = 11111
     video: bool = True
+    # the video stream's lag behind the state packets (measured by `tnr-air vehicle check --fly`); frames are
+    # stamped this much before their arrival, so that the safety layer sees their real age
+    video_latency_s: float = 0.0
     response_timeout_s: float = 7.0
     takeoff_timeout_s: float = 20.0
     retry_count: int = 3
@@ -299,6 +302,7 @@ class TelloConfig:
                      "rc_per_deg_s_yaw"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         _check(self.retry_count >= 1, f"{key}.retry_count", "must be at least 1")
+        _check(0 <= self.video_latency_s <= 10, f"{key}.video_latency_s", "must be in [0, 10] s")
         _check(self.hang_timeout_s > self.command_timeout_s, f"{key}.hang_timeout_s",
                "must exceed command_timeout_s")
         _check(0 <= self.low_battery_pct < 100, f"{key}.low_battery_pct", "must be in [0, 100)")

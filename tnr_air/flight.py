@@ -11,9 +11,12 @@ import logging
 import time
 from typing import Optional
 
-from tnr_air.vehicles.base import Vehicle, vehicle_clock
+from tnr_air.values import Frame
+from tnr_air.vehicles.base import Vehicle, VehicleError, vehicle_clock, wait_until
 
 log = logging.getLogger(__name__)
+
+CAMERA_WAIT_S = 5.0  # before a takeoff, the camera has this long to deliver its first frame
 
 
 class FlightClock:
@@ -63,8 +66,16 @@ class FlightClock:
         return self.ticks / max(time.monotonic() - self._wall_start, 1e-9)
 
 
+def first_frame(vehicle: Vehicle, timeout_s: float = CAMERA_WAIT_S) -> Frame:
+    """The camera's first frame, before anything flies: a flight without pictures is refused on the ground."""
+    if not wait_until(lambda: vehicle.latest_frame() is not None, timeout_s, poll_s=0.05):
+        why = getattr(vehicle, "video_error", "") or "no frame arrived"
+        raise VehicleError(f"{vehicle.name}: no camera frame within {timeout_s:.0f} s ({why}): not taking off")
+    return vehicle.latest_frame()
+
+
 def interrupted_reason(exc: BaseException) -> str:
-    """How a KeyboardInterrupt (Ctrl-C, or SIGTERM/SIGHUP turned into one by the CLI) reads in a result."""
+    """How a KeyboardInterrupt (Ctrl-C, or SIGTERM/SIGHUP turned into one by tnr_air.signals) reads in a result."""
     return f"interrupted ({exc})" if str(exc) else "interrupted (Ctrl-C)"
 
 

@@ -20,12 +20,14 @@ from tnr_air.config import Config
 from tnr_air.control.controller import Controller
 from tnr_air.control.profile import TaughtProfile
 from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
+from tnr_air.exit_codes import Exit, for_signal
 from tnr_air.features import create_extractor
-from tnr_air.flight import FlightClock, bring_to_rest, interrupted_reason, vehicle_state
+from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
+from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle
 from tnr_air.vpr.recognizer import PlaceRecognizer
@@ -103,6 +105,16 @@ class RepeatResult:
     final_distance_m: float
     route_length_m: float
     true_path: list = field(default_factory=list)  # simulator only: (x, y) per step
+    signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
+    pilot: bool = False  # the pilot took over (RC override, or the console's PILOT TAKES OVER)
+
+    @property
+    def exit_code(self) -> int:
+        if self.completed:
+            return Exit.OK
+        if self.signal is not None:
+            return for_signal(self.signal)
+        return Exit.PILOT if self.pilot else Exit.FAILED
 
 
 
@@ -186,7 +198,11 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     last_action: Optional[SafetyAction] = None
     acted_on = None  # the console request pending when the flight ended
     took_over = False  # the console's PILOT TAKES OVER (not the RC override) ended it
+    stopped_by = None  # the signal that ended the flight
     try:
+        # on the ground: refused without a camera; the network's first run and the stage-1 index are paid for
+        # before the takeoff, so that the first step in the air is not seconds late
+        recognizer.recognize(extractor.extract(first_frame(vehicle).image), top_k=1)
         if takeoff:
             vehicle.takeoff()
         t_start = loop.start()
@@ -272,11 +288,16 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 break
             loop.pace(now)
     except KeyboardInterrupt as exc:
-        reason = interrupted_reason(exc)
+        reason, stopped_by = interrupted_reason(exc), signal_number(exc)
     finally:
-        # the pilot or the autopilot has the vehicle after a hand-back or an override: command nothing, except
+        # after a hand-back or an override the autopilot or the pilot has the vehicle: command nothing, except
         # the one hover of a console take-over, so that the vehicle holds still while the pilot takes the sticks
-        if last_action not in (SafetyAction.HAND_BACK, SafetyAction.PILOT):
+        if last_action is SafetyAction.HAND_BACK:
+            try:
+                vehicle.hand_back(reason)
+            except Exception:
+                log.exception("repeat: handing the vehicle back failed")
+        elif last_action is not SafetyAction.PILOT:
             bring_to_rest(vehicle, land=not completed or cfg.safety.end_action == "land", who="repeat")
         elif took_over:
             bring_to_rest(vehicle, land=False, who="repeat")
@@ -285,4 +306,5 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         if flight_log:
             flight_log.close()
     return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
-                        float(pf.estimate().distance_m), route_length, true_path)
+                        float(pf.estimate().distance_m), route_length, true_path, stopped_by,
+                        last_action is SafetyAction.PILOT)

@@ -14,10 +14,12 @@ from typing import Callable, Iterator, Optional, Protocol
 
 from tnr_air.config import Config
 from tnr_air.control.safety import clamp_command
+from tnr_air.exit_codes import Exit, for_signal
 from tnr_air.features import create_extractor
-from tnr_air.flight import FlightClock, bring_to_rest, interrupted_reason, vehicle_state
+from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
 from tnr_air.odometry import create_odometry
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
+from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle
 from tnr_air.vpr.global_descriptor import pooled_descriptor
@@ -74,6 +76,15 @@ class TeachResult:
     completed: bool
     reason: str = ""
     node_distances_m: list[float] = field(default_factory=list)
+    signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
+
+    @property
+    def exit_code(self) -> int:
+        """0 for a finished route of 2 nodes or more; a signal's code when one stopped the flight (the route
+        recorded so far is kept and valid)."""
+        if self.signal is not None:
+            return for_signal(self.signal)
+        return Exit.OK if self.completed and self.nodes >= 2 else Exit.FAILED
 
 
 def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool) -> str:
@@ -117,6 +128,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     last_est = None
     acted_on = None  # the console request that ended the flight
     hand_over = False  # the pilot took over: hover once, no landing
+    stopped_by = None  # the signal that ended the flight
 
     def capture(sample, est, cmd) -> bool:
         """Store the current frame as the next node; False when there is no frame."""
@@ -141,6 +153,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
         return True
 
     try:
+        extractor.extract(first_frame(vehicle).image)  # refused on the ground without a camera; warms the network
         if takeoff and not passive:
             vehicle.takeoff()
         loop.start()
@@ -187,7 +200,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             capture(CaptureSample(last_est.distance_m, last_est.pose.yaw_rad, last_est.stamp_s), last_est,
                     VelocityCommand.zero())
     except KeyboardInterrupt as exc:
-        reason = interrupted_reason(exc)
+        reason, stopped_by = interrupted_reason(exc), signal_number(exc)
         completed = True  # what was recorded is a valid, shorter route
     finally:
         if not passive:  # after a take-over, the one hover before the pilot flies
@@ -198,4 +211,4 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     if len(node_distances) < 2:
         log.warning("teach: only %d node(s) recorded; a route needs at least 2 to be repeated", len(node_distances))
     return TeachResult(Path(route_path), len(node_distances), node_distances[-1] if node_distances else 0.0,
-                       status.seconds, status.loop_hz, completed, reason, node_distances)
+                       status.seconds, status.loop_hz, completed, reason, node_distances, stopped_by)

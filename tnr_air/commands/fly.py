@@ -126,8 +126,8 @@ def run_teach(args) -> int:
         if console is not None:
             console.close()
     print(f"\nroute {result.route}: {result.nodes} nodes, {result.length_m:.1f} m, {result.seconds:.0f} s "
-          f"({result.reason})")
-    return 0 if result.nodes >= 2 else 1
+          f"({result.reason})", flush=True)
+    return result.exit_code
 
 
 def run_repeat(args) -> int:
@@ -171,6 +171,7 @@ def run_repeat(args) -> int:
         if console is not None:
             console.close()
     print(f"\n{'completed' if result.completed else 'stopped'}: {result.reason}; "
-          f"{result.final_distance_m:.1f} of {result.route_length_m:.1f} m, {result.loop_hz:.1f} Hz; log {log_path}")
-    return 0 if result.completed else 1
+          f"{result.final_distance_m:.1f} of {result.route_length_m:.1f} m, {result.loop_hz:.1f} Hz; log {log_path}",
+          flush=True)
+    return result.exit_code
 

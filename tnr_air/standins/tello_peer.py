@@ -6,6 +6,9 @@
 - After 'streamon', an H.264 (Annex B) stream, encoded with PyAV/libx264, goes in 1460-byte datagrams to the
   client's video port; the camera is rendered from the simulated pose by `frame_source(pose)`.
 - As the real Tello: it lands by itself after `auto_land_s` without any command.
+- What real Tellos' video does in the field: `video=False` answers 'streamon' with 'ok' and sends nothing (a
+  Tello whose video link is down); `video_delay_s` sends each frame that much after it was rendered (the stream
+  lags 0.3-4 s outdoors); `garbled_datagrams` sends that many datagrams of noise at the start of each stream.
 
 State units as the Tello sends them: angles in degrees, vgx/vgy/vgz in dm/s (start-heading NED, z down),
 h and tof in cm, bat in percent, time in seconds of motor run.
@@ -40,7 +43,8 @@ class TelloPeer:
                  client_video_port: int = 11111, frame_source: Optional[Callable[[Pose], np.ndarray]] = None,
                  video_width: int = 320, video_height: int = 240, video_fps: int = 30, battery_pct: float = 90.0,
                  rc_full_m_s: float = 1.0, rc_full_yaw_deg_s: float = 100.0, climb_m_s: float = 1.0,
-                 auto_land_s: float = 15.0, max_lifetime_s: float = 120.0, uav: Optional[PeerUav] = None):
+                 auto_land_s: float = 15.0, max_lifetime_s: float = 120.0, uav: Optional[PeerUav] = None,
+                 video: bool = True, video_delay_s: float = 0.0, garbled_datagrams: int = 0):
         self.uav = uav or PeerUav("tello")
         self.frame_source = frame_source or PanoramaScene(video_width, video_height)
         self.video_width, self.video_height, self.video_fps = video_width, video_height, video_fps
@@ -52,6 +56,9 @@ class TelloPeer:
         self.max_lifetime_s = max_lifetime_s
         self.client_state_port = client_state_port
         self.client_video_port = client_video_port
+        self.video = video
+        self.video_delay_s = video_delay_s
+        self.garbled_datagrams = garbled_datagrams
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, command_port))
@@ -286,23 +293,31 @@ class TelloPeer:
         codec = None
         pts = 0
         period = 1.0 / self.video_fps
+        backlog: list[tuple[float, bytes]] = []  # (when to send, datagram): the stream's lag
+        noise = np.random.default_rng(7)
         while self._alive():
             t0 = time.monotonic()
-            if not (self._stream_on and self._client_ip) or self._silent.is_set():
+            if not (self._stream_on and self._client_ip and self.video) or self._silent.is_set():
                 codec = None  # a new stream starts with a keyframe
+                backlog.clear()
                 time.sleep(0.05)
                 continue
             if codec is None:
                 codec = self._new_encoder()
+                backlog += [(t0, noise.integers(0, 256, VIDEO_DATAGRAM_BYTES, dtype=np.uint8).tobytes())
+                            for _ in range(self.garbled_datagrams)]
             rgb = self.frame_source(self.uav.pose())
             frame = av.VideoFrame.from_ndarray(rgb, format="rgb24").reformat(format="yuv420p")
             frame.pts = pts
             pts += 1
             for packet in codec.encode(frame):
                 data = bytes(packet)
-                for i in range(0, len(data), VIDEO_DATAGRAM_BYTES):
-                    try:
-                        self._out.sendto(data[i: i + VIDEO_DATAGRAM_BYTES], (self._client_ip, self.client_video_port))
-                    except OSError:
-                        return
+                backlog += [(t0 + self.video_delay_s, data[i: i + VIDEO_DATAGRAM_BYTES])
+                            for i in range(0, len(data), VIDEO_DATAGRAM_BYTES)]
+            now = time.monotonic()
+            while backlog and backlog[0][0] <= now:
+                try:
+                    self._out.sendto(backlog.pop(0)[1], (self._client_ip, self.client_video_port))
+                except OSError:
+                    return
             time.sleep(max(0.0, period - (time.monotonic() - t0)))

@@ -25,6 +25,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from typing import Optional
 
 from tnr_air.config import TelloConfig
@@ -69,6 +70,7 @@ class TelloVehicle(Vehicle):
         self._landed_reason = ""  # why the backend landed on its own (battery, link)
         self._last_state: Optional[dict] = None
         self._last_state_t = 0.0
+        self._state_times: deque = deque(maxlen=64)  # arrival times of state packets (their rate)
         self._last_image = None
         self._frame: Optional[Frame] = None
         self._frame_seq = 0
@@ -308,8 +310,15 @@ class TelloVehicle(Vehicle):
         if state and state is not self._last_state:
             self._last_state = state
             self._last_state_t = time.monotonic()
+            self._state_times.append(self._last_state_t)
             return True
         return False
+
+    def state_rate_hz(self, window_s: float = 2.0) -> float:
+        """Measured rate of the state packets over the last `window_s`."""
+        now = time.monotonic()
+        recent = [t for t in self._state_times if now - t <= window_s]
+        return (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 2 and recent[-1] > recent[0] else 0.0
 
     def _poll_frame(self) -> None:
         """djitellopy's reader replaces its frame array on every decoded frame: a new object is a new frame,
@@ -326,7 +335,8 @@ class TelloVehicle(Vehicle):
             if first and not image.any():  # djitellopy's placeholder before the first decoded frame
                 return
             self._frame_seq += 1
-            self._frame = Frame(image=image, stamp=time.monotonic(), seq=self._frame_seq)
+            # the picture was taken the stream's lag before it arrived
+            self._frame = Frame(image=image, stamp=time.monotonic() - self.cfg.video_latency_s, seq=self._frame_seq)
 
     # --- readings -------------------------------------------------------------------------------------------
 

@@ -1,0 +1,90 @@
+"""What the vehicle tests share: free ports on 127.0.0.1, a stand-in and a backend config that point at each
+other, flying a command for a while, and running `tnr-air` as a real process."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tnr_air.config import MavlinkConfig, TelloConfig
+from tnr_air.standins.flight import PeerUav
+from tnr_air.standins.mavlink_peer import MavlinkPeer
+from tnr_air.standins.tello_peer import TelloPeer
+from tnr_air.values import VelocityCommand
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def quick_uav(flavour: str, **overrides) -> PeerUav:
+    """The platform's dynamics, climbing and landing faster to keep the tests short."""
+    return PeerUav(flavour, **{"max_vertical_m_s": 3.0 if flavour != "tello" else 2.0, **overrides})
+
+
+def mavlink_pair(flavour: str, peer_kw: dict | None = None, url: str = "pymavlink", **cfg_kw):
+    """A started stand-in autopilot sending to a fresh port (as PX4 SITL does to 14550) and a backend config
+    listening there, as a pymavlink connection string or a MAVSDK URL (`url="mavsdk"`)."""
+    port = free_port()
+    kw = {"climb_m_s": 3.0, "land_m_s": 3.0, "uav": quick_uav(flavour), **(peer_kw or {})}
+    peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", **kw).start()
+    connect = f"udpin://127.0.0.1:{port}" if url == "mavsdk" else f"udpin:127.0.0.1:{port}"
+    defaults = dict(connect=connect, heartbeat_timeout_s=3.0, link_timeout_s=1.5, arm_timeout_s=5.0,
+                    takeoff_height_m=1.2, takeoff_timeout_s=10.0)
+    return peer, MavlinkConfig(**{**defaults, **cfg_kw})
+
+
+def tello_pair(state_port: int, video: bool = False, **peer_kw) -> tuple[TelloPeer, TelloConfig]:
+    """A started stand-in Tello on a free port and a backend config for it. djitellopy binds its state port once
+    per process, so every backend of a process shares `state_port`."""
+    video_port = free_port()
+    peer = TelloPeer(client_state_port=state_port, client_video_port=video_port,
+                     **{"climb_m_s": 2.0, "uav": quick_uav("tello"), **peer_kw}).start()
+    cfg = TelloConfig(host="127.0.0.1", command_port=peer.address[1], local_command_port=0, state_port=state_port,
+                      video_ip="127.0.0.1", video_port=video_port, video=video, response_timeout_s=2.0,
+                      retry_count=1, link_timeout_s=0.6, takeoff_height_m=1.0)
+    return peer, cfg
+
+
+def tello_config_yaml(peer: TelloPeer, state_port: int, video_port: int | None = None, **extra) -> str:
+    """A config file's text for a `tnr-air` process flying the stand-in Tello."""
+    lines = ["tello:", "  host: 127.0.0.1", f"  command_port: {peer.address[1]}", "  local_command_port: 0",
+             f"  state_port: {state_port}", "  response_timeout_s: 2.0", "  retry_count: 1", "  video_ip: 127.0.0.1"]
+    if video_port is None:
+        lines.append("  video: false")
+    else:
+        lines.append(f"  video_port: {video_port}")
+    lines += [f"  {k}: {v}" for k, v in extra.items()]
+    return "\n".join(lines) + "\n"
+
+
+def fly(vehicle, cmd: VelocityCommand, seconds: float) -> None:
+    """Send `cmd` at 20 Hz for `seconds`, as a loop would."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        vehicle.send_velocity(cmd)
+        time.sleep(0.05)
+
+
+def cli_env() -> dict:
+    return {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "PYTHONUNBUFFERED": "1"}
+
+
+def run_cli(*args, timeout: float = 120.0, **kw) -> subprocess.CompletedProcess:
+    """`tnr-air ARGS` as a real process, to its end."""
+    return subprocess.run([sys.executable, "-m", "tnr_air.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=REPO, env=cli_env(), **kw)
+
+
+def start_cli(*args, **kw) -> subprocess.Popen:
+    """`tnr-air ARGS` as a real process, running on (stdout and stderr in one pipe, text)."""
+    return subprocess.Popen([sys.executable, "-m", "tnr_air.cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=REPO, env=cli_env(), **kw)
