@@ -52,6 +52,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
+from tnr_air.standins.base import StandIn  # noqa: E402
 from tnr_air.standins.flight import PeerUav  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -84,7 +85,7 @@ VELOCITY_IGNORED = M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPE
 HOME_LAT_E7, HOME_LON_E7, HOME_AMSL_M = 501020000, 143930000, 380.0
 
 
-class MavlinkPeer:
+class MavlinkPeer(StandIn):
     def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
                  offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
@@ -132,9 +133,7 @@ class MavlinkPeer:
         self.mode = ("MANUAL" if rover else "STABILIZE") if flavour == "ardupilot" else "POSCTL"
         self.armed = False
         self._send_lock = threading.Lock()
-        self._stop = threading.Event()
         self._silent = threading.Event()
-        self._boot_t = time.monotonic()
         self._armed_t = 0.0
         self._landed_t: Optional[float] = None
         self._target_alt_m: Optional[float] = None  # takeoff/land in progress
@@ -154,29 +153,12 @@ class MavlinkPeer:
         self.mode_history: list[str] = [self.mode]
         self.gcs_heartbeats = 0
         self.companion_types: set[int] = set()
-        self._threads = [threading.Thread(target=f, name=f"mavlink-peer-{f.__name__}", daemon=True)
-                         for f in (self._rx_loop, self._tx_loop)]
+        super().__init__("mavlink-peer", [self._rx_loop, self._tx_loop], max_lifetime_s)
 
     # --- control from the test -----------------------------------------------------------------------------
 
-    def start(self) -> "MavlinkPeer":
-        self._boot_t = time.monotonic()
-        for t in self._threads:
-            t.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            if t.is_alive():
-                t.join(timeout=2.0)
+    def _close(self) -> None:
         self.conn.close()
-
-    def __enter__(self) -> "MavlinkPeer":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def pilot_set_mode(self, name: str) -> None:
         """The pilot flips the mode switch (RC): no checks, as the pilot always wins."""
@@ -300,9 +282,6 @@ class MavlinkPeer:
         return M.MAV_LANDED_STATE_IN_AIR if self.uav.is_airborne() else M.MAV_LANDED_STATE_ON_GROUND
 
     # --- loops ---------------------------------------------------------------------------------------------
-
-    def _alive(self) -> bool:
-        return not self._stop.is_set() and time.monotonic() - self._boot_t < self.max_lifetime_s
 
     def _rx_loop(self) -> None:
         while self._alive():

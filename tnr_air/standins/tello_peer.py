@@ -29,6 +29,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from tnr_air.values import Pose
+from tnr_air.standins.base import StandIn
 from tnr_air.standins.flight import PeerUav
 from tnr_air.standins.scene import PanoramaScene
 
@@ -38,7 +39,7 @@ VIDEO_DATAGRAM_BYTES = 1460
 TAKEOFF_HEIGHT_M = 0.8
 
 
-class TelloPeer:
+class TelloPeer(StandIn):
     def __init__(self, *, host: str = "127.0.0.1", command_port: int = 0, client_state_port: int = 8890,
                  client_video_port: int = 11111, frame_source: Optional[Callable[[Pose], np.ndarray]] = None,
                  video_width: int = 320, video_height: int = 240, video_fps: int = 30, battery_pct: float = 90.0,
@@ -65,7 +66,6 @@ class TelloPeer:
         self._sock.settimeout(0.05)
         self._out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # state and video
         self.address = self._sock.getsockname()
-        self._stop = threading.Event()
         self._silent = threading.Event()  # link loss: nothing goes out
         self._client_ip: Optional[str] = None
         self._sdk_mode = False
@@ -77,22 +77,11 @@ class TelloPeer:
         self.commands: list[str] = []  # every command received, in order (tests look at it)
         self.rc_history: list[tuple[int, int, int, int]] = []
         self.unheard: list[bytes] = []
-        self._threads = [threading.Thread(target=f, name=f"tello-peer-{f.__name__}", daemon=True)
-                         for f in (self._command_loop, self._physics_loop, self._video_loop)]
+        super().__init__("tello-peer", [self._command_loop, self._physics_loop, self._video_loop], max_lifetime_s)
 
     # --- control from the test -----------------------------------------------------------------------------
 
-    def start(self) -> "TelloPeer":
-        self._started_t = time.monotonic()
-        for t in self._threads:
-            t.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            if t.is_alive() and t is not threading.current_thread():
-                t.join(timeout=2.0)
+    def _close(self) -> None:
         self._sock.close()
         self._out.close()
 
@@ -111,16 +100,7 @@ class TelloPeer:
     def stream_on(self) -> bool:
         return self._stream_on
 
-    def __enter__(self) -> "TelloPeer":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
     # --- protocol ------------------------------------------------------------------------------------------
-
-    def _alive(self) -> bool:
-        return not self._stop.is_set() and time.monotonic() - self._started_t < self.max_lifetime_s
 
     def _command_loop(self) -> None:
         while self._alive():
