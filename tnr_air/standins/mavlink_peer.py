@@ -114,6 +114,7 @@ class MavlinkPeer(StandIn):
         self._rc_started = self.rc_start_s is None or flavour != "ardupilot"
         self._next_prearm_t = 0.0
         self._mode_before_land = ""
+        self._hold_alt_m: Optional[float] = None  # the altitude a holding mode keeps
         self.position_estimate_after_s = position_estimate_after_s
         self.offboard_timeout_s = offboard_timeout_s
         self.climb_m_s = climb_m_s
@@ -351,17 +352,22 @@ class MavlinkPeer(StandIn):
 
     def _physics(self, dt: float, now: float) -> None:
         self._boot_events(now)
+        alt = self.uav.altitude_m
         if self._target_alt_m is not None:
-            err = self._target_alt_m - self.uav.altitude_m
+            # PX4 ends its takeoff short of the target (settle fraction); a proportional climb (the autopilot's
+            # altitude controller), so that a slow response does not overshoot
+            goal = self._target_alt_m * (self.takeoff_settle_fraction if self._target_alt_m > 0 else 1.0)
+            err = goal - alt
             rate = self.climb_m_s if err > 0 else self.land_m_s
-            self.uav.command(0.0, 0.0, -math.copysign(min(rate, 2 * abs(err) + 0.2), err), 0.0)
-            settle_m = self._target_alt_m * (1.0 - self.takeoff_settle_fraction)
-            if self._target_alt_m > 0 and err < max(0.1, settle_m):
+            self.uav.command(0.0, 0.0, -math.copysign(min(rate, 0.8 * abs(err) + 0.15), err), 0.0)
+            still = abs(self.uav.velocity_ned()[2]) < 0.15
+            if self._target_alt_m > 0 and abs(err) < 0.1 and still:
                 self._target_alt_m = None
+                self._hold_alt_m = alt
                 self.uav.command(0.0, 0.0, 0.0, 0.0)
                 if self.flavour == "px4":
                     self._set_mode("AUTO.LOITER", reason="takeoff done")
-            elif self._target_alt_m <= 0 and self.uav.altitude_m <= 0.0:
+            elif self._target_alt_m <= 0 and alt <= 0.0:
                 self._target_alt_m = None
                 self._landed_t = now
                 if self.flavour == "px4" and self._mode_before_land:  # PX4 returns to where it was
@@ -380,8 +386,14 @@ class MavlinkPeer(StandIn):
                 self.uav.command(0.0, 0.0, 0.0, 0.0)  # ArduCopter's guided velocity timeout
             else:
                 self.uav.command(*self._setpoint)
+        elif self.uav.is_airborne():  # any other mode (Hold, the pilot's): hold the altitude it began at
+            if self._hold_alt_m is None:
+                self._hold_alt_m = alt
+            self.uav.command(0.0, 0.0, max(-1.0, min(1.0, 0.8 * (alt - self._hold_alt_m))), 0.0)
         else:
-            self.uav.command(0.0, 0.0, 0.0, 0.0)  # the peer's "pilot" holds position
+            self.uav.command(0.0, 0.0, 0.0, 0.0)
+        if self.in_command_mode or self._target_alt_m is not None:
+            self._hold_alt_m = None  # a new hold altitude when the vehicle is handed back
         self.uav.step(dt)
         # auto-disarm (copters): after landing, or 10 s armed on the ground without a takeoff
         if self.armed and not self.rover and not self.uav.is_airborne() and self._target_alt_m is None:

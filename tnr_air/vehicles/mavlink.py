@@ -444,14 +444,12 @@ class MavlinkVehicle(AutopilotVehicle):
         arm_timeout_s; then fail with what it said about the last attempt. PX4 is first put in Hold when it is in
         a mode it refuses to arm in."""
         self._require_link()
-        if self.flavour == "px4" and self._state.mode in PX4_NOT_ARMABLE and not self._state.armed:
+        if self.flavour == "px4" and self._state.mode in PX4_NOT_ARMABLE and not self.telemetry().flying:
             log.warning("px4: in %s, where PX4 refuses to arm; switching to Hold (%s) first", self._state.mode,
                         PX4_ARMING_MODE)
             self.set_mode(PX4_ARMING_MODE)
         deadline = time.monotonic() + self.cfg.arm_timeout_s
-        while True:
-            if self._state.armed:
-                return
+        while True:  # asked even when the last heartbeat said armed: it may be a second old (1 Hz)
             attempt_t = time.monotonic()
             result = self._command_ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
             if result == M.MAV_RESULT_ACCEPTED:  # both autopilots acknowledge once armed

@@ -354,7 +354,7 @@ class MavsdkVehicle(AutopilotVehicle):
         what PX4 said about the last attempt. PX4 is first put in Hold when it is in a mode it refuses to arm in."""
         self._require_link()
         action_mod = self._api.action
-        if self._state.mode in PX4_NOT_ARMABLE and not self._state.armed:
+        if self._state.mode in PX4_NOT_ARMABLE and not self.telemetry().flying:
             log.warning("px4: in %s, where PX4 refuses to arm; switching to Hold first", self._state.mode)
             self._asked_mode = PX4_ARMING_MODE
             attempt_t = time.monotonic()
@@ -365,9 +365,7 @@ class MavsdkVehicle(AutopilotVehicle):
             if not self.wait_for_mode(PX4_ARMING_MODE, attempt_t, 2.5):
                 raise VehicleError(f"px4: Hold accepted, but the mode stays {self._state.mode}")
         deadline = time.monotonic() + self.cfg.arm_timeout_s
-        while True:
-            if self._state.armed:
-                return
+        while True:  # asked even when the last heartbeat said armed: it may be a second old (1 Hz)
             attempt_t = time.monotonic()
             try:
                 self._action.arm()

@@ -30,7 +30,8 @@ from tnr_air.vehicles.latency import WORK_WIDTH, measure_latency
 log = logging.getLogger(__name__)
 
 CONTROL_PERIOD_S = 0.05
-STREAM_WAIT_S = 10.0  # an autopilot that just booted may take this long to stream what it was asked for
+STREAM_WAIT_S = 15.0  # an autopilot that just booted may take this long to stream what it was asked for
+NOT_STREAMS = ("COMMAND_ACK", "STATUSTEXT", "PARAM_VALUE", "AUTOPILOT_VERSION", "HOME_POSITION")
 CAMERA_SAMPLE_S = 2.0
 MIN_CAMERA_FPS = 5.0
 
@@ -119,16 +120,20 @@ def autopilot_steps(vehicle, cfg, fly: bool) -> tuple[list[Step], list[str]]:
 
     steps, warnings = [], []
     wanted = cfg.mavlink.telemetry_hz
-    # MAVSDK reports modes on change only, so its heartbeat rate is not seen
-    required = ("HEARTBEAT", "ATTITUDE", "SYS_STATUS") if vehicle.name == "mavlink" else ("ATTITUDE", "BATTERY_STATUS")
+    # what the backend asks for (MAVSDK takes the battery at PX4's own, slower rate)
+    required = ("ATTITUDE", "SYS_STATUS") if vehicle.name == "mavlink" else ("ATTITUDE",)
     t0 = time.monotonic()
-    arrived = wait_until(lambda: all(vehicle.message_rates(STREAM_WAIT_S).get(n) for n in required), STREAM_WAIT_S)
-    time.sleep(2.0)  # two seconds of streams to measure their rates
-    rates = vehicle.message_rates(2.0)
+    while True:  # two seconds of streams at a time, until they all flow (an autopilot that just booted may not)
+        time.sleep(2.0)
+        rates = vehicle.message_rates(2.0)
+        arrived = all(rates.get(n, 0.0) > 0 for n in required)
+        if arrived or time.monotonic() - t0 > STREAM_WAIT_S:
+            break
     attitude = rates.get("ATTITUDE", 0.0)
-    note = ", ".join(f"{n} {r:.1f} Hz" for n, r in sorted(rates.items()) if r > 0) or "nothing but heartbeats"
-    steps.append(Step("streams", arrived and attitude >= 0.5 * wanted,
-                      wanted, attitude, "Hz", f"{note} (after {time.monotonic() - t0 - 2.0:.1f} s)"))
+    streams = {n: r for n, r in sorted(rates.items()) if r > 0 and n not in NOT_STREAMS}
+    note = ", ".join(f"{n} {r:.1f} Hz" for n, r in streams.items()) or "nothing but heartbeats"
+    steps.append(Step("streams", arrived and attitude >= 0.5 * wanted, wanted, attitude, "Hz",
+                      f"{note} (measured over 2 s, {time.monotonic() - t0:.0f} s after connecting)"))
     # with a flight ahead, give an autopilot that just booted the time to converge, as the arming will
     wait_s = cfg.mavlink.arm_timeout_s if fly else 0.0
     t0 = time.monotonic()

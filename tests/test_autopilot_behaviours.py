@@ -1,0 +1,145 @@
+"""What real autopilots and Tellos did on the first real flights, reproduced by the stand-ins, through the real
+pymavlink, MAVSDK and djitellopy stacks: ArduCopter booting together with tnr-air, PX4 settling short of its
+takeoff height and refusing to arm after a landing, a Tello without video or with a lagging one."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+pytest.importorskip("pymavlink")
+
+from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
+from tnr_air.standins.tello_peer import TelloPeer  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
+from tnr_air.vehicles.mavlink import M, MavlinkVehicle  # noqa: E402
+from vehicle_helpers import free_port, mavlink_pair, quick_uav, run_cli, tello_config_yaml  # noqa: E402
+
+
+def test_ardupilot_started_together_with_tnr_air_passes_the_flight_check(tmp_path):
+    """Streams asked for during the boot are forgotten, GUIDED set early is undone by the RC switch, arming is
+    refused for seconds: `vehicle check --fly` still passes, with the telemetry the check needs."""
+    port = free_port()
+    peer = MavlinkPeer("ardupilot", f"udpout:127.0.0.1:{port}", boot_s=3.0, rc_start_s=5.0,
+                       position_estimate_after_s=9.0, climb_m_s=3.0, land_m_s=3.0, uav=quick_uav("ardupilot")).start()
+    config = tmp_path / "ardupilot.yaml"
+    config.write_text("mavlink:\n  arm_timeout_s: 30.0\n  heartbeat_timeout_s: 5.0\n")
+    out = tmp_path / "check.json"
+    try:
+        proc = run_cli("vehicle", "check", "--vehicle", "mavlink", "--config", config, "--connect",
+                       f"udpin:127.0.0.1:{port}", "--fly", "--height", "1.2", "--step-s", "1.5", "--json", out,
+                       timeout=120)
+        report = json.loads(out.read_text())
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert report["ok"]
+        assert report["info"]["battery_pct"] == 95.0 or next(s for s in report["steps"]
+                                                             if s["name"] == "battery")["measured"] == 95.0
+        # the streams were asked for again once the boot had forgotten them
+        assert len([r for r in peer.stream_requests if r[0] == "interval"]) > 6
+        assert any("System not initialised" in t for t in peer.statustexts)
+        assert not peer.uav.is_airborne()
+    finally:
+        peer.stop()
+
+
+def test_guided_undone_by_the_rc_switch_at_boot_is_set_again_before_the_takeoff():
+    """GUIDED is accepted at once, the RC mode switch's STABILIZE applies seconds later, arming succeeds in
+    STABILIZE: the backend says so and sets GUIDED again, and the takeoff goes ahead."""
+    peer, cfg = mavlink_pair("ardupilot", dict(boot_s=1.0, rc_start_s=2.5, position_estimate_after_s=5.0),
+                             arm_timeout_s=30.0)
+    try:
+        with MavlinkVehicle(cfg) as v:
+            v.takeoff()
+            assert v.telemetry().flying and v.telemetry().mode == "GUIDED"
+            first = peer.mode_history.index("GUIDED")
+            assert peer.mode_history[first:first + 3] == ["GUIDED", "STABILIZE", "GUIDED"]
+    finally:
+        peer.stop()
+
+
+def test_a_refused_takeoff_quotes_only_what_the_autopilot_said_about_it():
+    peer, cfg = mavlink_pair("ardupilot", dict(boot_s=1.0, rc_start_s=60.0, position_estimate_after_s=3.0),
+                             arm_timeout_s=20.0)
+    try:
+        with MavlinkVehicle(cfg) as v:
+            with pytest.raises(VehicleError) as err:
+                v.takeoff(height_m=-1.0)  # ArduCopter refuses a takeoff to a negative height, without a word
+            text = str(err.value)
+            assert "refused the takeoff: MAV_RESULT_FAILED" in text
+            assert "PreArm" not in text and "not initialised" not in text  # the pre-arm texts were about arming
+            assert any(t.startswith("PreArm") for t in peer.statustexts)
+    finally:
+        peer.stop()
+
+
+@pytest.mark.parametrize("backend", ["mavlink", "mavsdk"])
+def test_px4_takeoff_that_settles_short_is_done_and_a_second_flight_arms_after_the_landing(backend):
+    """PX4 ends its takeoff at 85% of the height (1.70 of 2.0 m): done, not a failure. After the landing PX4 is
+    back in OFFBOARD, where it refuses to arm: the backend puts it in Hold first."""
+    if backend == "mavsdk":
+        mavsdk = pytest.importorskip("mavsdk")
+        if not hasattr(mavsdk, "Configuration"):
+            pytest.skip("the MAVSDK backend needs mavsdk >= 4")
+        from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle as Backend
+    else:
+        Backend = MavlinkVehicle
+    peer, cfg = mavlink_pair("px4", dict(uav=quick_uav("px4", vertical_time_constant_s=0.9)),
+                             url=backend if backend == "mavsdk" else "pymavlink", takeoff_height_m=2.0)
+    try:
+        with Backend(cfg) as v:
+            t0 = time.monotonic()
+            v.takeoff()
+            assert time.monotonic() - t0 < 8.0
+            assert v.telemetry().altitude_m == pytest.approx(1.7, abs=0.15)
+            assert v.telemetry().mode == "OFFBOARD"
+            v.land()
+            assert wait_until(lambda: not peer.armed, 3.0)  # it disarms by itself on the ground
+            assert peer.mode == "OFFBOARD"  # where PX4 SITL is after a landing
+            v.takeoff()
+            assert peer.armed and peer.uav.is_airborne() and v.telemetry().mode == "OFFBOARD"
+            assert "AUTO.LOITER" in peer.mode_history[peer.mode_history.index("AUTO.LAND"):]  # Hold, to arm
+            assert (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_TEMPORARILY_REJECTED) not in peer.acks
+    finally:
+        peer.stop()
+
+
+def test_a_tello_without_video_fails_only_the_camera_step(tmp_path):
+    state, video = free_port(), free_port()
+    peer = TelloPeer(client_state_port=state, client_video_port=video, video=False).start()
+    config = tmp_path / "tello.yaml"
+    config.write_text(tello_config_yaml(peer, state, video))
+    out = tmp_path / "check.json"
+    try:
+        proc = run_cli("vehicle", "check", "--vehicle", "tello", "--config", config, "--json", out, timeout=60)
+    finally:
+        peer.stop()
+    report = json.loads(out.read_text())
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    steps = {s["name"]: s for s in report["steps"]}
+    assert list(steps) == ["link", "sdk", "battery", "state telemetry", "camera"]
+    assert all(steps[n]["ok"] for n in ("link", "sdk", "battery", "state telemetry"))
+    assert steps["sdk"]["note"] == "SDK 20" and steps["battery"]["measured"] == pytest.approx(90, abs=1)
+    assert steps["state telemetry"]["measured"] == pytest.approx(10.0, abs=2.5)
+    assert not steps["camera"]["ok"] and "no video" in steps["camera"]["note"]
+    assert "FAIL" in proc.stdout
+
+
+def test_the_flight_check_measures_a_lagging_tello_video(tmp_path):
+    state, video = free_port(), free_port()
+    peer = TelloPeer(client_state_port=state, client_video_port=video, climb_m_s=2.0, uav=quick_uav("tello"),
+                     video_delay_s=0.6, garbled_datagrams=20).start()
+    config = tmp_path / "tello.yaml"
+    config.write_text(tello_config_yaml(peer, state, video))
+    out = tmp_path / "check.json"
+    try:
+        proc = run_cli("vehicle", "check", "--vehicle", "tello", "--config", config, "--fly", "--height", "1.0",
+                       "--step-s", "2.0", "--json", out, timeout=90)
+    finally:
+        peer.stop()
+    report = json.loads(out.read_text())
+    latency = next(s for s in report["steps"] if s["name"] == "camera latency")
+    assert latency["measured"] == pytest.approx(0.6, abs=0.2), latency
+    assert latency["ok"] and "tello.video_latency_s" in latency["note"]
+    assert proc.returncode == 0, proc.stdout + proc.stderr
