@@ -184,7 +184,7 @@ def sigterm_teach(tmp_path_factory):
     stop = threading.Event()
     threading.Thread(target=_keys, args=(proc, "w", stop), daemon=True).start()
     try:
-        assert wait_until(lambda: tello.peer.uav.pose().x_m > 2.5, 60.0), "the keyboard teach did not fly"
+        assert wait_until(lambda: tello.peer.uav.pose().x_m > 6.0, 60.0), "the keyboard teach did not fly"
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=60)
         stop.set()
@@ -204,7 +204,7 @@ def test_sigterm_lands_a_teach_and_keeps_the_route(sigterm_teach):
     assert "interrupted (SIGTERM)" in sigterm_teach["out"]
     assert not peer.flying and "land" in peer.commands  # it landed before it exited
     with RouteMap.open(sigterm_teach["route"]) as route:  # closed cleanly: complete and readable
-        assert len(route) >= 2 and route.distances[-1] > 1.5
+        assert len(route) >= 4 and route.distances[-1] > 5.0
 
 
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
@@ -225,6 +225,28 @@ def test_a_stop_signal_lands_a_repeat_and_closes_its_flight_log(sigterm_teach, t
         assert not tello.peer.flying and "land" in tello.peer.commands
         steps = read_flight_log(log)["steps"]
         assert len(steps) > 5  # the log was closed, so it reads to its end
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        tello.peer.stop()
+
+
+def test_a_lagging_video_is_stale_and_the_repeat_lands(sigterm_teach, tmp_path):
+    """Frames 1.5 s old (the Tello's measured video latency, tello.video_latency_s) are as stale as a frozen
+    camera: the repeat hovers, then lands after safety.stale_land_after_s."""
+    tello = TelloCli(tmp_path, "repeat")
+    config = tmp_path / "lagging.yaml"
+    config.write_text(tello.config.read_text() + "  video_latency_s: 1.5\nsafety:\n  stale_land_after_s: 3.0\n")
+    log = tmp_path / "lagging.mcap"
+    proc = start_cli("repeat", "--vehicle", "tello", "--config", config, "--route", sigterm_teach["route"],
+                     "--log", log)
+    try:
+        out, _ = proc.communicate(timeout=90)
+        assert proc.returncode == 1, out
+        assert "stale inputs for" in out and "land" in out
+        assert not tello.peer.flying and "land" in tello.peer.commands
+        moved = max(abs(r[1]) for r in tello.peer.rc_history) if tello.peer.rc_history else 0
+        assert moved == 0  # it never flew forward on those pictures
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -21,7 +21,8 @@ HOVER/STOP > FLY) and every rule that fired is named in `reasons`:
       a clock that is not finite or goes backwards              HOVER; LAND after stale_land_after_s
     localisation lost                                           HOVER; LAND after lost_land_after_s
     geofence: farther than geofence_m from the taught path      HOVER for geofence_hover_s, then LAND (latched)
-    end of the route (distance >= end - end_margin_m)           end_action: HOVER or LAND, latched
+    end of the route (distance >= end - end_margin_m, on fresh
+      inputs only: a stale camera cannot place it there)        end_action: HOVER or LAND, latched
     otherwise                                                   FLY
 
 FLY commands are clamped to max_forward/backward/lateral/vertical speed and max yaw rate; inside the altitude
@@ -186,7 +187,8 @@ class SafetyLayer:
             self._lost_since_s = None
 
         fired += self._geofence(inputs, now, reasons)
-        fired += self._route_end(inputs, reasons)
+        if not stale:  # the end of the route is where localisation says it is: only on fresh inputs
+            fired += self._route_end(inputs, reasons)
 
         action = max(fired, key=_SEVERITY.__getitem__, default=SafetyAction.FLY)
         if action is not SafetyAction.FLY:
