@@ -121,6 +121,27 @@ def test_forward_speed_follows_the_taught_profile_and_hovering_before_the_start_
     assert out.command.yaw_rate_rad_s == pytest.approx(0.0, abs=1e-12)
 
 
+def test_a_hover_whose_odometry_creeps_is_not_part_of_the_profile_and_the_repeat_always_makes_progress():
+    """A real autopilot's position noise adds distance while the vehicle hovers before the pilot moves (PX4 SITL:
+    the repeat then commanded 0 m/s for 55 s): the profile starts where the taught motion starts; a stretch
+    taught at a crawl still gets min_progress_m_s while the route goes on."""
+    t = np.arange(0.0, 100.0, LOOP_S)
+    v = np.zeros((t.size, 4))
+    v[t >= 10.0, 0] = 0.6
+    v[(t >= 20.0) & (t < 80.0), 0] = 0.02  # a minute's crawl mid-route (1.2 m)
+    creep = np.where(t < 10.0, 0.08 * LOOP_S, 0.0)  # 10 s of hover creeping 0.8 m on position noise
+    d = np.concatenate(([0.0], np.cumsum(creep + v[:, 0] * LOOP_S)[:-1]))
+    profile = TaughtProfile(d, t, v, np.arange(0.0, d[-1], 1.0))
+    assert profile.motion_start_m == pytest.approx(0.8, abs=0.01)
+    ctrl = Controller(profile, FX, FY)
+    for at_m in (0.0, 0.4, 0.8):  # on the creep, the vehicle gets going at the taught speed
+        assert ctrl.command(at_m, 1.0, 0, 0.0, 0.0).command.forward_m_s == pytest.approx(0.6, abs=0.01)
+    crawl_m = float(np.interp(50.0, t, d))
+    assert ctrl.command(crawl_m, 1.0, 5, 0.0, 0.0).command.forward_m_s == pytest.approx(
+        ControlConfig().min_progress_m_s)
+    assert ControlConfig().min_progress_m_s > 0.1
+
+
 def test_speed_profile_varies_along_the_route():
     t = np.arange(0.0, 30.0, LOOP_S)
     speed = np.where(t < 10, 1.0, 0.5)

@@ -120,3 +120,22 @@ def test_exposure_drift_changes_brightness_over_time(outdoor):
     bright = outdoor.render(pose, light, t_s=1.0).mean()  # sin = +1
     dark = outdoor.render(pose, light, t_s=3.0).mean()  # sin = -1
     assert bright > 1.4 * dark
+
+
+def test_a_camera_at_or_below_the_ground_renders_without_warnings():
+    """A vehicle on the ground (an autopilot's altitude noise puts the camera a hair above or below it) sees
+    planes edge-on: no numpy division warnings, no non-finite pixels."""
+    import warnings
+
+    from tnr_air.vehicles.sim import SimVehicle
+
+    sim = SimVehicle("default")
+    sim.connect()
+    rng = np.random.default_rng(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for _ in range(120):
+            pose = Pose(rng.uniform(-2, 20), rng.uniform(-3, 3), float(rng.choice([0.0, 1e-4, -1e-4, 0.02])),
+                        rng.uniform(-3.1, 3.1), rng.normal(0, 0.02), rng.normal(0, 0.02))
+            image = sim.render(pose)
+            assert image.dtype == np.uint8 and image.shape == (sim.camera.height, sim.camera.width, 3)

@@ -536,6 +536,7 @@ class ControlConfig:
     yaw_feedforward: bool = True  # fly the taught heading change per metre (turns) on top of the correction
     vertical_feedforward: bool = True  # fly the taught altitude change per metre (climbs)
     profile_window_m: float = 1.0  # the taught profile is averaged over this much route around the estimate
+    min_progress_m_s: float = 0.15  # the taught forward speed is at least this while the route goes on
     turn_slowdown_start_deg_s: float = 10.0  # |yaw rate| where forward speed starts to drop ...
     turn_slowdown_full_deg_s: float = 45.0  # ... and where it reaches turn_speed_factor
     turn_speed_factor: float = 0.4
@@ -550,6 +551,7 @@ class ControlConfig:
         _check(self.vertical_gain_m_s_per_rad >= 0, f"{key}.vertical_gain_m_s_per_rad", "must be >= 0")
         _check(0 <= self.node_shift_weight <= 1, f"{key}.node_shift_weight", "must be in [0, 1]")
         _check(self.profile_window_m > 0, f"{key}.profile_window_m", "must be positive")
+        _check(0 <= self.min_progress_m_s <= 1.0, f"{key}.min_progress_m_s", "must be in [0, 1] m/s")
         _check(self.turn_slowdown_start_deg_s >= 0, f"{key}.turn_slowdown_start_deg_s", "must be >= 0")
         _check(self.turn_slowdown_full_deg_s > self.turn_slowdown_start_deg_s, f"{key}.turn_slowdown_full_deg_s",
                "must exceed turn_slowdown_start_deg_s")

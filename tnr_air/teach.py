@@ -18,6 +18,7 @@ from tnr_air.exit_codes import Exit, for_signal
 from tnr_air.features import create_extractor
 from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
 from tnr_air.odometry import create_odometry
+from tnr_air.odometry.telemetry import flown_command
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
 from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
@@ -129,6 +130,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     acted_on = None  # the console request that ended the flight
     hand_over = False  # the pilot took over: hover once, no landing
     stopped_by = None  # the signal that ended the flight
+    prev_tel = None  # passive teaching: the previous telemetry, for the yaw rate flown
 
     def capture(sample, est, cmd) -> bool:
         """Store the current frame as the next node; False when there is no frame."""
@@ -181,6 +183,8 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             if not passive:
                 vehicle.send_velocity(cmd)
             tel = vehicle.telemetry()
+            if passive:  # the pilot flies with the transmitter: the route's profile is what the vehicle flew
+                cmd, prev_tel = flown_command(tel, prev_tel), tel
             est = last_est = odometry.update(clock(), cmd, tel)
             writer.add_command(est.stamp_s - t0, est.distance_m, cmd)
             sample = CaptureSample(est.distance_m, est.pose.yaw_rad, est.stamp_s)

@@ -29,7 +29,8 @@ Between nodes, even a perfect repeat sees part of the shift from this node to th
 the route, most in turns). With node_shift_weight w the shift expected at this distance from the stored
 node-to-node shift is taken off: dx' = dx - w * expected_dx (same for dy); w = 0 uses the raw shift.
 
-Forward speed: the taught forward speed at the estimated distance, slowed in turns (linear ramp on |yaw rate|)
+Forward speed: the taught forward speed at the estimated distance (at least min_progress_m_s while the route goes
+on: a stretch the pilot flew slowly, or turned on the spot, must not stop the repeat), slowed in turns (linear ramp on |yaw rate|)
 and at low confidence (linear ramp between two confidence thresholds); lateral speed is always zero. The taught
 turns and climbs are flown as feed-forward: heading (altitude) change per metre of the taught profile times the
 forward speed now commanded, so slowing down in a turn keeps its radius. With no shift (black frame, too few
@@ -116,6 +117,8 @@ class Controller:
                                             cfg.vertical_gain_m_s_per_rad)
 
         taught_forward = max(0.0, self.profile.forward_m_s(distance_m))  # repeat never flies backwards
+        if distance_m < self.profile.motion_end_m:  # the route goes on: a repeat always makes progress
+            taught_forward = max(taught_forward, cfg.min_progress_m_s)
         heading_rate_rad_m = self.profile.heading_rate_rad_m(distance_m) if cfg.yaw_feedforward else 0.0
         if not has_shift and cfg.no_shift_yaw == "zero":
             heading_rate_rad_m = 0.0

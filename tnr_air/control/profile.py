@@ -6,6 +6,10 @@ to act from its own time and distance until the next command's. Running sums ove
 give, at any distance, averages over a window of `window_m` metres in O(log M):
 - forward speed: the distance-weighted mean of the commanded forward speed (hovering before the start, while the
   distance does not grow, weighs nothing, so the profile never says "stand still" where the pilot moved on);
+- the leading and trailing hover is not part of the profile at all: a vehicle whose odometry creeps while it
+  hovers (a real autopilot's position noise) adds distance with no motion commanded, and a profile that began
+  there would say "0 m/s" at the start for ever. The profile spans the first to the last command that moves;
+  queries before or after it read its ends;
 - heading change per metre: the commanded yaw rate integrated over time, per metre travelled; a turn on the spot
   (heading changes while the distance does not) is spread over the window, so repeat flies it as a tight turn;
 - altitude change per metre: the same for the commanded vertical speed (positive down, body FRD).
@@ -16,6 +20,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+# a command below these moves nothing (the pilot's hover, an RC stick at rest)
+MOVING_M_S = 0.05
+MOVING_RAD_S = 0.03
 
 
 class TaughtProfile:
@@ -51,6 +59,10 @@ class TaughtProfile:
         if shifts.shape[0] != nodes.size:
             raise ValueError(f"node_shift_px has {shifts.shape[0]} rows for {nodes.size} nodes")
         self.window_m = float(window_m)
+        moving = np.flatnonzero((np.abs(v[:, :3]) > MOVING_M_S).any(axis=1) | (np.abs(v[:, 3]) > MOVING_RAD_S))
+        # the distance span of the taught motion: from the first moving command to where the last one ended
+        self.motion_start_m = float(d[moving[0]]) if moving.size else float(d[0])
+        self.motion_end_m = float(d[min(moving[-1] + 1, d.size - 1)]) if moving.size else float(d[-1])
         self._d = d
         step_m = np.diff(d)
         step_s = np.diff(t)
@@ -118,11 +130,12 @@ class TaughtProfile:
         return float(fraction * shift[0]), float(fraction * shift[1])
 
     def _per_metre(self, integral: np.ndarray, distance_m: float) -> float:
-        """Change of `integral` per metre over a window of window_m around distance_m, kept inside the stream."""
+        """Change of `integral` per metre over a window of window_m around distance_m, kept inside the taught
+        motion."""
         x = float(distance_m)
         if not math.isfinite(x):
             raise ValueError(f"distance_m is {distance_m!r}, not a finite distance")
-        start, end = self.start_m, self.end_m
+        start, end = self.motion_start_m, self.motion_end_m
         if end - start <= 0:
             return 0.0
         width = min(self.window_m, end - start)

@@ -79,3 +79,20 @@ class TelemetryOdometry(Odometry):
         xyz = self._position if self._position is not None else self._integrated
         return OdometryEstimate(self._stamp_s if self._stamp_s is not None else 0.0, self._distance_m,
                                 Pose(float(xyz[0]), float(xyz[1]), float(xyz[2]), self._yaw_rad))
+
+
+def flown_command(telemetry: Optional[Telemetry], previous: Optional[Telemetry]) -> VelocityCommand:
+    """The body velocity and yaw rate the vehicle flew, from its telemetry: what a pilot flying with the RC
+    transmitter commanded, as far as teaching can know it (tnr-air sent nothing). Zero where it reports none."""
+    if telemetry is None or telemetry.velocity_ned_m_s is None or telemetry.yaw_rad is None:
+        return VelocityCommand.zero()
+    vn, ve, vd = telemetry.velocity_ned_m_s
+    c, s = math.cos(telemetry.yaw_rad), math.sin(telemetry.yaw_rad)
+    yaw_rate = 0.0
+    if previous is not None and previous.yaw_rad is not None and telemetry.stamp > previous.stamp:
+        turned = math.remainder(telemetry.yaw_rad - previous.yaw_rad, 2 * math.pi)
+        yaw_rate = turned / (telemetry.stamp - previous.stamp)
+    values = (c * vn + s * ve, -s * vn + c * ve, vd, yaw_rate)  # NED -> body FRD
+    if not all(math.isfinite(v) for v in values):
+        return VelocityCommand.zero()
+    return VelocityCommand(*values)

@@ -256,10 +256,13 @@ class Renderer:
         y = self._ys[y0:y0 + rh, None]
         den = (x * r2[0] + (r2[2] + 1e-12)) + y * r2[1]
         map_x = (x * r0[0] + r0[2]) + y * r0[1]
-        map_x /= den
         map_y = (x * r1[0] + r1[2]) + y * r1[1]
-        map_y /= den
+        # a pixel on the plane's horizon divides by 0 (a camera at the ground's height sees the ground edge-on)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            map_x /= den
+            map_y /= den
         # far-off values (pixels beyond the plane's horizon) are clipped so that remap's fixed point is safe
-        np.clip(map_x, -2.0, src_w + 1.0, out=map_x)
-        np.clip(map_y, -2.0, src_h + 1.0, out=map_y)
+        for m, size in ((map_x, src_w), (map_y, src_h)):
+            np.nan_to_num(m, copy=False, nan=-2.0, posinf=size + 1.0, neginf=-2.0)
+            np.clip(m, -2.0, size + 1.0, out=m)
         return map_x, map_y
