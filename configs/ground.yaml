@@ -19,3 +19,4 @@ safety:
 mavlink:
   connect: udpin:0.0.0.0:14550
   camera: "0"
+  hand_back_mode: HOLD    # a Rover has no LAND: a hand-back (the dead-man, low battery) stops it in HOLD

@@ -60,6 +60,9 @@ class DiffDriveVehicle(Vehicle):
     def emergency_stop(self) -> None:
         self.inner.emergency_stop()
 
+    def hand_back(self, reason: str) -> None:
+        self.inner.hand_back(reason)
+
     def send_velocity(self, cmd: VelocityCommand) -> None:
         forward = _clamp(cmd.forward_m_s, self.max_speed_m_s)
         if not self.allow_reverse:
@@ -73,8 +76,13 @@ class DiffDriveVehicle(Vehicle):
     def telemetry(self) -> Telemetry:
         return self.inner.telemetry()
 
-    def __getattr__(self, name):  # the simulator's clock and ground truth pass through for evaluation
-        if name in ("clock", "true_pose", "step"):
+    # what passes through to the wrapped backend: the simulator's clock and ground truth (for evaluation), and
+    # what the preflight check and the RC switch start read of an autopilot
+    PASSED = ("clock", "true_pose", "step", "info", "message_rates", "read_params", "position_estimate_ok",
+              "command_mode", "flavour", "cfg", "await_pilot_start", "rc_channel_us", "camera_fps", "video_error")
+
+    def __getattr__(self, name):
+        if name in DiffDriveVehicle.PASSED:
             return getattr(self.inner, name)
         raise AttributeError(name)
 

@@ -324,6 +324,10 @@ class MavlinkConfig:
     # stop, its offboard-loss failsafe acts; ArduPilot: hand_back_mode)
     hang_timeout_s: float = 3.0
     hand_back_mode: str = "LAND"  # ArduPilot: the mode a hand-back switches to (LAND, RTL, SMART_RTL, BRAKE...)
+    # --start-on-switch: an RC channel (1..18) whose switch starts tnr-air when raised above start_channel_high_us
+    # (repeat: as selecting GUIDED/OFFBOARD does; teach --input rc: records while it is high); null: none
+    start_channel: Optional[int] = None
+    start_channel_high_us: int = 1700
     setpoint_hz: float = 20.0  # keep-alive re-send rate of the current setpoint (PX4 needs > 2 Hz)
     telemetry_hz: float = 10.0  # rate requested for position, attitude and battery messages
     arm_timeout_s: float = 30.0  # retry arming this long while the autopilot refuses (e.g. no position yet)
@@ -345,6 +349,9 @@ class MavlinkConfig:
         _check(self.link_timeout_s >= 1.5, f"{key}.link_timeout_s", "must be at least 1.5 s (heartbeats come at 1 Hz)")
         _check(self.hang_timeout_s > self.command_timeout_s, f"{key}.hang_timeout_s",
                "must exceed command_timeout_s")
+        _check(self.start_channel is None or 1 <= self.start_channel <= 18, f"{key}.start_channel",
+               "must be an RC channel 1..18 (or null)")
+        _check(1000 < self.start_channel_high_us < 2000, f"{key}.start_channel_high_us", "must be in (1000, 2000) us")
         _check(self.hand_back_mode in ("LAND", "RTL", "SMART_RTL", "BRAKE", "LOITER", "POSHOLD", "HOLD"),
                f"{key}.hand_back_mode", "must be one of LAND, RTL, SMART_RTL, BRAKE, LOITER, POSHOLD, HOLD (Rover)")
         _check(self.setpoint_hz > 2, f"{key}.setpoint_hz", "must exceed 2 Hz (PX4 leaves OFFBOARD below that)")

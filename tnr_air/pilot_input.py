@@ -13,7 +13,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import Optional
+from typing import Callable, Optional
 
 from tnr_air.config import Config
 from tnr_air.teach import PilotCommand
@@ -171,10 +171,14 @@ class GamepadPilot:
 
 class PassivePilot:
     """RC teaching on a MAVLink vehicle: the pilot flies with the transmitter, tnr-air only records. It sends
-    no setpoints (the teach loop is told `passive=True`); the command it reports is zero."""
+    no setpoints (the teach loop is told `passive=True`); the command it reports is zero. `stop_when()` (e.g.
+    the pilot's recording switch is down) finishes the route."""
 
-    def __init__(self):
+    def __init__(self, stop_when: Optional[Callable[[], bool]] = None):
         self.finished = False
+        self.stop_when = stop_when
 
     def next_command(self, now_s: float) -> Optional[PilotCommand]:
+        if self.stop_when is not None and self.stop_when():
+            self.finished = True
         return None if self.finished else PilotCommand()

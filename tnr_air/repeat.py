@@ -163,13 +163,17 @@ class OdometryAlignment:
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
            backend: str = "sim", rng: Optional[np.random.Generator] = None,
-           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None) -> RepeatResult:
+           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None,
+           start_on_switch: bool = False) -> RepeatResult:
     """Repeat `route` on a connected `vehicle`. Stops at the end of the route, on a terminal safety action
     (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`.
 
     `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every step; "land" lands and
     ends the flight, "take_over" sends hover once and stops commanding (no landing); `done(request, outcome)`
-    reports what the vehicle did."""
+    reports what the vehicle did.
+
+    `start_on_switch` (MAVLink): instead of taking off, wait until the pilot, flying by hand, selects
+    GUIDED/OFFBOARD or raises `mavlink.start_channel`; the pilot-override rules apply from then on."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
     # the filter weighs particles by the raw similarities, so the impostor ranking would only cost time here
@@ -203,7 +207,9 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         # on the ground: refused without a camera; the network's first run and the stage-1 index are paid for
         # before the takeoff, so that the first step in the air is not seconds late
         recognizer.recognize(extractor.extract(first_frame(vehicle).image), top_k=1)
-        if takeoff:
+        if start_on_switch:
+            vehicle.await_pilot_start(cfg.mavlink.start_channel, cfg.mavlink.start_channel_high_us)
+        elif takeoff:
             vehicle.takeoff()
         t_start = loop.start()
         while True:

@@ -7,14 +7,22 @@ from pathlib import Path
 
 
 def _vehicle_args(p) -> None:
-    p.add_argument("--vehicle", choices=["sim", "tello", "mavlink", "mavsdk"], default="sim",
-                   help="backend (default: sim)")
+    from tnr_air.commands.vehicle import VEHICLES
+
+    p.add_argument("--vehicle", choices=VEHICLES, default="sim",
+                   help="backend (default: sim); rover: an ArduPilot Rover over MAVLink (also --vehicle mavlink "
+                        "with platform.kind: ground)")
     p.add_argument("--config", type=Path, help="platform config YAML (configs/PLATFORM.yaml)")
     p.add_argument("--route", type=Path, required=True, help="route map file (SQLite, e.g. routes/NAME.db)")
     p.add_argument("--connect", help="Tello HOST[:PORT] or a MAVLink connection string (overrides the config)")
     p.add_argument("--camera", help="MAVLink camera: sim, a device index, a file or an RTSP/GStreamer URL")
     p.add_argument("--scenario", default="default", help="sim: scenario name or YAML file (default: default)")
     p.add_argument("--max-seconds", type=float, help="stop after this long")
+    p.add_argument("--start-on-switch", action="store_true",
+                   help="MAVLink: the pilot takes off and flies to the start by hand, then hands over from the "
+                        "transmitter: repeat starts when the pilot selects GUIDED/OFFBOARD (or raises "
+                        "mavlink.start_channel); teach --input rc records while mavlink.start_channel is raised. "
+                        "Flipping back gives control back at once")
     from tnr_air.commands.console import add_console_args
 
     add_console_args(p)
@@ -42,8 +50,8 @@ def register(sub) -> None:
 
 
 def _setup(args, start="teach"):
+    from tnr_air.commands.vehicle import open_vehicle
     from tnr_air.config import load_config
-    from tnr_air.vehicles import create_vehicle
 
     cfg = load_config(args.config)
     scenario = None
@@ -53,7 +61,13 @@ def _setup(args, start="teach"):
 
         scenario = load_scenario(args.scenario)
         cfg = sim_config(scenario, cfg)
-    vehicle = create_vehicle(args.vehicle, cfg, args.connect, args.camera, scenario=scenario, start=start)
+    if args.start_on_switch and args.vehicle not in ("mavlink", "mavsdk", "rover"):
+        from tnr_air.vehicles.base import VehicleError
+
+        what = "a Tello has no mode switch: `tnr-air repeat` takes off by itself" if args.vehicle == "tello" else \
+            "the simulator has no transmitter"
+        raise VehicleError(f"--start-on-switch needs a MAVLink vehicle ({what})")
+    vehicle = open_vehicle(args.vehicle, cfg, args.connect, args.camera, scenario=scenario, start=start)
     return cfg, scenario, vehicle
 
 
@@ -73,6 +87,10 @@ def run_teach(args) -> int:
         args.route.unlink()
     args.route.parent.mkdir(parents=True, exist_ok=True)
     cfg, scenario, vehicle = _setup(args)
+    channel = cfg.mavlink.start_channel
+    if args.start_on_switch and (args.input != "rc" or channel is None):
+        raise FileNotFoundError("teach --start-on-switch records while an RC switch is raised: it needs --input rc "
+                                "and mavlink.start_channel in the config")
     kind = args.input
     if kind == "auto":
         kind = "scenario" if scenario is not None else "gamepad"
@@ -106,6 +124,11 @@ def run_teach(args) -> int:
     console = open_console(args)
     try:
         with vehicle:
+            if args.start_on_switch:  # the pilot flies; recording runs while the switch is up
+                high = cfg.mavlink.start_channel_high_us
+                print(f"waiting for the pilot to raise RC channel {channel} in the air ...", flush=True)
+                vehicle.await_pilot_start(channel, high, take_command=False)
+                pilot = PassivePilot(stop_when=lambda: (vehicle.rc_channel_us(channel) or 0) < high - 200)
             hooks = {}
             if console is not None:
                 console.set_phase("teach")
@@ -164,7 +187,8 @@ def run_repeat(args) -> int:
             if console is not None:
                 console.show_route(route)
             result = repeat(vehicle, cfg, route, log_path=log_path, max_seconds=args.max_seconds,
-                            backend=args.vehicle, on_step=on_step, requests=requests)
+                            backend=args.vehicle, on_step=on_step, requests=requests,
+                            start_on_switch=args.start_on_switch)
             if console is not None:
                 console.ended(result.reason)
     finally:

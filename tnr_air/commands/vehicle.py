@@ -31,7 +31,8 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="vehicle_command", metavar="ACTION", required=True)
 
     p = sub.add_parser("check", help="connect, report, and with --fly test the responses in flight")
-    p.add_argument("--vehicle", choices=("tello", "mavlink", "mavsdk", "sim"), required=True)
+    p.add_argument("--vehicle", choices=VEHICLES, required=True,
+                   help="rover: an ArduPilot Rover over MAVLink (also --vehicle mavlink with platform.kind: ground)")
     p.add_argument("--connect", default=None,
                    help="mavlink: a connection string (udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
                         "/dev/ttyACM0,57600); mavsdk: a MAVSDK URL (udpin://0.0.0.0:14540, "
@@ -47,7 +48,8 @@ def register(subparsers) -> None:
     p.set_defaults(func=_check)
 
     p = sub.add_parser("peer", help="run a stand-in vehicle on 127.0.0.1 (Ctrl-C stops it)")
-    p.add_argument("flavour", choices=("tello", "ardupilot", "px4"))
+    p.add_argument("flavour", choices=("tello", "ardupilot", "px4", "rover"),
+                   help="rover: ArduPilot Rover (a ground robot in GUIDED)")
     p.add_argument("--connect", default=None,
                    help="ardupilot/px4: the peer's own connection string (default udpout:127.0.0.1:14550, "
                         "as PX4 SITL sends; tcpin:127.0.0.1:5760 serves as ArduPilot SITL does); "
@@ -60,14 +62,32 @@ def register(subparsers) -> None:
     p.set_defaults(func=_peer)
 
 
+VEHICLES = ("sim", "tello", "mavlink", "mavsdk", "rover")
+
+
+def open_vehicle(kind: str, cfg, connect: Optional[str] = None, camera: Optional[str] = None, scenario=None,
+                 start="teach") -> Vehicle:
+    """The backend `kind` for `cfg`; a ground robot (`rover`, or `platform.kind: ground` over MAVLink) is an
+    ArduPilot Rover behind the differential-drive adapter (ground/adapter.py)."""
+    from tnr_air.config import replace
+    from tnr_air.vehicles import create_vehicle
+
+    if kind == "rover" or (kind == "mavlink" and cfg.platform.kind == "ground"):
+        from ground.adapter import mavlink_rover
+
+        mav = cfg.mavlink
+        mav = replace(mav, **({"connect": connect} if connect else {}), **({"camera": camera} if camera else {}))
+        return mavlink_rover(replace(cfg, mavlink=mav, platform=replace(cfg.platform, kind="ground")))
+    return create_vehicle(kind, cfg, connect, camera, scenario=scenario, start=start)
+
+
 def make_vehicle(kind: str, config_path: Optional[Path], connect: Optional[str],
                  camera: Optional[str]) -> tuple[Vehicle, object]:
     """The backend and the config it was made from."""
     from tnr_air.config import load_config
-    from tnr_air.vehicles import create_vehicle
 
     cfg = load_config(config_path)
-    return create_vehicle(kind, cfg, connect, camera), cfg
+    return open_vehicle(kind, cfg, connect, camera), cfg
 
 
 # a test flight stays gentle: limits on what the options may ask for
@@ -123,11 +143,12 @@ def _peer(args) -> int:
         from tnr_air.standins.mavlink_peer import MavlinkPeer
 
         url = args.connect or "udpout:127.0.0.1:14550"
-        peer = MavlinkPeer(args.flavour, url, position_estimate_after_s=args.position_after_s,
-                           max_lifetime_s=args.seconds)
+        rover = args.flavour == "rover"
+        peer = MavlinkPeer("ardupilot" if rover else args.flavour, url, rover=rover,
+                           position_estimate_after_s=args.position_after_s, max_lifetime_s=args.seconds)
         mirror = {"udpout": "udpin", "tcpin": "tcp", "udpin": "udpout", "tcp": "tcpin"}
         scheme, _, rest = url.partition(":")
-        where = f"{args.flavour} on {url}; try: tnr-air vehicle check --vehicle mavlink " \
+        where = f"{args.flavour} on {url}; try: tnr-air vehicle check --vehicle {'rover' if rover else 'mavlink'} " \
                 f"--connect {mirror.get(scheme, scheme)}:{rest} --fly"
     print(where, flush=True)
     with peer:

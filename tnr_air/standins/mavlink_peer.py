@@ -35,8 +35,14 @@ short of it; its vertical response is slow (first-order, 0.9 s). After a landing
 was in before (OFFBOARD, when tnr-air landed it from there), where it refuses to arm
 (MAV_RESULT_TEMPORARILY_REJECTED, no text); it refuses in RTL as well.
 
-Test hooks: `pilot_set_mode(name)` (the pilot's mode switch), `go_silent()` (link loss: nothing goes out),
-`inject_raw(bytes)` (noise on the link). Every loop is bounded by `stop()` and `max_lifetime_s`.
+RC: RC_CHANNELS (18 channels, PWM in microseconds, 1500 at rest) streams as asked (PX4 by default at 5 Hz;
+ArduPilot in its RC_CHANNELS stream group).
+
+Test hooks, the pilot with the transmitter: `pilot_set_mode(name)` (the mode switch), `pilot_takeoff(height_m,
+mode)` (arms and climbs in a pilot mode, as a pilot taking off by hand), `pilot_sticks(forward, right, down,
+yaw_rate)` (what the sticks fly in the pilot's modes), `pilot_set_channel(n, pwm)` (a switch on channel n);
+`go_silent()` (link loss: nothing goes out), `inject_raw(bytes)` (noise on the link). Every loop is bounded by
+`stop()` and `max_lifetime_s`.
 """
 
 from __future__ import annotations
@@ -75,10 +81,15 @@ ARDUPILOT_STREAM_GROUPS = {
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
     M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS,),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_RC_CHANNELS,),
 }
 PX4_DEFAULT_STREAMS_HZ = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
                           M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
-                          M.MAVLINK_MSG_ID_ATTITUDE: 20.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}
+                          M.MAVLINK_MSG_ID_ATTITUDE: 20.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+                          M.MAVLINK_MSG_ID_RC_CHANNELS: 5.0}
+
+# the modes in which the pilot's sticks fly the vehicle
+PILOT_MODES = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED")
 
 VELOCITY_IGNORED = M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE | \
     M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
@@ -115,6 +126,8 @@ class MavlinkPeer(StandIn):
         self._next_prearm_t = 0.0
         self._mode_before_land = ""
         self._hold_alt_m: Optional[float] = None  # the altitude a holding mode keeps
+        self.rc_channels = [1500] * 18  # PWM (us); the pilot's switches are test hooks
+        self._sticks = (0.0, 0.0, 0.0, 0.0)  # what the pilot flies in the pilot's modes (body FRD, rad/s)
         self.position_estimate_after_s = position_estimate_after_s
         self.offboard_timeout_s = offboard_timeout_s
         self.climb_m_s = climb_m_s
@@ -164,6 +177,23 @@ class MavlinkPeer(StandIn):
     def pilot_set_mode(self, name: str) -> None:
         """The pilot flips the mode switch (RC): no checks, as the pilot always wins."""
         self._set_mode(name, reason="RC")
+
+    def pilot_takeoff(self, height_m: float, mode: Optional[str] = None) -> None:
+        """The pilot arms and takes off by hand, in a pilot mode (ArduCopter LOITER, PX4 POSCTL)."""
+        self._set_mode(mode or ("LOITER" if self.flavour == "ardupilot" else "POSCTL"), reason="RC")
+        if self._arm() != M.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"{self.flavour} stand-in: the pilot could not arm")
+        self._target_alt_m = float(height_m)
+        self._landed_t = None
+
+    def pilot_sticks(self, forward_m_s: float = 0.0, right_m_s: float = 0.0, down_m_s: float = 0.0,
+                     yaw_rate_rad_s: float = 0.0) -> None:
+        """What the pilot's sticks fly while a pilot mode is on (zero: hold)."""
+        self._sticks = (forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
+
+    def pilot_set_channel(self, channel: int, pwm_us: int) -> None:
+        """A switch on the transmitter: channel 1..18 to `pwm_us` (1000 low, 2000 high)."""
+        self.rc_channels[channel - 1] = int(pwm_us)
 
     def go_silent(self) -> None:
         self._silent.set()
@@ -268,6 +298,8 @@ class MavlinkPeer(StandIn):
                        [4133, 4133, 4133] + [65535] * 7, -1, -1, -1, int(self.battery_pct))
         elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._send("extended_sys_state_send", M.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+        elif msg_id == M.MAVLINK_MSG_ID_RC_CHANNELS:
+            self._send("rc_channels_send", self._time_boot_ms(), 18, *self.rc_channels, 255)
 
     def _send_home_position(self) -> int:
         """PX4 sets home at the start point once it has a position estimate; a request before that is denied."""
@@ -365,7 +397,7 @@ class MavlinkPeer(StandIn):
                 self._target_alt_m = None
                 self._hold_alt_m = alt
                 self.uav.command(0.0, 0.0, 0.0, 0.0)
-                if self.flavour == "px4":
+                if self.mode == "AUTO.TAKEOFF":
                     self._set_mode("AUTO.LOITER", reason="takeoff done")
             elif self._target_alt_m <= 0 and alt <= 0.0:
                 self._target_alt_m = None
@@ -386,10 +418,12 @@ class MavlinkPeer(StandIn):
                 self.uav.command(0.0, 0.0, 0.0, 0.0)  # ArduCopter's guided velocity timeout
             else:
                 self.uav.command(*self._setpoint)
-        elif self.uav.is_airborne():  # any other mode (Hold, the pilot's): hold the altitude it began at
-            if self._hold_alt_m is None:
+        elif self.uav.is_airborne():  # any other mode (Hold, the pilot's): the sticks, else hold the altitude
+            if self._hold_alt_m is None or self._sticks[2] != 0.0:
                 self._hold_alt_m = alt
-            self.uav.command(0.0, 0.0, max(-1.0, min(1.0, 0.8 * (alt - self._hold_alt_m))), 0.0)
+            fwd, right, down, yaw = self._sticks if self.mode in PILOT_MODES else (0.0, 0.0, 0.0, 0.0)
+            hold = max(-1.0, min(1.0, 0.8 * (alt - self._hold_alt_m)))
+            self.uav.command(fwd, right, down or hold, yaw)
         else:
             self.uav.command(0.0, 0.0, 0.0, 0.0)
         if self.in_command_mode or self._target_alt_m is not None:

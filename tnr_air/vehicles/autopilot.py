@@ -23,7 +23,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-from tnr_air.values import Frame, Telemetry
+from tnr_air.values import Frame, Telemetry, VelocityCommand
 from tnr_air.vehicles.base import Vehicle, VehicleError, wait_until
 from tnr_air.vehicles.keepalive import KeepAlive
 
@@ -61,6 +61,7 @@ class AutopilotState:
     params: dict = field(default_factory=dict)
     statustexts: deque = field(default_factory=lambda: deque(maxlen=100))  # (monotonic time, severity, text)
     arrivals: dict = field(default_factory=dict)  # message name -> deque of monotonic arrival times
+    rc_channels: Optional[tuple[int, ...]] = None  # RC_CHANNELS: PWM (us) of channels 1..18
     bad_data: int = 0
     messages: int = 0
 
@@ -121,6 +122,66 @@ class AutopilotVehicle(Vehicle):
     def wait_for_mode(self, mode: str, since_t: float, timeout_s: float) -> bool:
         """Whether the autopilot reported `mode` after `since_t` within `timeout_s` (heartbeats come at 1 Hz)."""
         return wait_until(lambda: self._state.mode == mode and self._state.mode_t >= since_t, timeout_s)
+
+    # --- the pilot starts tnr-air from the transmitter ------------------------------------------------------
+
+    def rc_channel_us(self, channel: int) -> Optional[int]:
+        """The PWM (us) of RC channel `channel` (1..18) as the autopilot last reported it; None if never."""
+        rc = self._state.rc_channels
+        return rc[channel - 1] if rc is not None and 1 <= channel <= len(rc) and rc[channel - 1] not in (0, 65535) \
+            else None
+
+    def await_pilot_start(self, channel: Optional[int] = None, high_us: int = 1700, take_command: bool = True,
+                          say_every_s: float = 5.0) -> str:
+        """Wait, commanding nothing, until the pilot hands over in the air: the vehicle armed and flying, and
+        the pilot selects GUIDED/OFFBOARD (with `take_command`) or raises RC `channel` above `high_us`. With
+        `take_command` tnr-air then takes command (a raised channel: tnr-air switches the mode itself).
+        Returns how it started. PX4 enters OFFBOARD only while setpoints stream, so zero setpoints stream
+        meanwhile (PX4 ignores them in the pilot's modes); they stop with the process, as any others."""
+        self._require_link()
+        if channel is not None and self._state.rc_channels is None and \
+                not wait_until(lambda: self._state.rc_channels is not None, 3.0):
+            raise VehicleError(f"{self.flavour}: no RC_CHANNELS from the autopilot: start channel {channel} cannot "
+                               f"be read")
+        if take_command:
+            self._offer_command()
+        offered_t = time.monotonic()
+        said_t = 0.0
+        how = ""
+        while not how:
+            if not self._link_ok:  # a gap in the link is no reason to give up waiting; the pilot has the vehicle
+                time.sleep(0.1)
+                continue
+            if self._keepalive is not None:
+                self._keepalive.command(VelocityCommand.zero())  # waiting is not hanging: the dead-man is fed
+            t = self.telemetry()
+            raised = channel is not None and (self.rc_channel_us(channel) or 0) >= high_us
+            selected = take_command and t.mode == self.command_mode and self._state.mode_t >= offered_t
+            if t.armed and t.flying and (raised or selected):
+                how = f"RC channel {channel} raised" if raised else f"the pilot selected {self.command_mode}"
+                break
+            if time.monotonic() - said_t >= say_every_s:
+                said_t = time.monotonic()
+                switch = (f"raise RC channel {channel}" if channel is not None else "") + \
+                    (f"{' or ' if channel is not None else ''}select {self.command_mode}" if take_command else "")
+                log.info("%s: waiting for the pilot (%s, %s, mode %s): fly to the route's start, then %s",
+                         self.flavour, "armed" if t.armed else "disarmed", "flying" if t.flying else "on the ground",
+                         t.mode or "unknown", switch)
+            time.sleep(0.1)
+        log.warning("%s: %s: tnr-air %s", self.flavour, how, "takes command" if take_command else "starts")
+        if take_command:
+            if raised and self._state.mode != self.command_mode:
+                self.engage()
+            else:
+                self._take_command()
+        return how
+
+    def _offer_command(self) -> None:
+        """Before the pilot's handover: whatever lets the pilot select the command mode (PX4: a live stream)."""
+
+    def _take_command(self) -> None:
+        """The pilot selected the command mode: command from now on."""
+        raise NotImplementedError
 
     # --- commanding -----------------------------------------------------------------------------------------
 

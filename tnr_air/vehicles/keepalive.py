@@ -11,7 +11,8 @@ then, while `active()` says the backend is commanding, hands `send(cmd)` the com
   own offboard-loss failsafe acts; ArduPilot: the configured mode, LAND by default; Tello: it lands).
 
 The backend's own blocking actions (takeoff, landing) run inside `paused()`: nothing is sent and the dead-man
-does not count meanwhile, and its timer starts again when they end. The thread is a daemon with a stop event,
+does not count meanwhile, and its timer starts again when they end; inside `holding()` (waiting for the
+autopilot to accept the command mode) sending goes on and only the dead-man waits. The thread is a daemon with a stop event,
 so when tnr-air dies nothing keeps flowing and the autopilot's failsafe acts within its own timeout.
 """
 
@@ -51,6 +52,7 @@ class KeepAlive:
         self._cmd = VelocityCommand.zero()
         self._cmd_t = time.monotonic()
         self._paused = 0
+        self._holding = 0
         self._handed_back = ""
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
@@ -93,6 +95,19 @@ class KeepAlive:
                 self._paused -= 1
                 self._cmd_t = time.monotonic()
 
+    @contextlib.contextmanager
+    def holding(self) -> Iterator[None]:
+        """The backend waits on the autopilot while setpoints must keep flowing (PX4 enters OFFBOARD only with a
+        live stream): sending goes on, the dead-man does not count meanwhile."""
+        with self.lock:
+            self._holding += 1
+        try:
+            yield
+        finally:
+            with self.lock:
+                self._holding -= 1
+                self._cmd_t = time.monotonic()
+
     def current(self, now: Optional[float] = None) -> VelocityCommand:
         """The command in force: the caller's while fresh, else zero."""
         now = time.monotonic() if now is None else now
@@ -127,7 +142,7 @@ class KeepAlive:
             if self._paused or self._handed_back or not self._active():
                 return
             silent_s = now - self._cmd_t
-            if silent_s > self.hang_timeout_s:
+            if silent_s > self.hang_timeout_s and not self._holding:
                 hung = (f"dead-man: no command from tnr-air's loop for {silent_s:.1f} s "
                         f"(hang_timeout_s {self.hang_timeout_s:.1f} s)")
                 self._handed_back = hung

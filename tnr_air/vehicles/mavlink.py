@@ -11,8 +11,8 @@ Starting together with the autopilot (a companion that powers up with the vehicl
   by default at its own rates. The backend asks with SET_MESSAGE_INTERVAL (ArduPilot: also REQUEST_DATA_STREAM
   where that is refused), and asks again whenever ATTITUDE or SYS_STATUS stop arriving (boot, reboot, link gap).
 - Modes: pymavlink's names (PX4: POSCTL, OFFBOARD, LOITER = Hold, TAKEOFF, LAND, RTL; ArduPilot: STABILIZE,
-  GUIDED, LAND...). The mode is what the autopilot's HEARTBEAT says, never what an ACK implies. A mode change is confirmed
-  by the next heartbeat; ArduPilot applies the RC mode switch a few seconds after boot, so GUIDED is set and
+  GUIDED, LAND...). The mode is what the autopilot's HEARTBEAT says, never what an ACK implies. A mode change is
+  confirmed by the next heartbeat; ArduPilot applies the RC mode switch a few seconds after boot, so GUIDED is set and
   confirmed right before the takeoff and again before engaging, and a change nobody at tnr-air asked for is
   logged in plain words.
 - Arming is retried while the autopilot refuses (pre-arm checks, no position estimate yet) until arm_timeout_s;
@@ -68,12 +68,12 @@ VELOCITY_YAW_RATE_MASK = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGE
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in flight
 TELEMETRY_MESSAGES = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_SYS_STATUS,
                       M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-                      M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+                      M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_RC_CHANNELS)
 # sent by both autopilots whenever streams are on, whatever the estimator's state: their silence means "ask again"
 ALWAYS_STREAMED = ("ATTITUDE", "SYS_STATUS")
 STREAM_RETRY_S = 2.0
 ARDUPILOT_STREAM_GROUPS = (M.MAV_DATA_STREAM_EXTENDED_STATUS, M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1,
-                           M.MAV_DATA_STREAM_EXTRA3)
+                           M.MAV_DATA_STREAM_EXTRA3, M.MAV_DATA_STREAM_RC_CHANNELS)
 FLAVOURS = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
 MODE_CONFIRM_S = 2.5  # a mode change is confirmed by a heartbeat (1 Hz) within this time
 LANDED_STATE_NAMES = {M.MAV_LANDED_STATE_UNDEFINED: "", M.MAV_LANDED_STATE_ON_GROUND: "ON_GROUND",
@@ -340,6 +340,8 @@ class MavlinkVehicle(AutopilotVehicle):
             elif kind == "PARAM_VALUE":
                 pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
                 s.params[pid.rstrip("\0")] = msg.param_value
+            elif kind == "RC_CHANNELS":
+                s.rc_channels = tuple(getattr(msg, f"chan{i}_raw") for i in range(1, 19))
 
     def _on_heartbeat(self, msg, now: float) -> None:
         with self._lock:
@@ -523,11 +525,24 @@ class MavlinkVehicle(AutopilotVehicle):
         self._streaming = True
         if self.flavour == "px4":
             time.sleep(max(0.5, 10 / self.cfg.setpoint_hz))  # PX4 enters OFFBOARD only with a live stream
-        try:
-            self.set_mode(self.command_mode)
+        try:  # a rover refuses GUIDED until its position estimate is ready: as patient as arming
+            with self._keepalive.holding():
+                self.set_mode(self.command_mode, timeout_s=self.cfg.arm_timeout_s)
         except VehicleError:
             self._streaming = False
             raise
+        self._engaged = True
+
+    def _offer_command(self) -> None:
+        if self.flavour == "px4":  # PX4 lets the pilot select OFFBOARD only while setpoints stream
+            self._keepalive.restart()
+            self._streaming = True
+
+    def _take_command(self) -> None:
+        self._override = False
+        self._override_reason = ""
+        self._keepalive.restart()
+        self._streaming = True
         self._engaged = True
 
     def hand_back(self, reason: str) -> None:

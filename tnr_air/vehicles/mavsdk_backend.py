@@ -417,6 +417,11 @@ class MavsdkVehicle(AutopilotVehicle):
             if self._offboard is None:
                 self._offboard = offboard_mod.Offboard(self._system)
         self._set_setpoint(VelocityCommand.zero())
+        with self._keepalive.holding():
+            self._start_offboard(offboard_mod)
+        self._engaged = True
+
+    def _start_offboard(self, offboard_mod) -> None:
         time.sleep(PRE_STREAM_S)  # PX4 enters OFFBOARD only with a live setpoint stream
         start = time.monotonic()
         deadline = start + self.cfg.ack_timeout_s
@@ -435,7 +440,14 @@ class MavsdkVehicle(AutopilotVehicle):
         if not self.wait_for_mode("OFFBOARD", attempt_t, 2.5):
             self._drop_offboard()
             raise VehicleError(f"px4: OFFBOARD accepted, but the mode stays {self._state.mode}")
-        self._engaged = True
+
+    def await_pilot_start(self, channel=None, high_us: int = 1700, take_command: bool = True,
+                          say_every_s: float = 5.0) -> str:
+        """Refused: PX4 lets a pilot select OFFBOARD only while setpoints already stream, and MAVSDK streams them
+        only once it has switched to OFFBOARD itself; nor does it pass RC channels on."""
+        raise VehicleError("mavsdk: a pilot cannot hand over to MAVSDK from the transmitter (MAVSDK streams "
+                           "setpoints only after switching to OFFBOARD itself, and passes no RC channels on): use "
+                           "--vehicle mavlink for --start-on-switch")
 
     def hand_back(self, reason: str) -> None:
         """Stop commanding for good: MAVSDK's setpoint stream ends and PX4's offboard-loss failsafe acts."""

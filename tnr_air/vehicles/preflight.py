@@ -287,8 +287,49 @@ def _response_step(name: str, commanded: float, fit, step_s: float, unit_scale: 
                 f"residual {rms * unit_scale:.3f}")
 
 
+def drive_test(vehicle: Vehicle, report: Report, cfg, yaw_rate_deg_s: float, step_s: float, speed_m_s: float = 0.5
+               ) -> None:
+    """A ground robot's test: take command (a Rover's GUIDED), drive forward, turn both ways, stop. No takeoff,
+    no altitude."""
+    vehicle.takeoff()
+    report.steps.append(Step("take command", True, note=f"mode {vehicle.telemetry().mode or '-'}"))
+    rec = FlightRecorder(vehicle)
+    heading = vehicle.telemetry().yaw_rad or 0.0
+    start_xy = vehicle.telemetry().position_ned_m
+
+    def along() -> Optional[float]:  # metres along the heading at the start
+        p = vehicle.telemetry().position_ned_m
+        if p is None or start_xy is None:
+            return None
+        return (p[0] - start_xy[0]) * math.cos(heading) + (p[1] - start_xy[1]) * math.sin(heading)
+
+    start, samples = rec.hold(VelocityCommand(forward_m_s=speed_m_s), step_s, along)
+    report.steps.append(_response_step("drive forward", speed_m_s, fit_first_order(samples, start), step_s, 1.0,
+                                       "m/s"))
+    yaw = lambda: vehicle.telemetry().yaw_rad  # noqa: E731
+    for name, sign in (("turn left", -1.0), ("turn right", 1.0)):
+        rate = sign * math.radians(yaw_rate_deg_s)
+        start, samples = rec.hold(VelocityCommand(yaw_rate_rad_s=rate), step_s, yaw)
+        report.steps.append(_response_step(name, rate, fit_first_order(_unwrap(samples), start), step_s,
+                                           180 / math.pi, "deg/s"))
+
+    def speed() -> Optional[float]:
+        v = vehicle.telemetry().velocity_ned_m_s
+        return math.hypot(v[0], v[1]) if v is not None else None
+
+    _, samples = rec.hold(VelocityCommand.zero(), step_s, speed)
+    settled = [v for _, v in samples[len(samples) // 2:]]
+    still = max(settled) if settled else None
+    report.steps.append(Step("stop", still is not None and still < 0.1, 0.0, still, "m/s",
+                             "highest speed over the second half of the stop"))
+    vehicle.land()  # a ground robot's land: stop where it is
+
+
 def fly_test(vehicle: Vehicle, report: Report, cfg, height_m: float, yaw_rate_deg_s: float, climb_m_s: float,
              step_s: float) -> None:
+    if vehicle.kind == "ground":
+        drive_test(vehicle, report, cfg, yaw_rate_deg_s, step_s)
+        return
     vehicle.takeoff(height_m)
     alt = vehicle.telemetry().altitude_m
     report.steps.append(Step("takeoff", alt is not None and vehicle.telemetry().flying and alt >= 0.5 * height_m,

@@ -1,0 +1,146 @@
+"""Missions as pilots fly them, through the real pymavlink and MAVSDK stacks against the stand-ins: starting from
+the RC switch, ground robots from the command line, and teach-then-repeat on one autopilot without a restart."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+pytest.importorskip("pymavlink")
+
+from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
+from tnr_air.values import VelocityCommand  # noqa: E402
+from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
+from tnr_air.vehicles.mavlink import M, MavlinkVehicle  # noqa: E402
+from vehicle_helpers import cli_env, fly, free_port, mavlink_pair, quick_uav, run_cli  # noqa: E402
+
+
+def _backend(name: str):
+    if name == "mavsdk":
+        mavsdk = pytest.importorskip("mavsdk")
+        if not hasattr(mavsdk, "Configuration"):
+            pytest.skip("the MAVSDK backend needs mavsdk >= 4")
+        from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle
+
+        return MavsdkVehicle
+    return MavlinkVehicle
+
+
+# --- start from the RC switch ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("backend,flavour", [("mavlink", "ardupilot"), ("mavlink", "px4")])
+def test_the_pilot_starts_tnr_air_with_the_mode_switch_and_takes_it_back(backend, flavour):
+    Backend = _backend(backend)
+    peer, cfg = mavlink_pair(flavour, url="mavsdk" if backend == "mavsdk" else "pymavlink")
+    command_mode = "GUIDED" if flavour == "ardupilot" else "OFFBOARD"
+    try:
+        with Backend(cfg) as v:
+            started = []
+            waiter = threading.Thread(target=lambda: started.append(v.await_pilot_start()), daemon=True)
+            waiter.start()
+            time.sleep(1.0)
+            assert not started and not peer.armed  # it waits, and commands nothing, on the ground
+            peer.pilot_takeoff(1.5)  # the pilot takes off by hand and flies to the start
+            assert wait_until(lambda: peer.uav.altitude_m > 1.0, 5.0)
+            peer.pilot_sticks(forward_m_s=0.5)
+            time.sleep(1.0)
+            peer.pilot_sticks()
+            assert not started
+            peer.pilot_set_mode(command_mode)  # PX4 takes it: the zero setpoints were already streaming
+            waiter.join(timeout=5.0)
+            assert started == [f"the pilot selected {command_mode}"]
+            fly(v, VelocityCommand(yaw_rate_rad_s=math.radians(30)), 1.0)
+            assert peer.uav.yaw_rate() > math.radians(10)  # tnr-air commands now
+            peer.pilot_set_mode("LOITER" if flavour == "ardupilot" else "POSCTL")  # flipped back
+            assert wait_until(lambda: v.telemetry().pilot_override, 2.0)
+            n = peer.received_setpoints
+            time.sleep(0.3)
+            assert peer.received_setpoints == n  # control is back with the pilot, at once
+            with pytest.raises(VehicleError, match="pilot override"):
+                v.send_velocity(VelocityCommand(forward_m_s=0.3))
+        assert peer.uav.is_airborne()  # nothing landed over the pilot
+    finally:
+        peer.stop()
+
+
+def test_a_raised_rc_channel_starts_tnr_air_which_then_switches_to_guided():
+    peer, cfg = mavlink_pair("ardupilot")
+    try:
+        with MavlinkVehicle(cfg) as v:
+            peer.pilot_takeoff(1.5)
+            assert wait_until(lambda: peer.uav.altitude_m > 1.0, 5.0)
+            peer.pilot_set_channel(7, 1900)
+            assert v.await_pilot_start(channel=7) == "RC channel 7 raised"
+            assert peer.mode == "GUIDED" and v.telemetry().mode == "GUIDED" and v.commanding
+    finally:
+        peer.stop()
+
+
+def test_start_on_switch_is_refused_on_a_tello_and_through_mavsdk(tmp_path):
+    proc = run_cli("repeat", "--vehicle", "tello", "--start-on-switch", "--route", tmp_path / "r.db", timeout=60)
+    assert proc.returncode == 3 and "a Tello has no mode switch" in proc.stderr, proc.stderr
+    _backend("mavsdk")
+    from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle
+
+    peer, cfg = mavlink_pair("px4", url="mavsdk")
+    try:
+        with MavsdkVehicle(cfg) as v:
+            with pytest.raises(VehicleError, match="--vehicle mavlink for --start-on-switch"):
+                v.await_pilot_start()
+    finally:
+        peer.stop()
+
+
+# --- ground robots from the command line --------------------------------------------------------------------------
+
+def test_rover_check_drives_turns_and_stops_after_waiting_for_guided(tmp_path):
+    """Started together with the Rover: GUIDED is refused until its position estimate is ready; the check waits
+    as long as arming would, then drives forward, turns both ways and stops, with no takeoff and no altitude."""
+    port = free_port()
+    peer = MavlinkPeer("ardupilot", f"udpout:127.0.0.1:{port}", rover=True, position_estimate_after_s=5.0).start()
+    config = tmp_path / "ground.yaml"
+    config.write_text((__import__("pathlib").Path(__file__).parents[1] / "configs" / "ground.yaml").read_text()
+                      .replace("camera: \"0\"", "camera: \"\""))
+    out = tmp_path / "check.json"
+    try:
+        proc = run_cli("vehicle", "check", "--vehicle", "rover", "--config", config, "--connect",
+                       f"udpin:127.0.0.1:{port}", "--fly", "--step-s", "2.0", "--json", out, timeout=120)
+        report = json.loads(out.read_text())
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        names = [s["name"] for s in report["steps"]]
+        assert names[-5:] == ["take command", "drive forward", "turn left", "turn right", "stop"]
+        assert "takeoff" not in names and "climb" not in names
+        drive = report["steps"][names.index("drive forward")]
+        assert drive["measured"] == pytest.approx(0.5, rel=0.3)
+        assert (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED) in peer.acks
+        assert (M.MAV_CMD_NAV_TAKEOFF, M.MAV_RESULT_UNSUPPORTED) not in peer.acks  # never asked for a takeoff
+        assert "GUIDED" in peer.mode_history
+    finally:
+        peer.stop()
+
+
+def test_the_ground_adapter_waits_for_guided_while_the_rover_boots():
+    from ground.adapter import mavlink_rover
+    from tnr_air.config import load_config, replace
+
+    port = free_port()
+    peer = MavlinkPeer("ardupilot", f"udpout:127.0.0.1:{port}", rover=True, position_estimate_after_s=4.0).start()
+    cfg = load_config(__import__("pathlib").Path(__file__).parents[1] / "configs" / "ground.yaml")
+    cfg = replace(cfg, mavlink=replace(cfg.mavlink, connect=f"udpin:127.0.0.1:{port}", camera="",
+                                       heartbeat_timeout_s=3.0, arm_timeout_s=20.0))
+    try:
+        with mavlink_rover(cfg) as rover:
+            rover.takeoff()  # arm and take command: GUIDED is refused until the estimate is ready
+            assert "Flight mode change failed" in peer.statustexts and peer.mode == "GUIDED"
+            height = peer.uav.altitude_m
+            fly(rover, VelocityCommand(forward_m_s=0.5, right_m_s=0.4, down_m_s=-1.0), 1.5)
+            vn, ve, _ = peer.uav.velocity_ned()
+            assert vn > 0.3 and abs(ve) < 0.05 and peer.uav.altitude_m == height  # it drives, and only that
+    finally:
+        peer.stop()
