@@ -143,3 +143,18 @@ def test_the_flight_check_measures_a_lagging_tello_video(tmp_path):
     assert latency["measured"] == pytest.approx(0.6, abs=0.2), latency
     assert latency["ok"] and "tello.video_latency_s" in latency["note"]
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_the_response_fit_reads_a_slow_vehicle_that_was_still_moving_when_the_step_began():
+    """PX4 SIH's slow vertical response: the descent begins while the climb before it has not died away. The
+    fit must read the commanded -0.30 m/s, not a false alarm (the check once measured -0.13 m/s)."""
+    import numpy as np
+
+    from tnr_air.vehicles.preflight import fit_first_order
+
+    tau, rate, v0 = 0.9, -0.3, 0.2  # still climbing at 0.2 m/s when the descent is commanded
+    t = np.arange(0.0, 3.0, 0.1)
+    lag = tau * (1 - np.exp(-t / tau))
+    x = 2.0 + rate * (t - lag) + v0 * lag + np.random.default_rng(0).normal(0, 0.003, t.size)
+    measured, fitted_tau, _ = fit_first_order(list(zip(t + 100.0, x)), 100.0)
+    assert measured == pytest.approx(rate, abs=0.03) and fitted_tau == pytest.approx(tau, abs=0.25)

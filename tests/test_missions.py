@@ -144,3 +144,93 @@ def test_the_ground_adapter_waits_for_guided_while_the_rover_boots():
             assert vn > 0.3 and abs(ve) < 0.05 and peer.uav.altitude_m == height  # it drives, and only that
     finally:
         peer.stop()
+
+
+# --- teach, then repeat, on one autopilot that is never restarted -----------------------------------------------
+
+MISSION_CONFIG = """\
+camera: {width: 480, height: 360, hfov_deg: 82.6}
+odometry: {source: telemetry}
+safety: {max_forward_m_s: 1.0, max_yaw_rate_deg_s: 45.0, min_altitude_m: 0.5, max_altitude_m: 10.0}
+mavlink: {camera: sim, takeoff_height_m: 1.5, arm_timeout_s: 20.0, heartbeat_timeout_s: 5.0, takeoff_timeout_s: 20.0}
+"""
+
+
+def _keyboard(proc: subprocess.Popen, plan: list[tuple[str, float]]) -> None:
+    """A pilot at the keyboard: each key held (auto-repeat) for its seconds, then 'l' to land and finish."""
+    for keys, seconds in plan:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and proc.poll() is None:
+            try:
+                proc.stdin.write(keys)
+                proc.stdin.flush()
+            except (BrokenPipeError, ValueError):
+                return
+            time.sleep(0.1)
+    if proc.poll() is None:
+        proc.stdin.write("l")
+        proc.stdin.flush()
+
+
+def fly_back_to_the_start(connect: str) -> None:
+    """The scripted flight back to the route's start (the stand-in's NED origin, heading north)."""
+    from tnr_air.config import MavlinkConfig
+
+    with MavlinkVehicle(MavlinkConfig(connect=connect, takeoff_height_m=1.5, heartbeat_timeout_s=5.0)) as v:
+        v.takeoff()
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            t = v.telemetry()
+            n, e, _ = t.position_ned_m
+            yaw = t.yaw_rad
+            far = math.hypot(n, e)
+            if far < 0.2 and abs(math.remainder(yaw, 2 * math.pi)) < 0.05:
+                break
+            c, s = math.cos(yaw), math.sin(yaw)
+            speed = min(1.0, 0.8 * far)
+            fwd, right = (-n * c - e * s) / max(far, 1e-6) * speed, (n * s - e * c) / max(far, 1e-6) * speed
+            v.send_velocity(VelocityCommand(fwd, right, 0.0, -0.8 * math.remainder(yaw, 2 * math.pi)))
+            time.sleep(0.05)
+        v.land()
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_teach_check_return_and_repeat_on_one_autopilot(flavour, tmp_path):
+    """A keyboard teach, `vehicle check --fly`, the flight back to the start, and a full repeat to the end of
+    the route, on one stand-in autopilot that is never restarted (PX4: back in OFFBOARD after every landing)."""
+    port = free_port()
+    peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=2.0, land_m_s=2.0,
+                       max_lifetime_s=600.0).start()
+    connect = f"udpin:127.0.0.1:{port}"
+    config = tmp_path / f"{flavour}.yaml"
+    config.write_text(MISSION_CONFIG)
+    route = tmp_path / "route.db"
+    try:
+        teach = subprocess.Popen([sys.executable, "-m", "tnr_air.cli", "teach", "--vehicle", "mavlink", "--config",
+                                  str(config), "--connect", connect, "--input", "keyboard", "--route", str(route)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 env=cli_env())
+        assert wait_until(lambda: peer.in_command_mode and peer.uav.altitude_m > 1.0, 60.0), "no takeoff"
+        time.sleep(1.0)  # the teach loop runs
+        _keyboard(teach, [("w", 9.0), ("wd", 4.0), ("w", 7.0)])
+        out, _ = teach.communicate(timeout=60)
+        assert teach.returncode == 0, out
+        assert not peer.uav.is_airborne()
+        taught_end = peer.uav.pose()
+        assert math.hypot(taught_end.x_m, taught_end.y_m) > 6.0
+
+        check = run_cli("vehicle", "check", "--vehicle", "mavlink", "--config", config, "--connect", connect,
+                        "--fly", "--step-s", "2", timeout=120)
+        assert check.returncode == 0, check.stdout + check.stderr
+
+        fly_back_to_the_start(connect)
+        assert math.hypot(peer.uav.pose().x_m, peer.uav.pose().y_m) < 0.5 and not peer.uav.is_airborne()
+
+        repeat = run_cli("repeat", "--vehicle", "mavlink", "--config", config, "--connect", connect, "--route", route,
+                         "--max-seconds", "150", "--log", tmp_path / "repeat.mcap", timeout=300)
+        assert repeat.returncode == 0, repeat.stdout + repeat.stderr
+        assert "completed: end of the route" in repeat.stdout
+        end = peer.uav.pose()
+        assert math.hypot(end.x_m - taught_end.x_m, end.y_m - taught_end.y_m) < 1.5
+    finally:
+        peer.stop()

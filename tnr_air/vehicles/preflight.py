@@ -216,8 +216,12 @@ def camera_step(vehicle: Vehicle) -> Step:
 
 def fit_first_order(samples: list[tuple[float, float]], t0: float, max_tau_s: float = 3.0
                     ) -> Optional[tuple[float, float, float]]:
-    """Fit x(t) = a + r (t' - tau (1 - exp(-t' / tau))), t' = t - t0, to the samples of a step in the commanded
-    rate at t0: the steady-state rate r, the time constant tau and the RMS residual. None with too few samples."""
+    """Fit the response of a first-order lag to a step in the commanded rate at t0,
+
+        x(t) = a + r (t' - tau (1 - exp(-t'/tau))) + v0 tau (1 - exp(-t'/tau)),   t' = t - t0,
+
+    with v0 the rate the vehicle still had at t0 (it may not have come to rest after the step before): the
+    steady-state rate r, the time constant tau and the RMS residual. None with too few samples."""
     pts = [(t - t0, v) for t, v in samples if t >= t0]
     if len(pts) < 5 or pts[-1][0] - pts[0][0] <= 0.5:
         return None
@@ -225,11 +229,11 @@ def fit_first_order(samples: list[tuple[float, float]], t0: float, max_tau_s: fl
     x = np.array([p[1] for p in pts])
     best = None
     for tau in np.arange(0.0, max_tau_s + 1e-9, 0.02):
-        phi = t - tau * (1.0 - np.exp(-t / tau)) if tau > 0 else t
-        a = np.stack([phi, np.ones_like(phi)], axis=1)
+        lag = tau * (1.0 - np.exp(-t / tau)) if tau > 0 else np.zeros_like(t)
+        a = np.stack([t - lag, lag, np.ones_like(t)], axis=1)
         coef, *_ = np.linalg.lstsq(a, x, rcond=None)
         rms = float(np.sqrt(np.mean((a @ coef - x) ** 2)))
-        if best is None or rms < best[2]:
+        if best is None or rms < best[2] - 1e-12:
             best = (float(coef[0]), float(tau), rms)
     return best
 
