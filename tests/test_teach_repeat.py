@@ -140,3 +140,24 @@ def test_odometry_alignment_maps_odometry_into_the_route_frame():
     # the aligned position moves away, and the geofence sees it
     away = align.position(False, 7.5, (7.5 * math.cos(rot) - 6 * math.sin(rot), 7.5 * math.sin(rot) + 6 * math.cos(rot)))
     assert np.hypot(away[0] - 10.0, away[1] - 12.5) == pytest.approx(6.0, abs=1e-6)
+
+
+def test_odometry_alignment_is_not_bent_by_an_estimate_that_drifts_while_the_vehicle_hovers():
+    """PX4 SITL: the repeat hovered at the start for 55 s while its estimate crept along the route, then flew; at
+    the route's turn the geofence fired. Hovering adds no pairs, so the fit stays on the flown ones."""
+    from tnr_air.control.geofence import RouteCorridor
+    from tnr_air.repeat import OdometryAlignment
+
+    xy = np.array([(i * 0.5, 0.0) for i in range(21)] + [(10.0, j * 0.5) for j in range(1, 31)])  # a right turn
+    d = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    align = OdometryAlignment(d, np.c_[xy, np.zeros((len(xy), 2))])
+    corridor = RouteCorridor(xy)
+    rng = np.random.default_rng(0)
+    for k in range(550):  # hovering at the start, the estimate creeping 6 m on odometry noise
+        align.position(True, 6.0 * k / 550, rng.normal(0, 0.03, 2))
+    offsets = []
+    for s in np.arange(0.0, 24.0, 0.1):  # then the route, flown exactly, with the estimate right
+        q = align.position(True, s, (np.interp(s, d, xy[:, 0]), np.interp(s, d, xy[:, 1])))
+        if q is not None:
+            offsets.append(corridor.distance_m(*q))
+    assert max(offsets) < 1.0

@@ -125,14 +125,19 @@ class OdometryAlignment:
     tracks, each step pairs the odometry position with the taught position at the estimated distance; a 2-D
     rigid fit (Kabsch) over those pairs maps odometry into the route frame. Until the pairs span
     `min_span_m` (and while not tracking) there is no position and the geofence is not checked. A vehicle that
-    leaves the route shows up as odometry moving away from where the visual localisation says it is."""
+    leaves the route shows up as odometry moving away from where the visual localisation says it is.
+
+    A pair is taken only after the odometry has moved `min_step_m` since the last one: while the vehicle hovers
+    the estimate may still drift along the route (odometry noise), and a pile of pairs that all put one spot on
+    many places of the route would bend the fit."""
 
     def __init__(self, node_distances_m: np.ndarray, node_poses: np.ndarray, min_span_m: float = 4.0,
-                 window: int = 400):
+                 window: int = 400, min_step_m: float = 0.2):
         self.d = np.asarray(node_distances_m, float)
         self.xy = np.asarray(node_poses, float)[:, :2]
         self.min_span_m = min_span_m
         self.window = window
+        self.min_step_m = min_step_m
         self._odo: list[np.ndarray] = []
         self._route: list[np.ndarray] = []
 
@@ -141,7 +146,7 @@ class OdometryAlignment:
 
     def position(self, tracking: bool, distance_m: float, odo_xy) -> Optional[tuple[float, float]]:
         p = np.asarray(odo_xy, float)[:2]
-        if tracking:
+        if tracking and (not self._odo or np.linalg.norm(p - self._odo[-1]) >= self.min_step_m):
             self._odo.append(p)
             self._route.append(self.route_xy(distance_m))
             del self._odo[:-self.window], self._route[:-self.window]
