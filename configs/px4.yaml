@@ -20,3 +20,4 @@ mavlink:
   connect: udpin:0.0.0.0:14540
   camera: "0"
   takeoff_height_m: 3.0
+  # start_channel: 7     # --start-on-switch: channel 7 up starts tnr-air (or the pilot selects OFFBOARD)
