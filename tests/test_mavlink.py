@@ -19,7 +19,7 @@ from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import VELOCITY_YAW_RATE_MASK, M, MavlinkVehicle, connection_args, load_signing_key  # noqa: E402
 from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
-from vehicle_helpers import fly, free_port, mavlink_pair, quick_uav, run_cli, start_cli  # noqa: E402
+from vehicle_helpers import check_body_frame_motion, fly, free_port, mavlink_pair, quick_uav, run_cli, start_cli  # noqa: E402
 
 FLAVOURS = ("ardupilot", "px4")
 
@@ -136,19 +136,7 @@ def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour
             assert yaw1 - yaw0 > math.radians(25)  # positive yaw rate turns clockwise (seen from above)
             assert v.telemetry().yaw_rad == pytest.approx(yaw1, abs=0.2)
 
-            def course() -> float:  # direction of travel in NED, from the simulated vehicle's velocity
-                vn, ve, _ = peer.uav.velocity_ned()
-                return math.atan2(ve, vn)
-
-            fly(v, VelocityCommand(forward_m_s=1.0), 0.7)
-            yaw = peer.uav.pose().yaw_rad
-            assert math.hypot(*peer.uav.velocity_ned()[:2]) > 0.7
-            assert abs(math.remainder(course() - yaw, 2 * math.pi)) < 0.15  # forward = along the nose
-            fly(v, VelocityCommand(right_m_s=1.0), 0.7)
-            assert abs(math.remainder(course() - (yaw + math.pi / 2), 2 * math.pi)) < 0.2  # right = nose + 90 deg
-            alt = peer.uav.altitude_m
-            fly(v, VelocityCommand(down_m_s=-1.0), 0.6)
-            assert peer.uav.altitude_m - alt > 0.3  # negative down climbs
+            check_body_frame_motion(v, peer)
             assert peer.setpoint_masks == {VELOCITY_YAW_RATE_MASK}
             expected_frame = M.MAV_FRAME_BODY_OFFSET_NED if flavour == "ardupilot" else M.MAV_FRAME_BODY_NED
             assert peer.setpoint_frames == {expected_frame}

@@ -20,7 +20,7 @@ from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import M  # noqa: E402
 from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle, mavsdk_url  # noqa: E402
 from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
-from vehicle_helpers import fly, free_port, mavlink_pair, run_cli  # noqa: E402
+from vehicle_helpers import check_body_frame_motion, fly, free_port, mavlink_pair, run_cli  # noqa: E402
 
 
 def px4_pair(**cfg_kw):
@@ -92,19 +92,7 @@ def test_takeoff_then_body_frame_velocity_moves_the_vehicle_the_right_way():
             assert wait_until(lambda: abs(math.remainder(v.telemetry().yaw_rad - peer.uav.pose().yaw_rad,
                                                          2 * math.pi)) < 0.2, 0.5)
 
-            def course() -> float:  # direction of travel in NED, from the simulated vehicle's velocity
-                vn, ve, _ = peer.uav.velocity_ned()
-                return math.atan2(ve, vn)
-
-            fly(v, VelocityCommand(forward_m_s=1.0), 0.7)
-            yaw = peer.uav.pose().yaw_rad
-            assert math.hypot(*peer.uav.velocity_ned()[:2]) > 0.7
-            assert abs(math.remainder(course() - yaw, 2 * math.pi)) < 0.15  # forward = along the nose
-            fly(v, VelocityCommand(right_m_s=1.0), 0.7)
-            assert abs(math.remainder(course() - (yaw + math.pi / 2), 2 * math.pi)) < 0.2  # right = nose + 90 deg
-            alt = peer.uav.altitude_m
-            fly(v, VelocityCommand(down_m_s=-1.0), 0.6)
-            assert peer.uav.altitude_m - alt > 0.3  # negative down climbs
+            check_body_frame_motion(v, peer)
             assert peer.setpoint_frames == {M.MAV_FRAME_BODY_NED}  # PX4's body frame for offboard velocity
 
             # the caller goes quiet: the watchdog holds OFFBOARD with zero velocity, not the last command

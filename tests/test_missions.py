@@ -18,7 +18,7 @@ from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
 from tnr_air.values import VelocityCommand  # noqa: E402
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import M, MavlinkVehicle  # noqa: E402
-from vehicle_helpers import cli_env, fly, free_port, mavlink_pair, quick_uav, run_cli  # noqa: E402
+from vehicle_helpers import cli_env, fly, free_port, mavlink_pair, run_cli  # noqa: E402
 
 
 def _backend(name: str):

@@ -74,6 +74,26 @@ def fly(vehicle, cmd: VelocityCommand, seconds: float) -> None:
         time.sleep(0.05)
 
 
+def check_body_frame_motion(vehicle, peer) -> None:
+    """Forward flies along the nose, right 90 degrees clockwise of it, a negative down climbs: what a backend
+    sends must move the stand-in that way (body FRD)."""
+    import math
+
+    def course() -> float:  # direction of travel in NED, from the simulated vehicle's velocity
+        vn, ve, _ = peer.uav.velocity_ned()
+        return math.atan2(ve, vn)
+
+    fly(vehicle, VelocityCommand(forward_m_s=1.0), 0.7)
+    yaw = peer.uav.pose().yaw_rad
+    assert math.hypot(*peer.uav.velocity_ned()[:2]) > 0.7
+    assert abs(math.remainder(course() - yaw, 2 * math.pi)) < 0.15  # forward = along the nose
+    fly(vehicle, VelocityCommand(right_m_s=1.0), 0.7)
+    assert abs(math.remainder(course() - (yaw + math.pi / 2), 2 * math.pi)) < 0.2  # right = nose + 90 deg
+    alt = peer.uav.altitude_m
+    fly(vehicle, VelocityCommand(down_m_s=-1.0), 0.6)
+    assert peer.uav.altitude_m - alt > 0.3  # negative down climbs
+
+
 def cli_env() -> dict:
     return {**os.environ, "OMP_WAIT_POLICY": "PASSIVE", "PYTHONUNBUFFERED": "1"}
 
