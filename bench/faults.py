@@ -65,7 +65,9 @@ def fly(backend: str, flavour, fault: str, tmp: Path) -> dict:
     try:
         word = "hanging" if fault == "hang" else "flying"
         if not wait_until(lambda: any(x.startswith(word) for x in lines), 90.0, 0.05):
-            raise RuntimeError(f"{backend}/{flavour}: the flight did not start")
+            log.flush()
+            raise RuntimeError(f"{backend}/{flavour}: the flight did not start:\n"
+                               + (tmp / "flight.log").read_text()[-2000:])
         t0 = float(next(x for x in lines if x.startswith(word)).split()[1])
         if fault == "kill":
             time.sleep(max(0.0, t0 + 1.0 - time.monotonic()))

@@ -234,3 +234,43 @@ def test_teach_check_return_and_repeat_on_one_autopilot(flavour, tmp_path):
         assert math.hypot(end.x_m - taught_end.x_m, end.y_m - taught_end.y_m) < 1.5
     finally:
         peer.stop()
+
+
+def test_rc_teaching_records_while_the_pilots_switch_is_up(tmp_path):
+    """`teach --input rc --start-on-switch`: the pilot flies by hand; recording starts when channel 7 goes up
+    and the route is finished when it goes down; tnr-air commands nothing, lands nothing."""
+    from tnr_air.route import RouteMap
+
+    peer, cfg = mavlink_pair("px4")
+    config = tmp_path / "rc.yaml"
+    config.write_text(MISSION_CONFIG.replace("mavlink: {", "mavlink: {start_channel: 7, "))
+    route = tmp_path / "rc.db"
+    proc = subprocess.Popen([sys.executable, "-m", "tnr_air.cli", "teach", "--vehicle", "mavlink", "--config",
+                             str(config), "--connect", cfg.connect, "--input", "rc", "--start-on-switch", "--route",
+                             str(route)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=cli_env())
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    try:
+        peer.pilot_takeoff(1.5)
+        assert wait_until(lambda: any("waiting for the pilot" in x for x in lines), 60.0), lines
+        peer.pilot_sticks(forward_m_s=0.8)
+        time.sleep(2.0)  # flying to the start: not recorded yet
+        start = peer.uav.pose()
+        peer.pilot_set_channel(7, 1900)
+        time.sleep(6.0)
+        peer.pilot_sticks()
+        peer.pilot_set_channel(7, 1100)
+        proc.wait(timeout=60)
+        out = "".join(lines)
+        assert proc.returncode == 0, out
+        assert peer.uav.is_airborne() and peer.received_setpoints == 0  # the pilot's flight throughout
+        with RouteMap.open(route) as r:
+            assert len(r) >= 3 and r.complete
+            assert r.poses()[0, 0] == pytest.approx(start.x_m, abs=1.0)  # recording began at the switch
+            assert r.distances[-1] == pytest.approx(0.8 * 6.0, rel=0.35)
+            speeds = r.commands().velocity[:, 0]
+            assert speeds.max() == pytest.approx(0.8, abs=0.15)  # what the pilot flew, as the profile
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        peer.stop()

@@ -89,6 +89,7 @@ class AutopilotVehicle(Vehicle):
         self._override_reason = ""
         self._asked_mode = ""  # the mode tnr-air asked for last, to tell its own changes from others'
         self._keepalive: Optional[KeepAlive] = None
+        self._took_off = False  # tnr-air took off (and has not landed since)
 
     # --- modes ----------------------------------------------------------------------------------------------
 
@@ -182,6 +183,11 @@ class AutopilotVehicle(Vehicle):
     def _take_command(self) -> None:
         """The pilot selected the command mode: command from now on."""
         raise NotImplementedError
+
+    def lands_on_exit(self) -> bool:
+        """Only a vehicle that tnr-air flies: one the pilot flies (RC teaching, waiting for the switch, after an
+        override) is never landed under the pilot."""
+        return self.telemetry().flying and (self._engaged or self._took_off)
 
     # --- commanding -----------------------------------------------------------------------------------------
 

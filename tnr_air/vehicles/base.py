@@ -64,6 +64,10 @@ class Vehicle(abc.ABC):
     def hover(self) -> None:
         self.send_velocity(VelocityCommand.zero())
 
+    def lands_on_exit(self) -> bool:
+        """Whether leaving the `with` block should land: when the vehicle flies under tnr-air's command."""
+        return self.telemetry().flying
+
     def __enter__(self) -> "Vehicle":
         self.connect()
         return self
@@ -73,7 +77,7 @@ class Vehicle(abc.ABC):
             if exc_type is not None:
                 log.error("%s: leaving on %s: %s; landing", self.name, exc_type.__name__, exc)
             self.hover()
-            if self.telemetry().flying:
+            if self.lands_on_exit():
                 self.land()
         except Exception:  # landing must not hide the original error
             log.exception("%s: landing on exit failed", self.name)

@@ -484,6 +484,7 @@ class MavlinkVehicle(AutopilotVehicle):
             result = self._command_ack(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
             if result != M.MAV_RESULT_ACCEPTED:
                 raise self._refusal("the takeoff", result_name(result), attempt_t)
+        self._took_off = True
         wait_for_takeoff(self, target, self.cfg.takeoff_timeout_s)
         self.engage()
 
@@ -578,6 +579,7 @@ class MavlinkVehicle(AutopilotVehicle):
             self._engaged = was_engaged  # still in command: keep hovering
             raise self._refusal("to land", result_name(result), attempt_t)
         self._streaming = False
+        self._took_off = False
         if not wait_until(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
             raise VehicleError(f"{self.flavour}: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
 

@@ -402,6 +402,7 @@ class MavsdkVehicle(AutopilotVehicle):
             self._action.takeoff()
         except action_mod.ActionError as exc:
             raise self._refusal("the takeoff", exc.result.name, attempt_t) from exc
+        self._took_off = True
         wait_for_takeoff(self, target_m, self.cfg.takeoff_timeout_s)
         self.engage()
 
@@ -474,6 +475,7 @@ class MavsdkVehicle(AutopilotVehicle):
             self._engaged = was_engaged  # still in command: keep hovering
             raise self._refusal("to land", exc.result.name, attempt_t) from exc
         self._drop_offboard()
+        self._took_off = False
         if not wait_until(lambda: not self.telemetry().flying, self.cfg.takeoff_timeout_s):
             raise VehicleError(f"px4: still flying {self.cfg.takeoff_timeout_s:.0f} s after LAND")
 
