@@ -57,8 +57,9 @@ def fly(backend: str, flavour, fault: str, tmp: Path) -> dict:
         args += ["--hang-after", 2.0]
     env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
     log = open(tmp / "flight.log", "a")  # the flight's own log, for a run that goes wrong
-    proc = subprocess.Popen([sys.executable, str(SCRIPT), backend, connect, str(tmp / f"{backend}{flavour}.db"),
-                             *map(str, args)], stdout=subprocess.PIPE, stderr=log, text=True, env=env)
+    route = tmp / f"{backend}-{flavour}-{fault}-{time.monotonic_ns()}.db"  # a route is never overwritten
+    proc = subprocess.Popen([sys.executable, str(SCRIPT), backend, connect, str(route), *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=log, text=True, env=env)
     lines: list[str] = []
     threading.Thread(target=lambda: lines.extend(x.strip() for x in proc.stdout), daemon=True).start()
     count = (lambda: len(peer.rc_history)) if backend == "tello" else (lambda: peer.received_setpoints)
