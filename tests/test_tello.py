@@ -14,7 +14,7 @@ from tnr_air.config import TelloConfig  # noqa: E402
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.standins.tello_peer import TelloPeer  # noqa: E402
-from vehicle_helpers import free_port, quick_uav, run_cli, tello_config_yaml, tello_pair  # noqa: E402
+from vehicle_helpers import fly, free_port, quick_uav, run_cli, tello_config_yaml, tello_pair  # noqa: E402
 from tnr_air.vehicles.tello import TelloVehicle, rc_from_velocity  # noqa: E402
 
 
@@ -160,3 +160,23 @@ def test_vehicle_check_fly_against_the_stand_in(tmp_path):
     assert yaw_left["commanded"] < 0 and yaw_left["measured"] < 0 and yaw_left["unit"] == "deg/s"
     assert "commanded" in proc.stdout and "measured" in proc.stdout  # the table
     assert not peer.flying
+
+
+def test_a_video_lag_that_the_config_does_not_know_is_measured_in_flight(state_port):
+    """The stream lags 1.2 s (tello.video_latency_s says 0): once the vehicle has yawed, the backend stamps its
+    frames 1.2 s old, and the safety layer sees them as stale."""
+    peer, cfg = make(state_port, video=True, video_delay_s=1.2)
+    try:
+        with TelloVehicle(cfg) as tello:
+            assert wait_until(lambda: tello.latest_frame() is not None, 5.0)
+            tello.takeoff()
+            assert tello.video_latency_s() == 0.0
+            for sign in (1, -1, 1, -1):
+                fly(tello, VelocityCommand(yaw_rate_rad_s=sign * math.radians(40)), 2.0)
+            fly(tello, VelocityCommand.zero(), 3.0)
+            assert wait_until(lambda: tello.latency.latency_s is not None, 6.0)
+            assert tello.video_latency_s() == pytest.approx(1.2, abs=0.25)
+            frame = tello.latest_frame()
+            assert time.monotonic() - frame.stamp == pytest.approx(1.2, abs=0.3)
+    finally:
+        peer.stop()

@@ -277,6 +277,7 @@ class TelloConfig:
     # the video stream's lag behind the state packets (measured by `tnr-air vehicle check --fly`); frames are
     # stamped this much before their arrival, so that the safety layer sees their real age
     video_latency_s: float = 0.0
+    video_hfov_deg: float = 82.6  # the camera's field of view, for the lag measured in flight (the Tello's 82.6)
     response_timeout_s: float = 7.0
     takeoff_timeout_s: float = 20.0
     retry_count: int = 3
@@ -292,6 +293,11 @@ class TelloConfig:
     rc_per_m_s_up: float = 100.0
     rc_per_deg_s_yaw: float = 1.0
 
+    @property
+    def video_focal_px(self) -> float:
+        """The focal length in pixels at the 160-pixel width the lag is measured at (from video_hfov_deg)."""
+        return 80.0 / math.tan(math.radians(self.video_hfov_deg) / 2)
+
     def validate(self, key: str) -> None:
         _check(bool(self.host), f"{key}.host", "must not be empty")
         for name in ("command_port", "state_port", "video_port"):
@@ -303,6 +309,7 @@ class TelloConfig:
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         _check(self.retry_count >= 1, f"{key}.retry_count", "must be at least 1")
         _check(0 <= self.video_latency_s <= 10, f"{key}.video_latency_s", "must be in [0, 10] s")
+        _check(10 <= self.video_hfov_deg < 180, f"{key}.video_hfov_deg", "must be in [10, 180) degrees")
         _check(self.hang_timeout_s > self.command_timeout_s, f"{key}.hang_timeout_s",
                "must exceed command_timeout_s")
         _check(0 <= self.low_battery_pct < 100, f"{key}.low_battery_pct", "must be in [0, 100)")

@@ -12,8 +12,8 @@ then, while `active()` says the backend is commanding, hands `send(cmd)` the com
 
 The backend's own blocking actions (takeoff, landing) run inside `paused()`: nothing is sent and the dead-man
 does not count meanwhile, and its timer starts again when they end; inside `holding()` (waiting for the
-autopilot to accept the command mode) sending goes on and only the dead-man waits. The thread is a daemon with a stop event,
-so when tnr-air dies nothing keeps flowing and the autopilot's failsafe acts within its own timeout.
+autopilot to accept the command mode) sending goes on and only the dead-man waits. The thread is a daemon with
+a stop event, so when tnr-air dies nothing keeps flowing and the autopilot's failsafe acts within its own timeout.
 """
 
 from __future__ import annotations

@@ -83,3 +83,56 @@ def measure_latency(frames: Sequence[tuple[float, np.ndarray]], yaws: Sequence[t
     if best is None or best[1] < MIN_CORRELATION:
         return None
     return LatencyMeasurement(best[0], best[1], float(grid[-1] - grid[0]), len(frames))
+
+
+class LatencyTracker:
+    """The video's lag measured on the go: the last `window_s` of small grey frames (by arrival time) and yaw
+    samples, and every `every_s` a measurement over them in a thread of its own. `latency_s` is the newest
+    confident measurement (None until one), so a stream whose lag grows in flight is seen as soon as the vehicle
+    yaws (it does so in every turn, and correcting its heading)."""
+
+    def __init__(self, fx_px: float, window_s: float = 20.0, every_s: float = 5.0, max_lag_s: float = 5.0):
+        import threading
+        from collections import deque
+
+        self.fx_px = fx_px
+        self.window_s = window_s
+        self.every_s = every_s
+        self.max_lag_s = max_lag_s
+        self._frames: deque = deque()
+        self._yaws: deque = deque()
+        self._lock = threading.Lock()
+        self._busy = threading.Event()
+        self._last_t = 0.0
+        self.latency_s: Optional[float] = None
+        self.last: Optional[LatencyMeasurement] = None
+
+    def add_frame(self, arrival_s: float, image: np.ndarray) -> None:
+        h, w = image.shape[:2]
+        small = cv2.resize(image, (WORK_WIDTH, max(8, int(round(h * WORK_WIDTH / w)))), interpolation=cv2.INTER_AREA)
+        with self._lock:
+            self._frames.append((arrival_s, small))
+            while self._frames and arrival_s - self._frames[0][0] > self.window_s:
+                self._frames.popleft()
+        if arrival_s - self._last_t >= self.every_s and not self._busy.is_set():
+            self._last_t = arrival_s
+            self._busy.set()
+            import threading
+
+            threading.Thread(target=self._measure, name="latency", daemon=True).start()
+
+    def add_yaw(self, stamp_s: float, yaw_rad: float) -> None:
+        with self._lock:
+            self._yaws.append((stamp_s, yaw_rad))
+            while self._yaws and stamp_s - self._yaws[0][0] > self.window_s + self.max_lag_s:
+                self._yaws.popleft()
+
+    def _measure(self) -> None:
+        try:
+            with self._lock:
+                frames, yaws = list(self._frames), list(self._yaws)
+            m = measure_latency(frames, yaws, self.fx_px, self.max_lag_s)
+            if m is not None:
+                self.last, self.latency_s = m, m.latency_s
+        finally:
+            self._busy.clear()

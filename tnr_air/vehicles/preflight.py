@@ -366,7 +366,7 @@ def latency_step(vehicle: Vehicle, cfg, rec: FlightRecorder) -> Step:
         return Step("camera latency", True, unit="s", note="no camera configured")
     if not rec.frames:
         return Step("camera latency", False, unit="s", note="no camera frames in flight")
-    fx = cfg.camera.focal_x
+    fx = cfg.camera.focal_x * WORK_WIDTH / cfg.camera.width  # the recorded frames are WORK_WIDTH wide
     m = measure_latency(rec.frames, rec.yaws, fx)
     configured = cfg.tello.video_latency_s if vehicle.name == "tello" else 0.0
     if m is None:

@@ -10,8 +10,10 @@ last command.
 
 Video: a Tello that answers commands but sends no video still connects (`video_error` says why there is none),
 so that `tnr-air vehicle check` can report everything else; the loops refuse to take off without a frame.
-Frames are stamped with their arrival time minus `video_latency_s` (the stream's lag, measured by `tnr-air
-vehicle check --fly`), so that the safety layer sees how old a picture really is.
+Frames are stamped with their arrival time minus the stream's lag, so that the safety layer sees how old a
+picture really is: `video_latency_s` (measured by `tnr-air vehicle check --fly`), or the lag measured in flight
+(tnr_air/vehicles/latency.py: the picture's pan against the state's yaw, whenever the vehicle yaws), whichever
+is larger.
 
 djitellopy binds its command-reply and state sockets once per process, at module level, on the ports set in
 its class attributes when the first `Tello` is made; a later backend in the same process must use the same
@@ -75,6 +77,7 @@ class TelloVehicle(Vehicle):
         self._frame: Optional[Frame] = None
         self._frame_seq = 0
         self.video_error = ""  # why there is no video ('' while there is, or none was asked for)
+        self.latency = None  # LatencyTracker while the video runs
 
     # --- connection -----------------------------------------------------------------------------------------
 
@@ -102,6 +105,9 @@ class TelloVehicle(Vehicle):
             self._keepalive.start()
             if cfg.video:
                 try:
+                    from tnr_air.vehicles.latency import LatencyTracker
+
+                    self.latency = LatencyTracker(cfg.video_focal_px)
                     self._start_video(dt)
                 except VehicleError as exc:  # the rest of the Tello works: report it, refuse to fly on it
                     self.video_error = str(exc)
@@ -311,6 +317,8 @@ class TelloVehicle(Vehicle):
             self._last_state = state
             self._last_state_t = time.monotonic()
             self._state_times.append(self._last_state_t)
+            if self.latency is not None and isinstance(state.get("yaw"), (int, float)):
+                self.latency.add_yaw(self._last_state_t, math.radians(state["yaw"]))
             return True
         return False
 
@@ -335,8 +343,16 @@ class TelloVehicle(Vehicle):
             if first and not image.any():  # djitellopy's placeholder before the first decoded frame
                 return
             self._frame_seq += 1
+            arrival = time.monotonic()
+            if self.latency is not None:
+                self.latency.add_frame(arrival, image)
             # the picture was taken the stream's lag before it arrived
-            self._frame = Frame(image=image, stamp=time.monotonic() - self.cfg.video_latency_s, seq=self._frame_seq)
+            self._frame = Frame(image=image, stamp=arrival - self.video_latency_s(), seq=self._frame_seq)
+
+    def video_latency_s(self) -> float:
+        """The stream's lag: the configured one, or the one measured in flight when that is larger."""
+        measured = self.latency.latency_s if self.latency is not None else None
+        return max(self.cfg.video_latency_s, measured or 0.0)
 
     # --- readings -------------------------------------------------------------------------------------------
 
