@@ -1,9 +1,10 @@
 """How late a camera's pictures arrive, measured from motion: while the vehicle yaws, the picture pans, and it
 pans as late after the telemetry's yaw as the video lags.
 
-The picture's yaw rate comes from the shift between consecutive frames (OpenCV's phase correlation on small grey
-images: a yaw to the right pans the scene to the left), the telemetry's from its yaw angle; the lag is where the
-two series, resampled on one time grid, correlate best. It needs yawing in the recording (the preflight check's
+The picture's yaw angle is the sum of the shifts between consecutive frames (OpenCV's phase correlation on small
+grey images: a yaw to the right pans the scene to the left), the telemetry's is its unwrapped yaw; both are
+resampled on one time grid and turned into rates over 0.3 s (samples stamped on arrival come in bursts, and rates
+between neighbours a few ms apart are noise), and the lag is where the two rate series correlate best. It needs yawing in the recording (the preflight check's
 yaw steps) and says so (None) when the correlation is too weak to trust.
 """
 
@@ -17,6 +18,7 @@ import cv2
 import numpy as np
 
 GRID_S = 0.05  # resampling step of both series
+RATE_WINDOW_S = 0.3  # yaw rates are angle differences over this long
 WORK_WIDTH = 160  # frames are shrunk to this width before the phase correlation
 MIN_CORRELATION = 0.6
 
@@ -29,52 +31,67 @@ class LatencyMeasurement:
     frames: int
 
 
-def image_yaw_rates(frames: Sequence[tuple[float, np.ndarray]], fx_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """(times, yaw rates in rad/s, positive right) between consecutive frames (stamp, RGB image)."""
-    times, rates = [], []
+def image_yaw_angles(frames: Sequence[tuple[float, np.ndarray]], fx_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps, yaw angle in rad since the first frame, positive right): the shifts between consecutive frames
+    (stamp, RGB image), summed."""
+    times, angles = [], []
     prev = None
     for stamp, image in frames:
         h, w = image.shape[:2]
         scale = WORK_WIDTH / w
         grey = cv2.resize(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), (WORK_WIDTH, max(8, int(round(h * scale)))),
                           interpolation=cv2.INTER_AREA).astype(np.float32)
-        if prev is not None and stamp > prev[0]:
+        if prev is None:
+            times.append(stamp)
+            angles.append(0.0)
+        elif stamp > prev[0]:
             (dx, _dy), _response = cv2.phaseCorrelate(prev[1], grey)
-            # yawing right pans the scene left (dx < 0): yaw rate = -atan(dx / fx) per second
-            times.append(0.5 * (stamp + prev[0]))
-            rates.append(-math.atan(dx / scale / fx_px) / (stamp - prev[0]))
+            # yawing right pans the scene left (dx < 0)
+            times.append(stamp)
+            angles.append(angles[-1] - math.atan(dx / scale / fx_px))
+        else:
+            continue
         prev = (stamp, grey)
-    return np.array(times), np.array(rates)
+    return np.array(times), np.array(angles)
 
 
-def telemetry_yaw_rates(yaws: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
-    """(times, yaw rates in rad/s) from (stamp, yaw) samples, unwrapped; repeated stamps are dropped."""
-    t, rates = [], []
-    for (t0, y0), (t1, y1) in zip(yaws[:-1], yaws[1:]):
-        if t1 > t0:
-            t.append(0.5 * (t0 + t1))
-            rates.append(math.remainder(y1 - y0, 2 * math.pi) / (t1 - t0))
-    return np.array(t), np.array(rates)
+def telemetry_yaw_angles(yaws: Sequence[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps, unwrapped yaw in rad) from (stamp, yaw) samples; repeated stamps are dropped."""
+    times, angles = [], []
+    for stamp, yaw in yaws:
+        if times and stamp <= times[-1]:
+            continue
+        angles.append(yaw if not angles else angles[-1] + math.remainder(yaw - angles[-1], 2 * math.pi))
+        times.append(stamp)
+    return np.array(times), np.array(angles)
+
+
+def _rates(at: np.ndarray, times: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Yaw rates at the instants `at`, each the angle's change over RATE_WINDOW_S around it: samples that
+    arrive in bursts (stamped on arrival, a few ms apart) would give huge rates between neighbours, while the
+    angles they reach are right."""
+    h = RATE_WINDOW_S / 2
+    return (np.interp(at + h, times, angles) - np.interp(at - h, times, angles)) / RATE_WINDOW_S
 
 
 def measure_latency(frames: Sequence[tuple[float, np.ndarray]], yaws: Sequence[tuple[float, float]], fx_px: float,
                     max_lag_s: float = 5.0) -> Optional[LatencyMeasurement]:
     """The video's lag behind the telemetry, or None when the recording holds too little yawing to tell."""
-    ti, ri = image_yaw_rates(frames, fx_px)
-    tt, rt = telemetry_yaw_rates(yaws)
+    ti, ai = image_yaw_angles(frames, fx_px)
+    tt, at = telemetry_yaw_angles(yaws)
     if ti.size < 10 or tt.size < 10:
         return None
     grid = np.arange(max(ti[0], tt[0]), ti[-1], GRID_S)
     if grid.size < 20:
         return None
-    image = np.interp(grid, ti, ri)
+    image = _rates(grid, ti, ai)
     best = None
     for lag in np.arange(0.0, max_lag_s + 1e-9, GRID_S):
         shifted = grid - lag  # what the telemetry said `lag` before each image
         keep = shifted >= tt[0]
         if keep.sum() < 20:
             break
-        a, b = image[keep], np.interp(shifted[keep], tt, rt)
+        a, b = image[keep], _rates(shifted[keep], tt, at)
         if a.std() < 1e-6 or b.std() < 0.02:  # no yawing in this part of the recording
             continue
         c = float(np.corrcoef(a, b)[0, 1])
