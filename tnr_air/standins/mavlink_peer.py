@@ -29,7 +29,7 @@ and a takeoff is answered MAV_RESULT_UNSUPPORTED.
 PX4: custom_mode = main_mode << 16 | sub_mode << 24 (MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 with sub modes
 READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6; OFFBOARD 6); it streams by default; OFFBOARD is
 refused unless setpoints are already streaming, and it leaves OFFBOARD when they stop for more than
-`offboard_timeout_s` (COM_OF_LOSS_T) for the mode COM_OBL_RC_ACT names (Hold by default here); NAV_TAKEOFF climbs
+`offboard_timeout_s` (COM_OF_LOSS_T, 1 s as in PX4) for the mode COM_OBL_RC_ACT names (Hold by default here); NAV_TAKEOFF climbs
 in AUTO.TAKEOFF and ends the takeoff (Hold) at `takeoff_settle_fraction` of MIS_TAKEOFF_ALT, as PX4 SIH settles
 short of it; its vertical response is slow (first-order, 0.9 s). After a landing it goes back to the mode it
 was in before (OFFBOARD, when tnr-air landed it from there), where it refuses to arm
@@ -98,7 +98,7 @@ HOME_LAT_E7, HOME_LON_E7, HOME_AMSL_M = 501020000, 143930000, 380.0
 
 class MavlinkPeer(StandIn):
     def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
-                 offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
+                 offboard_timeout_s: float = 1.0, climb_m_s: float = 1.5, land_m_s: float = 1.0,
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
                  message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False,
                  boot_s: float = 0.0, rc_start_s: Optional[float] = None, rc_mode: Optional[str] = None,

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import threading
 import time
 from typing import Callable, Iterator, Optional
@@ -27,6 +28,8 @@ from typing import Callable, Iterator, Optional
 from tnr_air.values import VelocityCommand
 
 log = logging.getLogger(__name__)
+
+STALL_WARNING_S = 0.3  # a longer gap in the command stream is logged
 
 
 class HandedBack(RuntimeError):
@@ -56,6 +59,8 @@ class KeepAlive:
         self._handed_back = ""
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
+        self._last_send_t: Optional[float] = None
+        self._last_stall_warning_t = -math.inf
 
     # --- the caller's side ---------------------------------------------------------------------------------
 
@@ -134,12 +139,23 @@ class KeepAlive:
             except Exception:  # the keep-alive must keep watching
                 log.exception("%s: keep-alive step failed", self.name)
 
+    def _note_gap(self, now: float) -> None:
+        """Warn (at most every 10 s) when the stream had a gap: an overloaded computer starves this thread, and
+        an autopilot leaves its command mode after its own timeout (PX4: COM_OF_LOSS_T, 1 s by default)."""
+        gap = now - self._last_send_t if self._last_send_t is not None else 0.0
+        self._last_send_t = now
+        if gap > max(STALL_WARNING_S, 3 * self.period_s) and now - self._last_stall_warning_t > 10.0:
+            self._last_stall_warning_t = now
+            log.warning("%s: no command sent for %.2f s (every %.2f s expected): is the computer overloaded?",
+                        self.name, gap, self.period_s)
+
     def _tick(self, now: float) -> None:
         if self._housekeeping is not None:
             self._housekeeping(now)
         hung = None
         with self.lock:
             if self._paused or self._handed_back or not self._active():
+                self._last_send_t = None  # a gap while not commanding is no stall
                 return
             silent_s = now - self._cmd_t
             if silent_s > self.hang_timeout_s and not self._holding:
@@ -148,6 +164,7 @@ class KeepAlive:
                 self._handed_back = hung
             else:
                 self._send(self._cmd if silent_s <= self.command_timeout_s else VelocityCommand.zero())
+                self._note_gap(now)
         if hung is not None:
             log.error("%s: %s; handing the vehicle back", self.name, hung)
             try:
