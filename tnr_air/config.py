@@ -257,6 +257,7 @@ class Config:
     tello: "TelloConfig" = field(default_factory=lambda: TelloConfig())
     mavlink: "MavlinkConfig" = field(default_factory=lambda: MavlinkConfig())
     localize: "LocalizeConfig" = field(default_factory=lambda: LocalizeConfig())
+    lateral: "LateralConfig" = field(default_factory=lambda: LateralConfig())
     control: "ControlConfig" = field(default_factory=lambda: ControlConfig())
     safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
 
@@ -509,6 +510,45 @@ class LocalizeConfig:
         _check(self.lost_after_updates >= 1, f"{key}.lost_after_updates", "must be at least 1")
         _check(self.candidate_window_m > 0, f"{key}.candidate_window_m", "must be positive")
         _check(self.candidate_max_nodes >= 3, f"{key}.candidate_max_nodes", "must be at least 3")
+
+
+@dataclass(frozen=True)
+class LateralConfig:
+    """The sideways offset from the taught path, from parallax against the taught images
+    (tnr_air/localize/lateral.py; docs/repeat.md)."""
+
+    min_points: int = 15  # fewer 2-D/3-D correspondences (or triangulated points): no measurement
+    min_baseline_m: float = 0.3  # a taught pair closer than this (a turn on the spot) gives no depth
+    max_baseline_m: float = 4.0
+    pair_threshold_px: float = 1.0  # essential-matrix inlier threshold between two taught images
+    max_pair_direction_error_deg: float = 20.0  # the pair's direction of travel must agree with odometry ...
+    max_pair_turn_error_deg: float = 5.0  # ... and so must its turn
+    min_depth_m: float = 0.2
+    max_depth_m: float = 60.0
+    min_parallax_deg: float = 1.0  # a point seen at a smaller angle between the pair has no usable depth
+    robust_px: float = 2.0  # Cauchy scale of the pose fit: residuals well beyond this barely count
+    std_scale: float = 1.0  # the fit's standard deviation times this is the measurement's
+    max_measurement_std_m: float = 0.15  # a less certain measurement is not used (far or flat scene)
+    max_std_m: float = 0.1  # the fused offset is steered by only while its standard deviation is below this
+    gate_sigma: float = 4.0  # a measurement further than this many sigma from the prediction is rejected ...
+    reset_after_rejections: int = 5  # ... unless this many come in a row (then the filter starts again)
+    offset_noise_m_per_sqrt_s: float = 0.03  # random walk of the offset the model does not explain
+    drift_noise_m_s_per_sqrt_s: float = 0.03  # how fast the drift (wind) may change
+    initial_drift_std_m_s: float = 0.1
+
+    def validate(self, key: str) -> None:
+        _check(self.min_points >= 6, f"{key}.min_points", "must be at least 6 (a pose has 6 unknowns)")
+        _check(0 < self.min_baseline_m < self.max_baseline_m, f"{key}.min_baseline_m",
+               "must satisfy 0 < min_baseline_m < max_baseline_m")
+        _check(0 < self.min_depth_m < self.max_depth_m, f"{key}.min_depth_m",
+               "must satisfy 0 < min_depth_m < max_depth_m")
+        for name in ("pair_threshold_px", "max_pair_direction_error_deg", "max_pair_turn_error_deg", "robust_px",
+                     "std_scale", "max_measurement_std_m", "max_std_m", "gate_sigma"):
+            _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
+        for name in ("min_parallax_deg", "offset_noise_m_per_sqrt_s", "drift_noise_m_s_per_sqrt_s",
+                     "initial_drift_std_m_s"):
+            _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
+        _check(self.reset_after_rejections >= 1, f"{key}.reset_after_rejections", "must be at least 1")
 
 
 @dataclass(frozen=True)

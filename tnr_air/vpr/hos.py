@@ -165,6 +165,21 @@ class HistogramOfShifts:
         with torch.inference_mode():
             return self._compare(query, padded)
 
+    def mutual_matches(self, query: Features, ref: Features) -> tuple[np.ndarray, np.ndarray]:
+        """One-to-one matches between a query and one reference: mutual nearest neighbours with cosine at least
+        `min_similarity`, whatever `neighbours` says (geometry needs a single partner per point). Returns the
+        matched keypoint indices into the query and into the reference, (P,) each."""
+        none = np.zeros(0, np.int64)
+        if len(query) == 0 or len(ref) == 0:
+            return none, none
+        if ref.dim != query.dim:
+            raise ValueError(f"query has {query.dim}-D descriptors, the reference {ref.dim}-D")
+        padded = PaddedFeatures.stack([ref], dim=query.dim, device=self.device)
+        with torch.inference_mode():
+            q_idx, r_idx, ok = self._mutual_matches(torch.from_numpy(query.descriptors).to(self.device), padded)
+        keep = ok[0]
+        return q_idx[0][keep].cpu().numpy(), r_idx[0][keep].cpu().numpy()
+
     def _similarity_blocks(self, qdesc: torch.Tensor, ref: PaddedFeatures):
         """(k0, k1, (N, k1 - k0, M) cosine similarities) for consecutive blocks of references (minus
         `_LOW_PRECISION_OFFSET` in low precision). A block takes about `_BLOCK_BYTES`: on a CPU the full

@@ -1,0 +1,386 @@
+"""The repeat camera's sideways offset from the taught path, from parallax against the taught images.
+
+A heading error shifts near and far features alike; a sideways offset shifts near features more than far ones.
+So the offset is measurable wherever the taught view holds features at known, different depths:
+
+1. Structure of a taught node (once per node, cached): the node and a neighbouring node are a stereo pair. Their
+   relative pose comes from the images (essential matrix with the camera intrinsics, OpenCV's USAC), checked
+   against the odometry of the teach flight (direction of travel, turn between them) and scaled by the
+   odometry baseline. The matched keypoints are triangulated into 3-D points in the node's camera frame (x right,
+   y down, z along the optical axis), keeping those seen at enough parallax.
+2. Measurement (per frame): the query's keypoints matched to the node's (mutual nearest neighbours) give 2-D/3-D
+   correspondences; the query camera's pose relative to the node (centre C, rotation R) is the robust
+   least-squares fit of their projections (Gauss-Newton with Cauchy weights, from the heading the image shift
+   gives). C_x is the offset to the right of the taught camera; its standard deviation comes from the fit's
+   covariance. The offset is not observable when C_x and the heading explain the matches alike (all points
+   far or at one depth) or when too few points match: the covariance then grows, and a measurement less
+   certain than `max_measurement_std_m` is not used.
+3. Fusion (`LateralFilter`): a Kalman filter over (offset, drift): between frames the offset moves by the body's
+   own lateral velocity plus its forward speed times the measured heading error plus a drift (wind, slowly
+   varying); measurements further than `gate_sigma` standard deviations from the prediction are rejected.
+
+Signs: offset > 0 means the vehicle is to the right of the taught path (body FRD, right positive), so a
+multirotor corrects it with a negative `right_m_s`. docs/repeat.md derives it and lists the limits.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from tnr_air.config import CameraConfig, LateralConfig
+from tnr_air.features.base import Features
+
+
+def camera_matrix(camera: CameraConfig) -> np.ndarray:
+    cx, cy = camera.principal
+    return np.array([[camera.focal_x, 0.0, cx], [0.0, camera.focal_y, cy], [0.0, 0.0, 1.0]])
+
+
+def yaw_rotation(heading_rad: float) -> np.ndarray:
+    """R taking node-camera coordinates to those of a camera turned right by `heading_rad` (about camera y, down)."""
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+
+
+def heading_of(rotation: np.ndarray) -> float:
+    """The right-positive heading of the camera whose rotation (node -> camera coordinates) is `rotation`: the
+    camera's optical axis in node coordinates is the rotation's third row."""
+    return math.atan2(float(rotation[2, 0]), float(rotation[2, 2]))
+
+
+# --- 1. structure of a taught node ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class NodeStructure:
+    """3-D points of a taught node: `keypoints` (M,) index the node's keypoints, `points` (M, 3) are in its camera
+    frame (x right, y down, z forward, metres), triangulated with node `partner` over `baseline_m`."""
+
+    node: int
+    partner: int
+    baseline_m: float
+    keypoints: np.ndarray
+    points: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.keypoints.shape[0])
+
+
+def expected_motion(pose_a, pose_b) -> tuple[np.ndarray, float]:
+    """From odometry poses (x, y, z, yaw; NED, yaw right-positive) of two nodes: the centre of b in a's camera
+    frame (x right, y down, z forward) and the turn from a to b (rad, positive right)."""
+    dx, dy, dz = (float(pose_b[i] - pose_a[i]) for i in range(3))
+    c, s = math.cos(pose_a[3]), math.sin(pose_a[3])
+    forward, right = c * dx + s * dy, -s * dx + c * dy
+    turn = (float(pose_b[3] - pose_a[3]) + math.pi) % (2 * math.pi) - math.pi
+    return np.array([right, dz, forward]), turn
+
+
+def triangulate_pair(node: int, feats: Features, partner: int, partner_feats: Features, odometry_centre: np.ndarray,
+                     odometry_turn_rad: float, K: np.ndarray, hos, cfg: LateralConfig) -> Optional[NodeStructure]:
+    """The node's 3-D points from the pair (node, partner), or None when the pair gives no trustworthy geometry
+    (too few matches, a pose the odometry contradicts, a turn on the spot)."""
+    baseline = float(np.linalg.norm(odometry_centre))
+    if not cfg.min_baseline_m <= baseline <= cfg.max_baseline_m:
+        return None
+    ia, ib = hos.mutual_matches(feats, partner_feats)
+    if ia.size < cfg.min_points:
+        return None
+    pa = feats.keypoints[ia].astype(np.float64)
+    pb = partner_feats.keypoints[ib].astype(np.float64)
+    E, mask = cv2.findEssentialMat(pa, pb, K, cv2.USAC_FAST, 0.999, cfg.pair_threshold_px)
+    if E is None or E.shape != (3, 3) or mask is None:
+        return None
+    _, R, t, mask = cv2.recoverPose(E, pa, pb, K, mask=mask.copy())
+    inlier = mask.ravel() > 0
+    if inlier.sum() < cfg.min_points:
+        return None
+    centre = (-R.T @ t).ravel()  # the partner's camera centre in the node's frame, unit length
+    expected = odometry_centre / baseline
+    if math.degrees(math.acos(min(1.0, float(centre @ expected)))) > cfg.max_pair_direction_error_deg:
+        return None
+    if abs(math.degrees(heading_of(R) - odometry_turn_rad)) > cfg.max_pair_turn_error_deg:
+        return None
+    t_m = t.ravel() * baseline
+    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = K @ np.hstack([R, t_m[:, None]])
+    Xh = cv2.triangulatePoints(P1, P2, pa[inlier].T, pb[inlier].T)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = (Xh[:3] / Xh[3]).T
+    Xb = X @ R.T + t_m
+    c2 = centre * baseline
+    ray_a = X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-12)
+    ray_b = X - c2
+    ray_b /= np.maximum(np.linalg.norm(ray_b, axis=1, keepdims=True), 1e-12)
+    parallax = np.degrees(np.arccos(np.clip((ray_a * ray_b).sum(1), -1.0, 1.0)))
+    good = (np.isfinite(X).all(1) & (X[:, 2] > cfg.min_depth_m) & (Xb[:, 2] > cfg.min_depth_m)
+            & (X[:, 2] < cfg.max_depth_m) & (parallax >= cfg.min_parallax_deg))
+    if good.sum() < cfg.min_points:
+        return None
+    return NodeStructure(node, partner, baseline, ia[inlier][good], X[good])
+
+
+# --- 2. one measurement -----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class OffsetMeasurement:
+    """The query camera relative to the taught node's camera, from one frame."""
+
+    lateral_m: float  # offset of the camera centre to the right of the node's camera
+    std_m: float  # its standard deviation (the fit's covariance, times LateralConfig.std_scale)
+    along_m: float  # ahead of the node's camera
+    heading_rad: float  # turned right of the node's camera
+    points: int  # correspondences used (Cauchy weight above one half)
+    node: int
+
+
+def solve_pose(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, heading0_rad: float, robust_px: float,
+               iterations: int = 12) -> Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Camera centre C (3,), rotation R (node -> camera), covariance of C (3, 3) and the final weights, for 3-D
+    points (N, 3) in node coordinates seen at `pixels` (N, 2): minimises the Cauchy-weighted reprojection error
+    by Gauss-Newton from C = 0 and the heading `heading0_rad`. None when the fit is degenerate."""
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    C = np.zeros(3)
+    R = yaw_rotation(heading0_rad)
+    w = np.ones(len(points))
+    H = None
+    for _ in range(iterations):
+        p = (points - C) @ R.T  # (N, 3) in the camera's frame
+        z = p[:, 2]
+        if (z <= 1e-3).mean() > 0.5:
+            return None
+        z = np.maximum(z, 1e-3)
+        r = np.concatenate([fx * p[:, 0] / z + cx - pixels[:, 0], fy * p[:, 1] / z + cy - pixels[:, 1]])
+        n = len(points)
+        du = np.zeros((n, 3))  # d(u)/d(p) and d(v)/d(p), (N, 3) each
+        du[:, 0], du[:, 2] = fx / z, -fx * p[:, 0] / z ** 2
+        dv = np.zeros((n, 3))
+        dv[:, 1], dv[:, 2] = fy / z, -fy * p[:, 1] / z ** 2
+        # p = R (X - C): dp/dC = -R; a small rotation R <- exp([d]x) R changes p by d x p, so
+        # du . (d x p) = d . (p x du)
+        J = np.empty((2 * n, 6))
+        J[:n, :3], J[n:, :3] = -du @ R, -dv @ R
+        J[:n, 3:], J[n:, 3:] = np.cross(p, du), np.cross(p, dv)
+        e2 = r[:n] ** 2 + r[n:] ** 2
+        w = 1.0 / (1.0 + e2 / robust_px ** 2)  # Cauchy: a wrong match or a wrong depth barely pulls
+        ww = np.concatenate([w, w])
+        H = J.T @ (J * ww[:, None])
+        try:
+            step = -np.linalg.solve(H, J.T @ (ww * r))
+        except np.linalg.LinAlgError:
+            return None
+        C = C + step[:3]
+        R = cv2.Rodrigues(step[3:])[0] @ R
+        if np.abs(step).max() < 1e-5:
+            break
+    if H is None:
+        return None
+    # covariance: the weighted residual variance times the inverse of the information matrix
+    p = (points - C) @ R.T
+    z = np.maximum(p[:, 2], 1e-3)
+    r = np.concatenate([fx * p[:, 0] / z + cx - pixels[:, 0], fy * p[:, 1] / z + cy - pixels[:, 1]])
+    ww = np.concatenate([w, w])
+    dof = max(1.0, float(ww.sum()) - 6.0)
+    sigma2 = float((ww * r ** 2).sum()) / dof
+    try:
+        cov = sigma2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return None
+    return C, R, cov[:3, :3], w
+
+
+def measure_offset(query: Features, node_feats: Features, structure: NodeStructure, K: np.ndarray, hos,
+                   cfg: LateralConfig, heading0_rad: float = 0.0) -> Optional[OffsetMeasurement]:
+    """The query camera's offset from the taught node's, or None with too few correspondences or a failed fit."""
+    iq, inode = hos.mutual_matches(query, node_feats)
+    if iq.size == 0:
+        return None
+    slot = np.full(len(node_feats), -1, np.int64)
+    slot[structure.keypoints] = np.arange(len(structure))
+    j = slot[inode]
+    use = j >= 0
+    if use.sum() < cfg.min_points:
+        return None
+    points = structure.points[j[use]]
+    pixels = query.keypoints[iq[use]].astype(np.float64)
+    fit = solve_pose(points, pixels, K, heading0_rad, cfg.robust_px)
+    if fit is None:
+        return None
+    C, R, cov, w = fit
+    inliers = int((w > 0.5).sum())
+    std = math.sqrt(max(float(cov[0, 0]), 0.0)) * cfg.std_scale
+    if inliers < cfg.min_points or not math.isfinite(std) or not np.isfinite(C).all():
+        return None
+    return OffsetMeasurement(float(C[0]), std, float(C[2]), heading_of(R), inliers, structure.node)
+
+
+# --- 3. fusion over time ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LateralEstimate:
+    """The fused offset (None before the first accepted measurement) and what this frame contributed."""
+
+    offset_m: Optional[float]  # to the right of the taught path
+    std_m: Optional[float]
+    drift_m_s: Optional[float]  # the part of the lateral velocity the filter attributes to wind and the like
+    usable: bool  # certain enough to steer by (std <= LateralConfig.max_std_m)
+    measurement: Optional[OffsetMeasurement] = None
+    status: str = ""  # why there is no measurement this frame, or "measured" / "rejected"
+
+    @staticmethod
+    def none(status: str) -> "LateralEstimate":
+        return LateralEstimate(None, None, None, False, None, status)
+
+
+class LateralFilter:
+    """Kalman filter over x = (offset m, drift m/s). predict(dt, lateral_velocity): the offset moves by the
+    velocity the vehicle knows of (its lateral speed plus forward speed times heading error) plus the drift;
+    update(measurement) fuses a measured offset, rejecting one beyond `gate_sigma` of the prediction unless
+    `reset_after_rejections` come in a row (the estimate was wrong, not the measurements)."""
+
+    def __init__(self, cfg: LateralConfig):
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self.kf: Optional[KalmanFilter] = None
+        self._rejected = 0
+
+    @property
+    def initialised(self) -> bool:
+        return self.kf is not None
+
+    def predict(self, dt_s: float, lateral_velocity_m_s: float = 0.0) -> None:
+        if self.kf is None or not dt_s > 0:
+            return
+        kf, cfg = self.kf, self.cfg
+        kf.F = np.array([[1.0, dt_s], [0.0, 1.0]])
+        kf.B = np.array([[dt_s], [0.0]])
+        kf.Q = np.diag([cfg.offset_noise_m_per_sqrt_s ** 2 * dt_s, cfg.drift_noise_m_s_per_sqrt_s ** 2 * dt_s])
+        v = lateral_velocity_m_s if math.isfinite(lateral_velocity_m_s) else 0.0
+        kf.predict(u=np.array([[v]]))
+
+    def update(self, m: OffsetMeasurement) -> bool:
+        """Fuse `m`; returns whether it was accepted."""
+        cfg = self.cfg
+        if self.kf is None:
+            self._start(m)
+            return True
+        kf = self.kf
+        innovation = m.lateral_m - float(kf.x[0, 0])
+        s = float(kf.P[0, 0]) + m.std_m ** 2
+        if innovation ** 2 > cfg.gate_sigma ** 2 * s:
+            self._rejected += 1
+            if self._rejected >= cfg.reset_after_rejections:
+                self._start(m)
+                return True
+            return False
+        self._rejected = 0
+        kf.R = np.array([[m.std_m ** 2]])
+        kf.update(np.array([[m.lateral_m]]))
+        return True
+
+    def _start(self, m: OffsetMeasurement) -> None:
+        kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+        kf.x = np.array([[m.lateral_m], [0.0]])
+        kf.P = np.diag([m.std_m ** 2, self.cfg.initial_drift_std_m_s ** 2])
+        kf.H = np.array([[1.0, 0.0]])
+        self.kf = kf
+        self._rejected = 0
+
+    def state(self) -> tuple[Optional[float], Optional[float], Optional[float]]:
+        if self.kf is None:
+            return None, None, None
+        return float(self.kf.x[0, 0]), math.sqrt(max(float(self.kf.P[0, 0]), 0.0)), float(self.kf.x[1, 0])
+
+
+# --- the whole: what the repeat loop calls ----------------------------------------------------------------------
+
+class LateralEstimator:
+    """Per frame: `update(now_s, query, node, heading0_rad, lateral_velocity_m_s, forward_m_s)` -> LateralEstimate.
+
+    `route`: a RouteMap (or anything with `features(i)`, `poses()` (N, 4) and `__len__`); `hos`: the recogniser's
+    HistogramOfShifts (its matching settings). Node structures are made when a node is first needed and cached
+    (`cache_nodes` of them)."""
+
+    def __init__(self, route, camera: CameraConfig, hos, cfg: LateralConfig, cache_nodes: int = 64):
+        self.route = route
+        self.K = camera_matrix(camera)
+        self.hos = hos
+        self.cfg = cfg
+        self.filter = LateralFilter(cfg)
+        self._poses = np.asarray(route.poses(), float)
+        self._cache: OrderedDict[int, Optional[NodeStructure]] = OrderedDict()
+        self._cache_nodes = cache_nodes
+        self._last_s: Optional[float] = None
+        self._heading: float = 0.0  # the last measured heading error (rad, right positive)
+
+    def reset(self) -> None:
+        """Forget the fused offset (localisation was lost: the next node may be anywhere)."""
+        self.filter.reset()
+        self._last_s = None
+        self._heading = 0.0
+
+    def structure(self, node: int) -> Optional[NodeStructure]:
+        """Node `node`'s 3-D points, from the first neighbour (next, previous, then two away) that gives them."""
+        if node in self._cache:
+            self._cache.move_to_end(node)
+            return self._cache[node]
+        found = None
+        feats = self.route.features(node)
+        for partner in (node + 1, node - 1, node + 2, node - 2):
+            if not 0 <= partner < len(self._poses):
+                continue
+            centre, turn = expected_motion(self._poses[node], self._poses[partner])
+            found = triangulate_pair(node, feats, partner, self.route.features(partner), centre, turn, self.K,
+                                     self.hos, self.cfg)
+            if found is not None:
+                break
+        self._cache[node] = found
+        while len(self._cache) > self._cache_nodes:
+            self._cache.popitem(last=False)
+        return found
+
+    def coast(self, now_s: float, lateral_velocity_m_s: float, forward_m_s: float) -> LateralEstimate:
+        """Advance the filter to `now_s` without a measurement (no new frame)."""
+        self._predict(now_s, lateral_velocity_m_s, forward_m_s)
+        return self._estimate(None, "no new frame")
+
+    def update(self, now_s: float, query: Optional[Features], node: Optional[int], heading0_rad: float,
+               lateral_velocity_m_s: float, forward_m_s: float) -> LateralEstimate:
+        """Fold in one frame. `node`: the taught node to compare with (None: not localised; the estimate is
+        reset); `heading0_rad`: the heading error the image shift suggests (the fit starts there);
+        `lateral_velocity_m_s`, `forward_m_s`: the body's velocity as odometry has it (right and forward)."""
+        if node is None or query is None:
+            self.reset()
+            return LateralEstimate.none("not localised")
+        self._predict(now_s, lateral_velocity_m_s, forward_m_s)
+        structure = self.structure(node)
+        if structure is None:
+            return self._estimate(None, "no structure at this node (turn on the spot, too few matches)")
+        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0_rad)
+        if m is None:
+            return self._estimate(None, "too few correspondences")
+        if m.std_m > self.cfg.max_measurement_std_m:
+            return self._estimate(m, "not observable (far or flat scene)")
+        self._heading = m.heading_rad
+        accepted = self.filter.update(m)
+        return self._estimate(m, "measured" if accepted else "rejected (inconsistent with the estimate)")
+
+    def _predict(self, now_s: float, lateral_velocity_m_s: float, forward_m_s: float) -> None:
+        if self._last_s is not None:
+            # moving forward with the camera turned right of the taught heading drifts right
+            v = lateral_velocity_m_s + forward_m_s * math.sin(self._heading)
+            self.filter.predict(now_s - self._last_s, v)
+        self._last_s = now_s
+
+    def _estimate(self, m: Optional[OffsetMeasurement], status: str) -> LateralEstimate:
+        offset, std, drift = self.filter.state()
+        usable = std is not None and std <= self.cfg.max_std_m
+        return LateralEstimate(offset, std, drift, usable, m, status)
