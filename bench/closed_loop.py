@@ -1,10 +1,15 @@
 """Closed-loop teach and repeat in the simulator: tnr-air against two baselines, side by side.
 
 Routes: `default` (basic) and `curved`. Scenarios: normal start, 0.3 m shifted start, start in the middle,
-night, each in a light wind (0.3 m/s, 0.4 m/s gusts, 85% rejected by the vehicle) with a noisy velocity response. Methods: tnr-air; `replay` (the taught commands played back, dead reckoning only); `bearnav` (replay plus
-SIFT shift yaw correction against the node at the odometry distance, no localisation).
+night, each in a light wind (0.3 m/s, 0.4 m/s gusts, 85% rejected by the vehicle) with a noisy velocity
+response; and `return`: from where the normal-start flight ended, the route flown back to its start (tail
+first), in the same wind. Methods: `tnr-air` (the default: on a multirotor the lateral offset from the images is
+flown out sideways); `tnr-air-heading-only` (SSM-Nav2's control: heading and height only,
+control.lateral_mode: off); `replay` (the taught commands played back, dead reckoning only); `bearnav` (replay
+plus SIFT shift yaw correction against the node at the odometry distance, no localisation). Every method flies
+the same routes with the same wind and noise seeds. The baselines have no return flight.
 
-    python bench/closed_loop.py [--routes default curved] [--json FILE]
+    python bench/closed_loop.py [--routes default curved] [--methods ...] [--json FILE]
 """
 
 import argparse
@@ -17,6 +22,7 @@ import _common  # noqa: F401
 import numpy as np
 
 from tnr_air.baselines import replay
+from tnr_air.config import replace
 from tnr_air.demo import CASES, repeat_case, sim_config, teach_route
 from tnr_air.eval.path import PathRef
 from tnr_air.route import RouteMap
@@ -26,6 +32,8 @@ from tnr_air.table import format_table
 from tnr_air.values import Pose
 from tnr_air.vehicles.sim import SimVehicle
 
+METHODS = ("tnr-air", "tnr-air-heading-only", "replay", "bearnav")
+
 
 def disturbed(scenario, seed: int):
     """The repeat flights fly in wind with gusts and a noisy velocity response (the teach flight was calm):
@@ -33,6 +41,13 @@ def disturbed(scenario, seed: int):
     wind = dataclasses.replace(scenario.wind, east_m_s=0.3, gust_std_m_s=0.4, seed=100 + seed)
     vehicle = dataclasses.replace(scenario.vehicle, velocity_noise_m_s=0.05, yaw_rate_noise_deg_s=2.0, seed=200 + seed)
     return dataclasses.replace(scenario, wind=wind, vehicle=vehicle)
+
+
+def method_config(cfg, method: str):
+    """The platform config a tnr-air method flies with."""
+    if method == "tnr-air-heading-only":
+        return replace(cfg, control=replace(cfg.control, lateral_mode="off"))
+    return cfg
 
 
 def run_baseline(scenario, cfg, route_path, taught_xy, case, method, world):
@@ -53,12 +68,13 @@ def run_baseline(scenario, cfg, route_path, taught_xy, case, method, world):
     d = np.array(devs)
     return {"route": scenario.name, "scenario": case.name, "method": method, "completed": bool(end_err < 1.5),
             "mean_dev_cm": float(d.mean() * 100), "max_dev_cm": float(d.max() * 100),
-            "final_error_cm": end_err * 100, "loop_hz": out["steps"] / max(wall, 1e-9)}
+            "final_error_cm": end_err * 100, "converge_m": None, "loop_hz": out["steps"] / max(wall, 1e-9)}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--routes", nargs="+", default=["default", "curved"])
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--out", type=Path, default=Path("out/closed_loop"))
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
@@ -73,22 +89,39 @@ def main() -> None:
         taught_xy, info = teach_route(scenario, cfg, route_path)
         print(f"{name}: taught {info['nodes']} nodes, {info['length_m']:.1f} m", flush=True)
         world = scenario.build_world()
+        ended = {}  # method -> where its normal-start flight ended (the return starts there)
         for i, case in enumerate(CASES):
             windy = disturbed(scenario, i)
-            r = repeat_case(windy, cfg, route_path, taught_xy, case, world=world, seed=i)
-            r.pop("series")
-            r.pop("reason")
-            rows.append({"route": name, **r})
-            for method in ("replay", "bearnav"):
-                rows.append(run_baseline(windy, cfg, route_path, taught_xy, case, method, world))
-            for r in rows[-3:]:
-                print(f"  {case.name:20s} {r['method']:8s} completed={r['completed']} mean {r['mean_dev_cm']:.0f} cm "
-                      f"max {r['max_dev_cm']:.0f} cm final {r['final_error_cm']:.0f} cm", flush=True)
+            done = len(rows)
+            for method in args.methods:
+                if method in ("replay", "bearnav"):
+                    if not case.reverse:
+                        rows.append(run_baseline(windy, cfg, route_path, taught_xy, case, method, world))
+                    continue
+                start = None
+                if case.reverse:
+                    if method not in ended:
+                        continue
+                    end = ended[method]
+                    start = Pose(end.x_m, end.y_m, float(scenario.taught_path()[0][-1, 2]), end.yaw_rad)
+                r = repeat_case(windy, method_config(cfg, method), route_path, taught_xy, case, world=world, seed=i,
+                                start=start)
+                if i == 0:
+                    ended[method] = r["final_pose"]
+                for key in ("series", "reason", "final_pose"):
+                    r.pop(key)
+                rows.append({"route": name, **r, "method": method})
+            for r in rows[done:]:
+                conv = f" converged within {r['converge_m']:.1f} m" if r.get("converge_m") is not None else ""
+                print(f"  {case.name:20s} {r['method']:20s} completed={r['completed']} mean {r['mean_dev_cm']:.0f} cm "
+                      f"max {r['max_dev_cm']:.0f} cm final {r['final_error_cm']:.0f} cm{conv}", flush=True)
+            if args.json:  # after every scenario: a long run cut short keeps what it measured
+                args.json.write_text(json.dumps(rows, indent=2))
     print(f"\nClosed loop in the simulator, deviation from the taught path (ground truth); {_common.machine()}")
     print(format_table(rows, [("route", "route", None), ("scenario", "scenario", None), ("method", "method", None),
                               ("completed", "completed", None), ("mean_dev_cm", "mean dev cm", ".0f"),
                               ("max_dev_cm", "max dev cm", ".0f"), ("final_error_cm", "final err cm", ".0f"),
-                              ("loop_hz", "loop Hz", ".1f")]))
+                              ("converge_m", "to 10 cm m", ".1f"), ("loop_hz", "loop Hz", ".1f")]))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
 

@@ -265,7 +265,63 @@ def test_bad_inputs_give_clear_errors():
         TaughtProfile([0.0, 1.0], [0.0, 1.0], np.zeros((2, 4)), [0.0, 1.0]).expected_shift_px(0.5, 7)
 
 
+def test_lateral_offset_correction_signs():
+    from tnr_air.localize.lateral import LateralEstimate
+
+    right_of_path = LateralEstimate(offset_m=0.2, std_m=0.02, drift_m_s=0.0, usable=True)
+    uav = Controller(straight_profile(), FX, FY, ControlConfig(lateral_gain_per_s=1.0))
+    out = uav.command(10.0, 1.0, 10, 0.0, 0.0, right_of_path)
+    assert out.command.right_m_s == pytest.approx(-0.2) and out.right_correction_m_s == out.command.right_m_s
+    left_in_wind = LateralEstimate(offset_m=-0.1, std_m=0.02, drift_m_s=-0.05, usable=True)  # pushed left
+    assert uav.command(10.0, 1.0, 10, 0.0, 0.0, left_in_wind).command.right_m_s == pytest.approx(0.15)
+    unsure = LateralEstimate(offset_m=0.2, std_m=0.5, drift_m_s=0.0, usable=False)
+    assert uav.command(10.0, 1.0, 10, 0.0, 0.0, unsure).command.right_m_s == 0.0  # never acted on
+    off = Controller(straight_profile(), FX, FY, ControlConfig(lateral_mode="off"))
+    assert off.command(10.0, 1.0, 10, 0.0, 0.0, right_of_path).command.right_m_s == 0.0
+    # a ground robot cannot strafe: it turns towards the path, and the other way when driving backwards
+    ground = Controller(straight_profile(), FX, FY, ControlConfig(), kind="ground")
+    assert ground.lateral_mode == "steer"
+    ahead = ground.command(10.0, 1.0, 10, 0.0, 0.0, right_of_path)
+    assert ahead.command.right_m_s == 0.0 and ahead.command.yaw_rate_rad_s < 0  # right of the path: turn left
+    back = ground.command(10.0, 1.0, 10, 0.0, 0.0, right_of_path, reverse=True)
+    assert back.command.forward_m_s < 0 and back.command.yaw_rate_rad_s > 0
+
+
+def test_strafing_on_the_offset_returns_to_the_path():
+    """The offset as a camera centre beside the taught one: strafing on it closes the gap, from either side."""
+    from tnr_air.localize.lateral import LateralEstimate
+
+    ctrl = Controller(straight_profile(), FX, FY, ControlConfig())
+    for offset in (0.4, -0.3):
+        for _ in range(60):  # 6 s at 10 Hz
+            cmd = ctrl.command(10.0, 1.0, 10, 0.0, 0.0, LateralEstimate(offset, 0.02, 0.0, True)).command
+            offset += cmd.right_m_s * 0.1
+        assert abs(offset) < 0.01
+
+
+def test_reverse_flies_the_taught_turn_backwards():
+    ctrl = Controller(turn_profile(yaw_rate_rad_s=math.radians(30)), FX, FY, ControlConfig(turn_slowdown_start_deg_s=90,
+                                                                                          turn_slowdown_full_deg_s=100))
+    ahead = ctrl.command(15.0, 1.0, 15, 0.0, 0.0).command
+    back = ctrl.command(15.0, 1.0, 15, 0.0, 0.0, reverse=True).command
+    assert ahead.forward_m_s > 0.5 and back.forward_m_s == pytest.approx(-ahead.forward_m_s)
+    # flown backwards, the heading must unwind: the taught right turn becomes a left one
+    assert ahead.yaw_rate_rad_s > 0 and back.yaw_rate_rad_s == pytest.approx(-ahead.yaw_rate_rad_s)
+    # the heading correction keeps its sign: the camera still faces the taught way
+    assert ctrl.command(5.0, 1.0, 5, 20.0, 0.0, reverse=True).command.yaw_rate_rad_s > 0
+
+
 def test_config_rejects_bad_values_naming_the_key():
+    with pytest.raises(ConfigError, match="control.lateral_mode"):
+        from_dict(ControlConfig, {"lateral_mode": "sideways"}, "control")
+    with pytest.raises(ConfigError, match="control.lateral_drift_compensation"):
+        from_dict(ControlConfig, {"lateral_drift_compensation": 2.0}, "control")
+    from tnr_air.config import LateralConfig
+
+    with pytest.raises(ConfigError, match="lateral.min_points"):
+        from_dict(LateralConfig, {"min_points": 3}, "lateral")
+    with pytest.raises(ConfigError, match="lateral.max_std_m"):
+        from_dict(LateralConfig, {"max_std_m": 0.0}, "lateral")
     with pytest.raises(ConfigError, match="control.node_shift_weight"):
         from_dict(ControlConfig, {"node_shift_weight": 1.5}, "control")
     with pytest.raises(ConfigError, match="control.turn_slowdown_full_deg_s"):

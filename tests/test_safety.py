@@ -188,6 +188,49 @@ def test_end_of_the_route(end_action, expected):
     assert s.step(fresh(3.0, distance_m=90.0)).action is expected  # done stays done
 
 
+def test_flying_back_the_start_is_the_end_and_the_forward_limit_bounds_the_backward_speed():
+    s = layer(SafetyConfig(max_forward_m_s=1.0, max_backward_m_s=0.0, return_end_action="land", end_margin_m=0.5),
+              route_start_m=0.0)
+    s.set_reverse(True)
+    d = s.step(fresh(1.0, VelocityCommand(-1.5, 0.0, 0.0, 0.0), distance_m=50.0))
+    assert d.action is SafetyAction.FLY and d.command.forward_m_s == -1.0 and d.clamped  # as forwards, mirrored
+    assert s.step(fresh(1.1, VelocityCommand(0.4, 0.0, 0.0, 0.0), distance_m=50.0)).command.forward_m_s == 0.0
+    assert s.step(fresh(1.2, distance_m=99.9)).action is SafetyAction.FLY  # the route's far end means nothing now
+    d = s.step(fresh(2.0, distance_m=0.4))
+    assert d.action is SafetyAction.LAND and any(r.startswith("end of the route (back at its start)")
+                                                 for r in d.reasons)
+    forward = layer(SafetyConfig(max_backward_m_s=0.0), route_start_m=0.0)
+    assert forward.step(fresh(1.0, VelocityCommand(-1.0, 0, 0, 0))).command.forward_m_s == 0.0
+    assert forward.step(fresh(2.0, distance_m=0.1)).action is SafetyAction.FLY  # forwards the start is no end
+
+
+def test_end_action_return_hovers_once_and_asks_to_turn_back():
+    s = layer(SafetyConfig(end_action="return", end_margin_m=0.5), route_start_m=0.0)
+    assert not s.step(fresh(1.0, distance_m=98.0)).turn_back
+    d = s.step(fresh(2.0, distance_m=99.7))
+    assert d.turn_back and d.action is SafetyAction.HOVER and "end of the route: return" in d.reasons
+    s.set_reverse(True)  # what the loop does on turn_back
+    d = s.step(fresh(3.0, VelocityCommand(-0.8, 0, 0, 0), distance_m=99.6))
+    assert d.action is SafetyAction.FLY and not d.turn_back
+
+
+@pytest.mark.parametrize("action, turns_back", [("land", False), ("return", True)])
+def test_lost_link_that_comes_back_returns_along_the_route_when_configured(action, turns_back):
+    s = layer(SafetyConfig(link_lost_action=action, stale_land_after_s=5.0))
+    assert s.step(fresh(1.0)).action is SafetyAction.FLY
+    lost = s.step(fresh(2.0, telemetry=telemetry(2.0, link_ok=False)))
+    assert lost.action is SafetyAction.HOVER and not lost.turn_back
+    back = s.step(fresh(3.0))
+    assert back.turn_back is turns_back and back.action is SafetyAction.FLY
+    assert not s.step(fresh(3.1)).turn_back  # once per loss
+    # lost for longer than stale_land_after_s: it lands, and a link coming back afterwards changes nothing
+    s = layer(SafetyConfig(link_lost_action=action, stale_land_after_s=5.0))
+    s.step(fresh(1.0, telemetry=telemetry(1.0, link_ok=False)))
+    assert s.step(fresh(7.0, telemetry=telemetry(7.0, link_ok=False))).action is SafetyAction.LAND
+    after = s.step(fresh(8.0))
+    assert after.action is SafetyAction.LAND and not after.turn_back
+
+
 def test_pilot_override_stops_commanding_for_good_until_reset():
     s = layer()
     assert s.step(fresh(1.0)).action is SafetyAction.FLY
@@ -302,7 +345,9 @@ configs = st.builds(SafetyConfig, max_forward_m_s=st.floats(0, 10), max_backward
                     max_lateral_m_s=st.floats(0, 5), max_vertical_m_s=st.floats(0, 5),
                     max_yaw_rate_deg_s=st.floats(0, 180), low_battery_action=st.sampled_from(["auto", "land",
                                                                                               "hand_back"]),
-                    end_action=st.sampled_from(["hover", "land"]))
+                    end_action=st.sampled_from(["hover", "land", "return"]),
+                    return_end_action=st.sampled_from(["hover", "land"]),
+                    link_lost_action=st.sampled_from(["land", "return"]))
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -318,7 +363,12 @@ def test_no_input_sequence_gets_a_command_outside_the_limits_or_a_nan_through(cf
             sequence.append(data.draw(healthy_inputs(clock_s), label="cycle"))
         else:
             sequence.append(data.draw(chaotic_inputs, label="cycle"))
-    s = SafetyLayer(cfg, kind=kind, backend=backend, corridor=RouteCorridor(PATH_XY), route_end_m=100.0)
+    s = SafetyLayer(cfg, kind=kind, backend=backend, corridor=RouteCorridor(PATH_XY), route_end_m=100.0,
+                    route_start_m=0.0)
+    reverse = data.draw(st.booleans(), label="reverse")
+    s.set_reverse(reverse)
+    back, ahead = (cfg.max_forward_m_s, cfg.max_backward_m_s) if reverse else \
+        (cfg.max_backward_m_s, cfg.max_forward_m_s)
     piloted = False
     flown = 0
     yaw_max = math.radians(cfg.max_yaw_rate_deg_s)
@@ -327,7 +377,7 @@ def test_no_input_sequence_gets_a_command_outside_the_limits_or_a_nan_through(cf
         c = d.command
         values = (c.forward_m_s, c.right_m_s, c.down_m_s, c.yaw_rate_rad_s)
         assert all(isinstance(v, float) and math.isfinite(v) for v in values)
-        assert -cfg.max_backward_m_s <= c.forward_m_s <= cfg.max_forward_m_s
+        assert -back <= c.forward_m_s <= ahead
         assert abs(c.right_m_s) <= cfg.max_lateral_m_s
         assert abs(c.down_m_s) <= cfg.max_vertical_m_s
         assert abs(c.yaw_rate_rad_s) <= yaw_max + 1e-12

@@ -52,17 +52,80 @@ def test_teach_records_a_complete_route_denser_in_turns(taught):
 
 
 def test_repeat_follows_the_taught_path(taught, short_scenario, tmp_path):
+    """From 0.3 m right of the path: the lateral offset is measured as such and flown out sideways (a correction
+    with the wrong sign would push the vehicle away until the geofence lands it)."""
     cfg, path, xy, _ = taught
     log = tmp_path / "repeat.mcap"
     row = repeat_case(short_scenario, cfg, path, xy, RepeatCase("shifted", lateral_m=0.3), log_path=log)
     assert row["completed"], row["reason"]
-    assert row["mean_dev_cm"] < 25 and row["max_dev_cm"] < 45
+    assert row["mean_dev_cm"] < 12 and row["max_dev_cm"] < 40
+    assert row["converge_m"] is not None and row["converge_m"] < 5.0  # within 10 cm of the path within 5 m
     data = read_flight_log(log)
-    modes = [s["mode"] for s in data["steps"]]
+    steps = data["steps"]
+    modes = [s["mode"] for s in steps]
     assert "tracking" in modes and data["route"] is not None
     assert len(data["images"]) > 5
+    first = [s for s in steps if s["lateral_usable"]][:5]  # starting right of the path: seen so, strafing left
+    assert first and all(s["lateral_m"] > 0.08 and s["right_m_s"] < -0.05 for s in first), first
+    assert all(s["lateral_std_m"] > 0 for s in steps if s["lateral_m"] is not None)
     assert main(["report", str(log), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "repeat_report.png").stat().st_size > 10_000
+
+
+def test_lateral_offset_from_the_taught_images(taught, short_scenario):
+    """Views rendered beside taught nodes, also ahead of them and turned: the offset comes out with its sign and
+    size, told apart from the heading error."""
+    from tnr_air.features import create_extractor
+    from tnr_air.localize.lateral import LateralEstimator, measure_offset
+    from tnr_air.values import Pose
+    from tnr_air.vehicles.sim import SimVehicle
+    from tnr_air.vpr.hos import HistogramOfShifts
+
+    cfg, path, _, _ = taught
+    extractor = create_extractor(cfg.features)
+    hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor))
+    with RouteMap.open(path) as route, SimVehicle(short_scenario) as sim:
+        lateral = LateralEstimator(route, cfg.camera, hos, cfg.lateral)
+        nodes = [i for i, d in enumerate(route.distances) if 3.0 < d < 12.0][::3]
+        assert len(nodes) >= 2
+        for k in nodes:
+            structure = lateral.structure(k)
+            assert structure is not None and len(structure) > 50
+            x, y, z, yaw = route.poses()[k]
+            z -= short_scenario.start.altitude_m  # odometry starts at the height the flight took off to
+            for offset_m, turn_rad in ((0.3, 0.05), (-0.2, -0.05), (0.0, 0.08)):
+                pose = Pose(x, y, z, yaw).moved(forward_m=0.3, right_m=offset_m, yaw_rad=turn_rad)
+                m = measure_offset(extractor.extract(sim.render(pose)), route.features(k), structure, lateral.K, hos,
+                                   cfg.lateral)
+                assert m is not None
+                assert m.lateral_m == pytest.approx(offset_m, abs=0.06)
+                assert m.heading_rad == pytest.approx(turn_rad, abs=0.01)
+                assert 0 < m.std_m < 0.05
+
+
+def test_cli_repeat_reverse_flies_the_route_back_to_its_start(taught, short_scenario, tmp_path):
+    """`tnr-air repeat --vehicle sim --reverse` from the end of the taught route: tail first back to the start."""
+    import yaml
+
+    from tnr_air.config import to_dict
+    from tnr_air.eval.path import PathRef
+
+    cfg, path, xy, _ = taught
+    scenario_file = tmp_path / "short.yaml"
+    scenario_file.write_text(yaml.safe_dump(json.loads(json.dumps(to_dict(short_scenario)))))
+    log = tmp_path / "back.mcap"
+    rc = main(["repeat", "--vehicle", "sim", "--scenario", str(scenario_file), "--route", str(path), "--reverse",
+               "--start", "end", "--log", str(log), "--max-seconds", "90"])
+    assert rc == 0
+    steps = read_flight_log(log)["steps"]
+    assert all(s["reverse"] for s in steps)
+    flying = [s for s in steps if s["action"] == "fly"]
+    assert len(flying) > 50 and np.mean([s["forward_m_s"] < 0 for s in flying]) > 0.9  # tail first
+    assert steps[-1]["reasons"][-1].startswith("end of the route (back at its start)")
+    ref = PathRef(xy)
+    assert np.linalg.norm(np.array(steps[-1]["true_pose"][:2]) - ref.xy[0]) < 1.5
+    tracking = [s for s in steps if s["mode"] == "tracking"]
+    assert np.mean([ref.project(s["true_pose"][:2])[0] for s in tracking]) < 0.2
 
 
 def test_route_from_another_extractor_is_refused(taught):
@@ -109,7 +172,8 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "mean dev cm" in text
     rows = json.loads((tmp_path / "demo.json").read_text())
-    assert [r["scenario"] for r in rows] == ["normal start", "0.3 m shifted start", "start in the middle", "night"]
+    assert [r["scenario"] for r in rows] == ["normal start", "0.3 m shifted start", "start in the middle", "night",
+                                             "return"]
     assert set(rows[0]) == {"scenario", "method", "completed", "mean_dev_cm", "max_dev_cm", "loop_hz"}
     assert all(r["completed"] for r in rows), rows
     assert rc == 0

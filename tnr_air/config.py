@@ -569,9 +569,20 @@ class ControlConfig:
     low_confidence_speed_factor: float = 0.3  # creep on at low confidence: the next node is what restores it
     no_shift_yaw: Literal["feedforward", "zero"] = "feedforward"  # yaw rate when no shift is available
     no_shift_speed_factor: float = 0.5  # forward speed factor when no shift is available
+    # the lateral offset from the images (lateral:): strafe (right_m_s), steer (yaw towards the path, for
+    # vehicles that cannot move sideways), off; auto = strafe on a uav, steer on a ground robot
+    lateral_mode: Literal["auto", "strafe", "steer", "off"] = "auto"
+    lateral_gain_per_s: float = 1.0  # strafe: right_m_s = -gain * offset - drift
+    lateral_drift_compensation: float = 1.0  # strafe: share of the estimated drift (wind) flown against
+    lateral_steer_gain_per_s: float = 1.0  # steer: turn towards the path by atan(gain * offset / speed) ...
+    lateral_steer_speed_m_s: float = 0.3  # ... with the speed never taken below this (Stanley's softening)
 
     def validate(self, key: str) -> None:
         _check(self.yaw_gain_per_s >= 0, f"{key}.yaw_gain_per_s", "must be >= 0")
+        for name in ("lateral_gain_per_s", "lateral_steer_gain_per_s"):
+            _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
+        _check(0 <= self.lateral_drift_compensation <= 1, f"{key}.lateral_drift_compensation", "must be in [0, 1]")
+        _check(self.lateral_steer_speed_m_s > 0, f"{key}.lateral_steer_speed_m_s", "must be positive")
         _check(self.vertical_gain_m_s_per_rad >= 0, f"{key}.vertical_gain_m_s_per_rad", "must be >= 0")
         _check(0 <= self.node_shift_weight <= 1, f"{key}.node_shift_weight", "must be in [0, 1]")
         _check(self.profile_window_m > 0, f"{key}.profile_window_m", "must be positive")
@@ -602,8 +613,12 @@ class SafetyConfig:
     low_battery_pct: float = 20.0  # at or below: low_battery_action
     low_battery_action: Literal["auto", "land", "hand_back"] = "auto"  # auto: hand_back on mavlink, else land
     lost_land_after_s: Optional[float] = 10.0  # localisation lost: hover (stop), land after this long
-    end_action: Literal["hover", "land"] = "hover"
+    end_action: Literal["hover", "land", "return"] = "hover"  # return: fly the route back to its start
     end_margin_m: float = 0.5  # the route ends this far before its last node
+    return_end_action: Literal["hover", "land"] = "land"  # back at the start after a return
+    # link lost: hover, land after stale_land_after_s; "return": if the link comes back before that, fly the route
+    # back to its start instead of going on
+    link_lost_action: Literal["land", "return"] = "land"
     frame_timeout_s: float = 1.0  # no new camera frame for this long: stale
     decision_timeout_s: float = 0.5  # the command was computed this long ago: stale
     stale_land_after_s: Optional[float] = 5.0  # stale or invalid inputs: zero velocity, land after this long

@@ -1,8 +1,9 @@
 """`tnr-air demo`: teach a route in the simulator, repeat it from several starts and at night, and report.
 
-Scenarios (all from one taught route): normal start, start 0.3 m to the side, start half-way along, and the
-normal start at night. Deviation is measured on the simulator's ground truth: the horizontal distance of the
-repeat vehicle from the path it flew while teaching.
+Scenarios (all from one taught route): normal start, start 0.3 m to the side, start half-way along, the normal
+start at night, and the return: from where the normal repeat ended, the route flown back to its start (tail
+first). Deviation is measured on the simulator's ground truth: the horizontal distance of the repeat vehicle from
+the path it flew while teaching.
 """
 
 from __future__ import annotations
@@ -36,10 +37,14 @@ class RepeatCase:
     along_fraction: float = 0.0
     lateral_m: float = 0.0
     lighting: str = "day"
+    reverse: bool = False  # fly back to the start, from where the first case's flight ended
 
+
+CONVERGED_M = 0.10  # a flight from a start off the path has converged once it is this close to the path
 
 CASES = (RepeatCase("normal start"), RepeatCase("0.3 m shifted start", lateral_m=0.3),
-         RepeatCase("start in the middle", along_fraction=0.5), RepeatCase("night", lighting="night"))
+         RepeatCase("start in the middle", along_fraction=0.5), RepeatCase("night", lighting="night"),
+         RepeatCase("return", reverse=True))
 
 
 def sim_config(scenario: Scenario, base: Optional[Config] = None) -> Config:
@@ -86,13 +91,14 @@ def teach_route(scenario: Scenario, cfg: Config, route_path: Path, console=None)
 
 def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np.ndarray, case: RepeatCase,
                 log_path: Optional[Path] = None, world=None, seed: int = 0,
-                on_step: Optional[Callable] = None, console=None) -> dict:
-    """Repeat the taught route from the case's start; deviation and localisation against ground truth.
-    `console`: a tnr_air.console.LiveConsole to show the flight on (and take LAND / PILOT TAKES OVER from)."""
+                on_step: Optional[Callable] = None, console=None, start: Optional[Pose] = None) -> dict:
+    """Repeat the taught route from the case's start (or `start`); deviation and localisation against ground
+    truth. A reverse case flies back to the route's start and is measured against it. `console`: a
+    tnr_air.console.LiveConsole to show the flight on (and take LAND / PILOT TAKES OVER from)."""
     from tnr_air.repeat import repeat
 
-    path, yaws = scenario.taught_path()
-    start = pose_along(path, yaws, case.along_fraction, case.lateral_m)
+    if start is None:
+        start = pose_along(*scenario.taught_path(), 1.0 if case.reverse else case.along_fraction, case.lateral_m)
     lighting = dataclasses.replace(scenario.lighting, condition=case.lighting)
     sc = dataclasses.replace(scenario, lighting=lighting)
     vehicle = SimVehicle(sc, start=Pose(start.x_m, start.y_m, start.z_m, start.yaw_rad), world=world)
@@ -119,18 +125,24 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
         t0 = time.monotonic()
         result = repeat(vehicle, cfg, route, log_path=log_path, on_step=record,
                         max_seconds=3.0 * scenario.route_seconds() + 30.0, rng=np.random.default_rng(seed),
-                        requests=console.requests if console is not None else None)
+                        requests=console.requests if console is not None else None, reverse=case.reverse)
         wall = time.monotonic() - t0
-        end_err = float(np.linalg.norm(np.asarray(vehicle.true_pose.position[:2]) - ref.xy[-1]))
+        final = vehicle.true_pose
+        goal = ref.xy[0] if case.reverse else ref.xy[-1]
+        end_err = float(np.linalg.norm(np.asarray(final.position[:2]) - goal))
     # deviation while following the route: from the first tracking step on (the start may be off the path)
     modes = series["mode"]
     first = next((i for i, m in enumerate(modes) if m == "tracking"), len(modes))
     dev = np.array(series["dev_m"][first:]) if first < len(modes) else np.array([np.nan])
     completed = bool(result.completed and end_err < 1.5)  # it got there for real, not only by its estimate
+    # from a start off the path: how far along the path it flew until it was within 10 cm of it
+    close = np.flatnonzero(dev < CONVERGED_M)
+    along = np.array(series["true_m"][first:]) if first < len(modes) else np.array([np.nan])
+    converge_m = float(abs(along[close[0]] - along[0])) if close.size else None
     return {"scenario": case.name, "method": "tnr-air", "completed": completed,
             "mean_dev_cm": float(np.nanmean(dev) * 100), "max_dev_cm": float(np.nanmax(dev) * 100),
             "final_error_cm": end_err * 100, "loop_hz": result.steps / max(wall, 1e-9),
-            "reason": result.reason, "series": series}
+            "converge_m": converge_m, "reason": result.reason, "series": series, "final_pose": final}
 
 
 def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,
@@ -156,9 +168,15 @@ def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,
         if console is not None and console.requests.outcomes():
             progress("the pilot stopped the demo from the console: no further flights")
             break
+        start = None
+        if case.reverse:  # back from where the first flight ended
+            if not rows:
+                continue
+            end = rows[0]["final_pose"]  # at the taught height (the first flight may have landed)
+            start = Pose(end.x_m, end.y_m, float(scenario.taught_path()[0][-1, 2]), end.yaw_rad)
         progress(f"repeat {i + 1}/{len(cases)}: {case.name} ...")
         row = repeat_case(scenario, cfg, route_path, taught_xy, case, log_path=out_dir / f"repeat_{i + 1}.mcap",
-                          world=world, seed=i, console=console)
+                          world=world, seed=i, console=console, start=start)
         rows.append(row)
         progress(f"  {'completed' if row['completed'] else 'NOT completed'}: mean deviation "
                  f"{row['mean_dev_cm']:.0f} cm, max {row['max_dev_cm']:.0f} cm, {row['loop_hz']:.1f} Hz"

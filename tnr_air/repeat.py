@@ -1,12 +1,17 @@
 """The repeat loop: fly a taught route again from what the camera sees.
 
 Per step: camera frame -> local features -> place recognition (stage 1 only while the filter is not tracking)
--> particle filter (odometry motion + recognition scores) -> shift against the nearest node -> controller ->
-safety layer -> vehicle, and one record in the flight log. Written against interfaces only.
+-> particle filter (odometry motion + recognition scores) -> shift against the nearest node, and the lateral offset
+from parallax against it -> controller -> safety layer -> vehicle, and one record in the flight log. Written
+against interfaces only.
+
+Reverse (`reverse=True`, the console's RETURN, or end_action / link_lost_action "return"): the route is flown back
+to its start, tail first with the camera facing the taught way; the filter moves with decreasing distance.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -23,6 +28,7 @@ from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, S
 from tnr_air.features import create_extractor
 from tnr_air.flight import FlightClock, bring_to_rest, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
+from tnr_air.localize.lateral import LateralEstimate, LateralEstimator, known_velocity
 from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
@@ -57,6 +63,12 @@ def _outcome(vehicle: Vehicle, action: Optional[SafetyAction], took_over: bool) 
     return f"{action.value if action else 'stopped'}: tnr-air stopped commanding; {where}"
 
 
+def _turn_back_outcome(reverse: bool, vehicle: Vehicle) -> str:
+    if reverse:
+        return f"already flying back to the start of the route; {vehicle_state(vehicle)}"
+    return f"turning back: flying the route back to its start; {vehicle_state(vehicle)}"
+
+
 @dataclass
 class StepInfo:
     """What one step did (the status line, the console and the flight log read it)."""
@@ -81,6 +93,8 @@ class StepInfo:
     particles: Optional[np.ndarray] = None
     true_pose: Optional[tuple] = None  # simulator ground truth (x, y, z, yaw), only for logs and evaluation
     frame: Optional[np.ndarray] = None
+    lateral: Optional[LateralEstimate] = None  # the offset from the taught path (right positive) and its std
+    reverse: bool = False  # flying the route back to its start
 
     def record(self) -> dict:
         c = self.command
@@ -90,7 +104,17 @@ class StepInfo:
                 "yaw_rate_rad_s": c.yaw_rate_rad_s, "action": self.action, "reasons": self.reasons,
                 "clamped": self.clamped, "candidates": self.n_candidates, "stage_ms": self.stage_ms,
                 "battery_pct": self.battery_pct, "altitude_m": self.altitude_m, "link_ok": self.link_ok,
-                "true_pose": self.true_pose}
+                "true_pose": self.true_pose, "reverse": self.reverse, **lateral_record(self.lateral)}
+
+
+def lateral_record(lat: Optional[LateralEstimate]) -> dict:
+    """The lateral estimate's flight-log fields (None where there is none)."""
+    m = lat.measurement if lat is not None else None
+    return {"lateral_m": lat.offset_m if lat else None, "lateral_std_m": lat.std_m if lat else None,
+            "lateral_drift_m_s": lat.drift_m_s if lat else None, "lateral_usable": bool(lat and lat.usable),
+            "lateral_status": lat.status if lat else "off",
+            "lateral_measured_m": m.lateral_m if m else None, "lateral_measured_std_m": m.std_m if m else None,
+            "lateral_points": m.points if m else None}
 
 
 @dataclass
@@ -103,6 +127,8 @@ class RepeatResult:
     final_distance_m: float
     route_length_m: float
     true_path: list = field(default_factory=list)  # simulator only: (x, y) per step
+    reverse: bool = False  # the flight ended flying the route back to its start
+    turned_back_at_step: Optional[int] = None  # when it turned back (RETURN, end or lost-link action), if it did
 
 
 
@@ -151,13 +177,14 @@ class OdometryAlignment:
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
            backend: str = "sim", rng: Optional[np.random.Generator] = None,
-           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None) -> RepeatResult:
+           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None, reverse: bool = False) -> RepeatResult:
     """Repeat `route` on a connected `vehicle`. Stops at the end of the route, on a terminal safety action
-    (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`.
+    (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`. `reverse`: fly the route
+    back to its start from wherever the vehicle is on it (its end is then the route's start).
 
     `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every step; "land" lands and
-    ends the flight, "take_over" sends hover once and stops commanding (no landing); `done(request, outcome)`
-    reports what the vehicle did."""
+    ends the flight, "take_over" sends hover once and stops commanding (no landing), "return" turns back and
+    flies the route to its start; `done(request, outcome)` reports what the vehicle did."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
     # the filter weighs particles by the raw similarities, so the impostor ranking would only cost time here
@@ -165,8 +192,13 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                                  rank_by_impostor=False)
     pf = ParticleFilter(route.distances, cfg.localize, rng)
     profile = TaughtProfile.from_route(route, cfg.control.profile_window_m)
-    controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control)
+    controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control, kind=cfg.platform.kind)
+    lateral = LateralEstimator(route, cfg.camera, recognizer.hos, cfg.lateral) \
+        if controller.lateral_mode != "off" else None
+    lat: Optional[LateralEstimate] = None
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
+    safety.set_reverse(reverse)
+    turned_back_at = None
     # the geofence needs a position in the taught frame, which dead reckoning from an arbitrary start lacks
     odometry = create_odometry(cfg.odometry)
     loop = FlightClock(vehicle, period_s, max_seconds)
@@ -199,8 +231,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             stage_ms = {}
             tel = vehicle.telemetry()
             odo = odometry.update(now, last_cmd, tel)
-            if prev_odo is not None:
-                pf.predict(odo.distance_m - prev_odo)
+            if prev_odo is not None:  # flying back, the vehicle moves towards the start
+                pf.predict((odo.distance_m - prev_odo) * (-1.0 if reverse else 1.0))
             prev_odo = odo.distance_m
             frame = vehicle.latest_frame()
             new_frame = frame is not None and frame.seq != last_seq
@@ -227,13 +259,19 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             tracking = est.mode is LocalizationMode.TRACKING
             position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
                 if cfg.safety.geofence_m else None
-            ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy)
+            if lateral is not None:
+                lat = lateral.step(now, feats if new_frame else None, est.node_index if tracking else None, dx,
+                                   known_velocity(tel, last_cmd))
+            ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy, lat, reverse)
             decision = safety.step(SafetyInputs(
                 now_s=now, command=ctrl.command, telemetry=tel,
                 frame_stamp_s=frame.stamp if frame is not None else None, decision_stamp_s=now,
                 localization_lost=not tracking, distance_m=est.distance_m if tracking else None,
                 position_xy_m=position_xy))
             request = requests.pending() if requests is not None else None
+            if getattr(request, "value", request) == "return":  # RETURN: not a stop; the flight turns back
+                requests.done(request, _turn_back_outcome(reverse, vehicle))
+                request, decision = None, dataclasses.replace(decision, turn_back=not reverse)
             if request is not None:
                 decision, applied = _with_request(decision, request)
                 if decision.action in TERMINAL:
@@ -253,7 +291,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             info = StepInfo(now - t_start, est.mode.value, est.distance_m, est.confidence, est.node_index,
                             match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
                             decision.clamped, n_cand, stage_ms, tel.battery_pct, tel.altitude_m, tel.link_ok,
-                            pf.particles, true_pose, frame.image if new_frame else None)
+                            pf.particles, true_pose, frame.image if new_frame else None, lat, reverse)
             loop.count_tick()
             if flight_log:
                 jpeg = None
@@ -263,6 +301,12 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 flight_log.step(info.record(), jpeg)
             if on_step is not None:
                 on_step(info)
+            if decision.turn_back and not reverse and decision.action not in TERMINAL:
+                reverse, turned_back_at = True, loop.ticks
+                safety.set_reverse(True)
+                log.info("repeat: turning back along the route (%s)", "; ".join(decision.reasons) or "request")
+                loop.pace(now)
+                continue
             # reaching the end is success whatever the end action (hover, or a LAND decision)
             if any(r.startswith("end of the route") for r in decision.reasons):
                 completed, reason = True, "end of the route"
@@ -277,7 +321,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         # the pilot or the autopilot has the vehicle after a hand-back or an override: command nothing, except
         # the one hover of a console take-over, so that the vehicle holds still while the pilot takes the sticks
         if last_action not in (SafetyAction.HAND_BACK, SafetyAction.PILOT):
-            bring_to_rest(vehicle, land=not completed or cfg.safety.end_action == "land", who="repeat")
+            end_action = cfg.safety.return_end_action if reverse else cfg.safety.end_action
+            bring_to_rest(vehicle, land=not completed or end_action == "land", who="repeat")
         elif took_over:
             bring_to_rest(vehicle, land=False, who="repeat")
         if acted_on is not None:
@@ -285,4 +330,4 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         if flight_log:
             flight_log.close()
     return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
-                        float(pf.estimate().distance_m), route_length, true_path)
+                        float(pf.estimate().distance_m), route_length, true_path, reverse, turned_back_at)

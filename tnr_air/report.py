@@ -84,9 +84,10 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     def col(key):
         return np.array([np.nan if s.get(key) is None else s[key] for s in steps], float)
 
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig, axes = plt.subplots(5, 1, figsize=(9, 12.5), sharex=True)
     axes[0].plot(t, col("distance_m"), label="estimate")
     truth = [s.get("true_pose") for s in steps]
+    ref = None
     if data["route"] is not None and all(p is not None for p in truth):
         from tnr_air.eval.path import PathRef
 
@@ -103,11 +104,22 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     axes[2].set_ylabel("shift (px)")
     axes[2].legend(fontsize=8)
     axes[3].plot(t, col("forward_m_s"), label="forward m/s")
+    axes[3].plot(t, col("right_m_s"), label="right m/s")
     axes[3].plot(t, col("yaw_rate_rad_s"), label="yaw rate rad/s")
     axes[3].plot(t, col("down_m_s"), label="down m/s")
     axes[3].set_ylabel("command")
-    axes[3].set_xlabel("time (s)")
     axes[3].legend(fontsize=8)
+    # the lateral offset from the images (right of the taught path positive), with its 1-sigma band
+    lat, std = 100 * col("lateral_m"), 100 * col("lateral_std_m")
+    axes[4].plot(t, lat, color="tab:blue", label="estimate (fused)")
+    axes[4].fill_between(t, lat - std, lat + std, color="tab:blue", alpha=0.2, label="+-1 sigma")
+    axes[4].plot(t, 100 * col("lateral_measured_m"), ".", ms=2, color="tab:orange", label="per-frame measurement")
+    if ref is not None:
+        axes[4].plot(t, [100 * ref.signed_offset(p[:2]) for p in truth], "k-", alpha=0.4, lw=2,
+                     label="true (from the taught nodes)")
+    axes[4].set_ylabel("right of the path (cm)")
+    axes[4].set_xlabel("time (s)")
+    axes[4].legend(fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"Flight log {log_path.name}")

@@ -117,6 +117,14 @@ class Telemetry:
     mode: str = ""
     extra: dict = field(default_factory=dict)
 
+    def velocity_body_m_s(self) -> Optional[tuple[float, float, float]]:
+        """The reported velocity in the level body frame (forward, right, down), or None without velocity or yaw."""
+        if self.velocity_ned_m_s is None or self.yaw_rad is None:
+            return None
+        n, e, d = self.velocity_ned_m_s
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return c * n + s * e, -s * n + c * e, d
+
     def pose(self) -> Optional[Pose]:
         """The reported position and attitude as a Pose, or None while the vehicle reports no position or yaw."""
         if self.position_ned_m is None or self.yaw_rad is None:

@@ -35,8 +35,12 @@ def register(sub) -> None:
                        description="Localises along the route (particle filter over visual place recognition "
                                    "and odometry) and steers by the image shift against the taught images.")
     _vehicle_args(r)
-    r.add_argument("--start", choices=["teach", "repeat"], default="repeat",
-                   help="sim: start where the teach started, or at the scenario's repeat start (default)")
+    r.add_argument("--start", choices=["teach", "repeat", "end"], default="repeat",
+                   help="sim: start where the teach started, at the scenario's repeat start (default), or at the "
+                        "end of the taught route")
+    r.add_argument("--reverse", action="store_true",
+                   help="fly the route back to its start from where the vehicle is (the end, or anywhere along it): "
+                        "a multirotor flies tail first with the camera facing the taught way")
     r.add_argument("--log", type=Path, help="flight log (MCAP; default: ROUTE with .repeat-TIME.mcap)")
     r.set_defaults(func=run_repeat)
 
@@ -53,6 +57,10 @@ def _setup(args, start="teach"):
 
         scenario = load_scenario(args.scenario)
         cfg = sim_config(scenario, cfg)
+        if start == "end":
+            from tnr_air.sim.pilot import pose_along
+
+            start = pose_along(*scenario.taught_path(), 1.0)
     vehicle = create_vehicle(args.vehicle, cfg, args.connect, args.camera, scenario=scenario, start=start)
     return cfg, scenario, vehicle
 
@@ -143,8 +151,12 @@ def run_repeat(args) -> int:
         dx = f"{i.dx_px:+6.1f}" if i.dx_px is not None else "  -   "
         dy = f"{i.dy_px:+6.1f}" if i.dy_px is not None else "  -   "
         c = i.command
-        _status(f"{i.mode:12s} {i.distance_m:6.1f} m conf {i.confidence:.2f} node {i.node:4d} dx {dx} dy {dy} "
-                f"fwd {c.forward_m_s:+.2f} yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}")
+        lat = i.lateral
+        side = f"{100 * lat.offset_m:+5.0f}+-{100 * lat.std_m:<3.0f}cm" if lat is not None and lat.offset_m is not None \
+            else "     -      "
+        _status(f"{'back ' if i.reverse else ''}{i.mode:12s} {i.distance_m:6.1f} m conf {i.confidence:.2f} "
+                f"node {i.node:4d} dx {dx} dy {dy} side {side} fwd {c.forward_m_s:+.2f} right {c.right_m_s:+.2f} "
+                f"yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}")
 
     from tnr_air.commands.console import open_console
 
@@ -164,13 +176,14 @@ def run_repeat(args) -> int:
             if console is not None:
                 console.show_route(route)
             result = repeat(vehicle, cfg, route, log_path=log_path, max_seconds=args.max_seconds,
-                            backend=args.vehicle, on_step=on_step, requests=requests)
+                            backend=args.vehicle, on_step=on_step, requests=requests, reverse=args.reverse)
             if console is not None:
                 console.ended(result.reason)
     finally:
         if console is not None:
             console.close()
-    print(f"\n{'completed' if result.completed else 'stopped'}: {result.reason}; "
+    where = "back towards the start, " if result.reverse else ""
+    print(f"\n{'completed' if result.completed else 'stopped'}: {result.reason}; {where}"
           f"{result.final_distance_m:.1f} of {result.route_length_m:.1f} m, {result.loop_hz:.1f} Hz; log {log_path}")
     return 0 if result.completed else 1
 

@@ -203,7 +203,16 @@ def step_state(info) -> dict:
             "action": info.action, "reasons": list(info.reasons), "clamped": bool(info.clamped),
             "battery_pct": _num(info.battery_pct), "altitude_m": _num(info.altitude_m),
             "link_ok": bool(info.link_ok),
-            "true_xy_m": [_num(truth[0]), _num(truth[1])] if truth is not None else None}
+            "true_xy_m": [_num(truth[0]), _num(truth[1])] if truth is not None else None,
+            "reverse": bool(getattr(info, "reverse", False)), "lateral": lateral_state(getattr(info, "lateral", None))}
+
+
+def lateral_state(lat) -> Optional[dict]:
+    """The lateral offset estimate as the page shows it (None when the loop has none)."""
+    if lat is None:
+        return None
+    return {"offset_m": _num(lat.offset_m), "std_m": _num(lat.std_m), "usable": bool(lat.usable),
+            "status": str(lat.status)}
 
 
 def teach_state(teach: dict) -> dict:

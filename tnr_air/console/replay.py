@@ -37,7 +37,11 @@ def record_state(r: dict) -> dict:
             "action": r.get("action"), "reasons": r.get("reasons") or [], "clamped": bool(r.get("clamped")),
             "battery_pct": _num(r.get("battery_pct")), "altitude_m": _num(r.get("altitude_m")),
             "link_ok": r.get("link_ok", True),
-            "true_xy_m": [_num(truth[0]), _num(truth[1])] if isinstance(truth, list) and len(truth) >= 2 else None}
+            "true_xy_m": [_num(truth[0]), _num(truth[1])] if isinstance(truth, list) and len(truth) >= 2 else None,
+            "reverse": bool(r.get("reverse")),
+            "lateral": {"offset_m": _num(r.get("lateral_m")), "std_m": _num(r.get("lateral_std_m")),
+                        "usable": bool(r.get("lateral_usable")), "status": r.get("lateral_status") or "-"}
+            if "lateral_status" in r else None}
 
 
 class LogReplay:

@@ -1,4 +1,4 @@
-"""Pilot requests from the console (LAND, PILOT TAKES OVER), handed to the flight loop.
+"""Pilot requests from the console (LAND, PILOT TAKES OVER, RETURN), handed to the flight loop.
 
 The web server thread files a request; the teach or repeat loop reads `pending()` once per step and acts on it
 through its own stop path (the same one a safety decision or the pilot's own "land" takes), then reports what
@@ -17,6 +17,11 @@ from typing import Optional
 class PilotRequest(str, enum.Enum):
     LAND = "land"
     TAKE_OVER = "take_over"  # hover once, then stop commanding: the pilot flies
+    RETURN = "return"  # repeat: turn back and fly the route to its start
+
+
+# a request replaces a pending one only if it ranks at least as high: the pilot's hands win, then landing
+_RANK = {PilotRequest.RETURN: 0, PilotRequest.LAND: 1, PilotRequest.TAKE_OVER: 2}
 
 
 @dataclass(frozen=True)
@@ -35,14 +40,15 @@ class PilotRequests:
         self._outcomes: list[RequestOutcome] = []
 
     def request(self, kind: PilotRequest | str) -> PilotRequest:
-        """File a request; TAKE_OVER supersedes LAND (the pilot's hands win, as in the safety layer)."""
+        """File a request; TAKE_OVER supersedes LAND, which supersedes RETURN (the pilot's hands win, as in the
+        safety layer)."""
         try:
             kind = PilotRequest(kind)
         except ValueError:
             raise ValueError(f"unknown pilot request {kind!r}; expected one of "
                              f"{', '.join(r.value for r in PilotRequest)}") from None
         with self._lock:
-            if self._pending is not PilotRequest.TAKE_OVER:
+            if self._pending is None or _RANK[kind] >= _RANK[self._pending]:
                 self._pending = kind
             return self._pending
 

@@ -6,7 +6,7 @@ Routes (all behind the access rules of `access.py`):
     GET  /route/image/{i}  a taught node's image as stored (JPEG)
     GET  /replay/log       replay only: the flight log's steps and route (JSON)
     GET  /replay/image/{k} replay only: the k-th camera image of the log (JPEG)
-    POST /api/land, /api/take_over   the two buttons (answer 202: filed; the outcome comes over /ws)
+    POST /api/land, /api/take_over, /api/return   the buttons (answer 202: filed; the outcome comes over /ws)
 
 The flight loop never waits for the server nor makes a system call for it: it only overwrites a latest-value
 slot, and the server looks at the slot's version every POLL_S while a page is connected. (Waking the server

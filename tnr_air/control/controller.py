@@ -29,8 +29,22 @@ Between nodes, even a perfect repeat sees part of the shift from this node to th
 the route, most in turns). With node_shift_weight w the shift expected at this distance from the stored
 node-to-node shift is taken off: dx' = dx - w * expected_dx (same for dy); w = 0 uses the raw shift.
 
+Lateral offset. With the offset e of the camera to the right of the taught path (tnr_air/localize/lateral.py;
+e > 0: right of the path) and the drift b the filter attributes to wind, a vehicle that can strafe flies
+
+    right_m_s = -K_l * e - c * b                  [m/s, K_l = lateral_gain_per_s, c = lateral_drift_compensation]
+
+(right of the path: move left). One that cannot (ground robot, fixed wing) turns towards the path, Stanley style:
+the heading to hold is theta = -atan(K_s * e / max(|v|, v0)) from the path's, i.e. an extra yaw rate K * theta.
+Driving backwards the same heading change moves the vehicle the other way, so the extra yaw rate changes sign.
+Nothing is done with an estimate that is not certain enough (LateralEstimate.usable false).
+
+Reverse (fly the route back to its start): the forward speed is the taught speed at this distance, negated; the
+feed-forward turn and climb per metre times that negative speed fly the taught turns and climbs backwards. The
+camera still faces the taught way, so the image shift and the lateral offset mean what they mean forwards.
+
 Forward speed: the taught forward speed at the estimated distance, slowed in turns (linear ramp on |yaw rate|)
-and at low confidence (linear ramp between two confidence thresholds); lateral speed is always zero. The taught
+and at low confidence (linear ramp between two confidence thresholds). The taught
 turns and climbs are flown as feed-forward: heading (altitude) change per metre of the taught profile times the
 forward speed now commanded, so slowing down in a turn keeps its radius. With no shift (black frame, too few
 matches) there is no correction: the yaw rate is the feed-forward only (no_shift_yaw: feedforward) or zero
@@ -58,6 +72,27 @@ def down_correction_m_s(dy_px: float, fy_px: float, gain_m_s_per_rad: float) -> 
     return gain_m_s_per_rad * math.atan(dy_px / fy_px)
 
 
+def lateral_mode(mode: str, kind: str) -> str:
+    """The lateral control a platform gets: control.lateral_mode, with auto = strafe on a uav, steer on the
+    ground."""
+    if mode == "auto":
+        return "steer" if kind == "ground" else "strafe"
+    return mode
+
+
+def strafe_correction_m_s(offset_m: float, drift_m_s: float, gain_per_s: float, compensation: float) -> float:
+    """Sideways speed (m/s, positive right) that removes an offset `offset_m` to the right of the path."""
+    return -(gain_per_s * offset_m + compensation * drift_m_s)
+
+
+def steer_correction_rad_s(offset_m: float, forward_m_s: float, steer_gain_per_s: float, soft_speed_m_s: float,
+                           yaw_gain_per_s: float) -> float:
+    """Extra yaw rate (rad/s, positive right) that turns towards the path (Stanley), for vehicles that cannot
+    strafe; its sign follows the direction of travel."""
+    theta = -math.atan(steer_gain_per_s * offset_m / max(abs(forward_m_s), soft_speed_m_s))
+    return yaw_gain_per_s * theta * (1.0 if forward_m_s >= 0 else -1.0)
+
+
 def ramp(value: float, at_low: float, at_high: float, low_factor: float, high_factor: float) -> float:
     """Linear from low_factor at `at_low` to high_factor at `at_high`, constant outside."""
     if value <= at_low:
@@ -79,13 +114,16 @@ class ControlOutput:
     down_feedforward_m_s: float
     down_correction_m_s: float
     has_shift: bool
+    right_correction_m_s: float = 0.0  # strafe towards the path
+    lateral_yaw_rad_s: float = 0.0  # steer towards the path (included in the command's yaw rate)
 
 
 class Controller:
     """Shift -> velocity command. `fx_px`, `fy_px`: focal lengths in pixels of the images the shifts were measured
     in (CameraConfig.focal_x / focal_y for full-resolution keypoints)."""
 
-    def __init__(self, profile: TaughtProfile, fx_px: float, fy_px: float, cfg: Optional[ControlConfig] = None):
+    def __init__(self, profile: TaughtProfile, fx_px: float, fy_px: float, cfg: Optional[ControlConfig] = None,
+                 kind: str = "uav"):
         for name, f in (("fx_px", fx_px), ("fy_px", fy_px)):
             if not (math.isfinite(f) and f > 0):
                 raise ValueError(f"{name} is {f!r}, must be a positive focal length in pixels")
@@ -93,12 +131,14 @@ class Controller:
         self.fx_px = float(fx_px)
         self.fy_px = float(fy_px)
         self.cfg = cfg if cfg is not None else ControlConfig()
+        self.lateral_mode = lateral_mode(self.cfg.lateral_mode, kind)
 
     def command(self, distance_m: float, confidence: float, node_index: Optional[int],
-                dx_px: Optional[float], dy_px: Optional[float]) -> ControlOutput:
+                dx_px: Optional[float], dy_px: Optional[float], lateral=None, reverse: bool = False) -> ControlOutput:
         """The command for one frame. `distance_m`, `confidence`, `node_index` come from the localisation
         estimate; (dx_px, dy_px) is the shift of the current image against node `node_index` (None, or
-        non-finite, when there is none)."""
+        non-finite, when there is none); `lateral` the fused lateral offset (a LateralEstimate, or None);
+        `reverse`: fly back towards the start of the route."""
         if not math.isfinite(distance_m):
             raise ValueError(f"distance_m is {distance_m!r}, not a finite distance")
         if not math.isfinite(confidence):
@@ -127,10 +167,18 @@ class Controller:
                        1.0)
         if not has_shift:
             factor *= cfg.no_shift_speed_factor
-        forward = taught_forward * factor
+        forward = taught_forward * factor * (-1.0 if reverse else 1.0)
 
         yaw_ff = heading_rate_rad_m * forward  # taught heading change per metre at the speed flown now
         down_ff = self.profile.down_rate_m_m(distance_m) * forward if cfg.vertical_feedforward else 0.0
-        cmd = VelocityCommand(forward_m_s=forward, right_m_s=0.0, down_m_s=down_ff + down_corr,
-                              yaw_rate_rad_s=yaw_ff + yaw_corr)
-        return ControlOutput(cmd, taught_forward, factor, yaw_ff, yaw_corr, down_ff, down_corr, has_shift)
+        right = lateral_yaw = 0.0
+        if lateral is not None and lateral.usable and self.lateral_mode == "strafe":
+            right = strafe_correction_m_s(lateral.offset_m, lateral.drift_m_s or 0.0, cfg.lateral_gain_per_s,
+                                          cfg.lateral_drift_compensation)
+        elif lateral is not None and lateral.usable and self.lateral_mode == "steer":
+            lateral_yaw = steer_correction_rad_s(lateral.offset_m, forward, cfg.lateral_steer_gain_per_s,
+                                                 cfg.lateral_steer_speed_m_s, cfg.yaw_gain_per_s)
+        cmd = VelocityCommand(forward_m_s=forward, right_m_s=right, down_m_s=down_ff + down_corr,
+                              yaw_rate_rad_s=yaw_ff + yaw_corr + lateral_yaw)
+        return ControlOutput(cmd, taught_forward, factor, yaw_ff, yaw_corr, down_ff, down_corr, has_shift, right,
+                             lateral_yaw)

@@ -21,8 +21,14 @@ HOVER/STOP > FLY) and every rule that fired is named in `reasons`:
       a clock that is not finite or goes backwards              HOVER; LAND after stale_land_after_s
     localisation lost                                           HOVER; LAND after lost_land_after_s
     geofence: farther than geofence_m from the taught path      HOVER for geofence_hover_s, then LAND (latched)
-    end of the route (distance >= end - end_margin_m)           end_action: HOVER or LAND, latched
+    end of the route (distance >= end - end_margin_m)           end_action: HOVER or LAND, latched; "return":
+                                                                HOVER and `turn_back` (fly the route back)
     otherwise                                                   FLY
+
+Reverse (`set_reverse(True)`: flying the route back to its start, tail first): the layer applies as forwards,
+mirrored. The end of the route is its start (distance <= start + end_margin_m; return_end_action: HOVER or
+LAND), and the forward limits bound the backward speed (max_backward_m_s bounds any forward speed). With
+link_lost_action "return", a link that comes back after a loss (before the landing) sets `turn_back`.
 
 FLY commands are clamped to max_forward/backward/lateral/vertical speed and max yaw rate; inside the altitude
 band vertical speed towards an edge is limited to (distance to the edge) / altitude_approach_s, and outside the
@@ -33,6 +39,7 @@ limits. Time is passed in (`SafetyInputs.now_s`, monotonic seconds); the layer n
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -78,6 +85,7 @@ class SafetyDecision:
     action: SafetyAction
     reasons: list[str] = field(default_factory=list)
     clamped: bool = False  # FLY: the controller's command was changed to fit the limits or the altitude band
+    turn_back: bool = False  # fly the route back to its start from here (end_action or link_lost_action return)
 
     @property
     def sends_command(self) -> bool:
@@ -109,19 +117,23 @@ def _finite(value) -> Optional[float]:
 class SafetyLayer:
     """`kind`: "uav" or "ground". `backend`: the vehicle backend's name, which decides low_battery_action "auto"
     (mavlink: hand_back, else land). `corridor`: the taught path for the geofence (None: no geofence).
-    `route_end_m`: the distance of the route's last node (None: no end-of-route rule)."""
+    `route_end_m`: the distance of the route's last node (None: no end-of-route rule); `route_start_m`: its
+    first node's (the end of a flight back; None: no such rule)."""
 
     def __init__(self, cfg: Optional[SafetyConfig] = None, *, kind: Literal["uav", "ground"] = "uav",
                  backend: str = "sim", corridor: Optional[RouteCorridor] = None,
-                 route_end_m: Optional[float] = None):
+                 route_end_m: Optional[float] = None, route_start_m: Optional[float] = None):
         if kind not in ("uav", "ground"):
             raise ValueError(f"kind is {kind!r}, must be 'uav' or 'ground'")
-        if route_end_m is not None and _finite(route_end_m) is None:
-            raise ValueError(f"route_end_m is {route_end_m!r}, not a finite distance")
+        for name, value in (("route_end_m", route_end_m), ("route_start_m", route_start_m)):
+            if value is not None and _finite(value) is None:
+                raise ValueError(f"{name} is {value!r}, not a finite distance")
         self.cfg = cfg if cfg is not None else SafetyConfig()
         self.kind = kind
         self.corridor = corridor
         self.route_end_m = route_end_m
+        self.route_start_m = route_start_m
+        self.reverse = False
         action = self.cfg.low_battery_action
         if action == "auto":
             action = "hand_back" if backend in ("mavlink", "mavsdk") else "land"
@@ -135,7 +147,8 @@ class SafetyLayer:
         poses = route.poses()
         corridor = RouteCorridor(poses[:, :2]) if len(poses) else None
         end = float(route.distances[-1]) if len(poses) else None
-        return cls(cfg, kind=kind, backend=backend, corridor=corridor, route_end_m=end)
+        start = float(route.distances[0]) if len(poses) else None
+        return cls(cfg, kind=kind, backend=backend, corridor=corridor, route_end_m=end, route_start_m=start)
 
     def reset(self) -> None:
         """Back to the initial state: clears every latch (pilot override included) and timer."""
@@ -146,6 +159,15 @@ class SafetyLayer:
         self._outside = False
         self._outside_since_s: Optional[float] = None
         self._route_done = False
+        self._link_down = False  # the link was lost and has not come back yet
+        self._turn_back = False
+
+    def set_reverse(self, reverse: bool) -> None:
+        """Fly the route back to its start (True) or on to its end (False): the end rule and the forward/backward
+        limits follow. The end of the route is found anew in the new direction."""
+        self.reverse = bool(reverse)
+        self._route_done = False
+        self._turn_back = False
 
     def step(self, inputs: SafetyInputs) -> SafetyDecision:
         cfg = self.cfg
@@ -170,6 +192,7 @@ class SafetyLayer:
             fired.append(self._latch(self.low_battery_action, why))
             reasons.append(why)
 
+        self._link_return(tel, reasons)
         # stale or invalid inputs
         stale = ([clock_problem] if clock_problem else []) + self._stale_reasons(inputs, tel, now)
         if stale:
@@ -189,10 +212,14 @@ class SafetyLayer:
         fired += self._route_end(inputs, reasons)
 
         action = max(fired, key=_SEVERITY.__getitem__, default=SafetyAction.FLY)
+        turn_back, self._turn_back = self._turn_back, False
         if action is not SafetyAction.FLY:
-            return self._stop(action, reasons)
+            decision = self._stop(action, reasons)
+            if turn_back and action in (SafetyAction.HOVER, SafetyAction.STOP):
+                decision = dataclasses.replace(decision, turn_back=True)
+            return decision
         command, clamped = self._limit(inputs.command, tel, reasons)
-        return SafetyDecision(command, SafetyAction.FLY, list(dict.fromkeys(reasons)), clamped)
+        return SafetyDecision(command, SafetyAction.FLY, list(dict.fromkeys(reasons)), clamped, turn_back)
 
     # -- rules -------------------------------------------------------------------------------------------------
     def _clock(self, now_s) -> tuple[Optional[float], Optional[str]]:
@@ -255,20 +282,40 @@ class SafetyLayer:
         return [SafetyAction.HOVER]
 
     def _route_end(self, inputs: SafetyInputs, reasons: list[str]) -> list[SafetyAction]:
-        if self.route_end_m is None:
+        end = self.route_start_m if self.reverse else self.route_end_m
+        if end is None:
             return []
         distance = _finite(inputs.distance_m)
+        margin = self.cfg.end_margin_m
         if not self._route_done and distance is not None and \
-                distance >= self.route_end_m - self.cfg.end_margin_m:
+                (distance <= end + margin if self.reverse else distance >= end - margin):
             self._route_done = True
+            if not self.reverse and self.cfg.end_action == "return":
+                self._turn_back = True
         if not self._route_done:
             return []
-        if self.cfg.end_action == "land":
-            why = "end of the route: land"
+        if self.reverse:
+            what, action = "end of the route (back at its start)", self.cfg.return_end_action
+        else:
+            what, action = "end of the route", self.cfg.end_action
+        if action == "land":
+            why = f"{what}: land"
             reasons.append(why)
             return [self._latch(SafetyAction.LAND, why)]
-        reasons.append("end of the route: hover")
+        reasons.append(f"{what}: {action}")
         return [SafetyAction.HOVER]
+
+    def _link_return(self, tel: Optional[Telemetry], reasons: list[str]) -> None:
+        """link_lost_action "return": the link came back after a loss, so turn back (once per loss)."""
+        if tel is None:
+            return
+        if not bool(tel.link_ok):
+            self._link_down = True
+        elif self._link_down:
+            self._link_down = False
+            if self.cfg.link_lost_action == "return" and not self.reverse:
+                self._turn_back = True
+                reasons.append("link back after a loss: return along the route")
 
     def _timed(self, attr: str, now: Optional[float], land_after_s: Optional[float], what: str,
                reasons: list[str]) -> SafetyAction:
@@ -299,8 +346,10 @@ class SafetyLayer:
         """Clamp a finite command to the platform limits and the altitude band."""
         cfg = self.cfg
         wanted = np.array([cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s, cmd.yaw_rate_rad_s], float)
-        low = np.array([-cfg.max_backward_m_s, -cfg.max_lateral_m_s, -cfg.max_vertical_m_s, -cfg.max_yaw_rate_rad_s])
-        high = np.array([cfg.max_forward_m_s, cfg.max_lateral_m_s, cfg.max_vertical_m_s, cfg.max_yaw_rate_rad_s])
+        back, ahead = (cfg.max_forward_m_s, cfg.max_backward_m_s) if self.reverse else \
+            (cfg.max_backward_m_s, cfg.max_forward_m_s)  # flying back, the forward limit bounds the backward speed
+        low = np.array([-back, -cfg.max_lateral_m_s, -cfg.max_vertical_m_s, -cfg.max_yaw_rate_rad_s])
+        high = np.array([ahead, cfg.max_lateral_m_s, cfg.max_vertical_m_s, cfg.max_yaw_rate_rad_s])
         out = np.clip(wanted, low, high)
         if self.kind == "ground":
             out[2] = 0.0

@@ -27,3 +27,14 @@ class PathRef:
         d = np.linalg.norm(closest - p, axis=1)
         i = int(np.argmin(d))
         return float(d[i]), float(self.s[i] + t[i] * math.sqrt(self._len2[i]))
+
+    def signed_offset(self, p) -> float:
+        """Distance from the path, positive to the right of its direction of travel (NED: x north, y east)."""
+        p = np.asarray(p, float)[:2]
+        t = np.clip(((p - self.xy[:-1]) * self._seg).sum(1) / self._len2, 0, 1)
+        closest = self.xy[:-1] + t[:, None] * self._seg
+        d = np.linalg.norm(closest - p, axis=1)
+        i = int(np.argmin(d))
+        direction = self._seg[i] / math.sqrt(self._len2[i])
+        right = np.array([-direction[1], direction[0]])  # heading psi: forward (cos, sin), right (-sin, cos)
+        return float((p - closest[i]) @ right)

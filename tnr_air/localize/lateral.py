@@ -302,8 +302,16 @@ class LateralFilter:
 
 # --- the whole: what the repeat loop calls ----------------------------------------------------------------------
 
+def known_velocity(telemetry, command) -> tuple[float, float]:
+    """(forward, right) body speed as the loop knows it: the vehicle's reported velocity, else the last command."""
+    v = telemetry.velocity_body_m_s() if telemetry is not None else None
+    if v is not None and all(math.isfinite(x) for x in v[:2]):
+        return float(v[0]), float(v[1])
+    return (float(command.forward_m_s), float(command.right_m_s)) if command is not None else (0.0, 0.0)
+
+
 class LateralEstimator:
-    """Per frame: `update(now_s, query, node, heading0_rad, lateral_velocity_m_s, forward_m_s)` -> LateralEstimate.
+    """Per loop step: `step(now_s, query, node, dx_px, velocity)` -> LateralEstimate.
 
     `route`: a RouteMap (or anything with `features(i)`, `poses()` (N, 4) and `__len__`); `hos`: the recogniser's
     HistogramOfShifts (its matching settings). Node structures are made when a node is first needed and cached
@@ -347,24 +355,24 @@ class LateralEstimator:
             self._cache.popitem(last=False)
         return found
 
-    def coast(self, now_s: float, lateral_velocity_m_s: float, forward_m_s: float) -> LateralEstimate:
-        """Advance the filter to `now_s` without a measurement (no new frame)."""
-        self._predict(now_s, lateral_velocity_m_s, forward_m_s)
-        return self._estimate(None, "no new frame")
-
-    def update(self, now_s: float, query: Optional[Features], node: Optional[int], heading0_rad: float,
-               lateral_velocity_m_s: float, forward_m_s: float) -> LateralEstimate:
-        """Fold in one frame. `node`: the taught node to compare with (None: not localised; the estimate is
-        reset); `heading0_rad`: the heading error the image shift suggests (the fit starts there);
-        `lateral_velocity_m_s`, `forward_m_s`: the body's velocity as odometry has it (right and forward)."""
-        if node is None or query is None:
+    def step(self, now_s: float, query: Optional[Features], node: Optional[int], dx_px: Optional[float],
+             velocity_m_s: tuple[float, float]) -> LateralEstimate:
+        """One loop step. `node`: the taught node to compare with, None while not localised (the estimate is
+        reset: the next node may be anywhere); `query`: the new frame's features, None without a new frame (the
+        filter coasts); `dx_px`: the image shift against the node (the fit starts at the heading it suggests);
+        `velocity_m_s`: (forward, right) body speed as known (`known_velocity`)."""
+        if node is None:
             self.reset()
             return LateralEstimate.none("not localised")
-        self._predict(now_s, lateral_velocity_m_s, forward_m_s)
+        self._predict(now_s, *velocity_m_s)
+        if query is None:
+            return self._estimate(None, "no new frame")
         structure = self.structure(node)
         if structure is None:
-            return self._estimate(None, "no structure at this node (turn on the spot, too few matches)")
-        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0_rad)
+            return self._estimate(None, "no depth at this node (a turn on the spot, too few matches)")
+        fx = self.K[0, 0]
+        heading0 = -math.atan(dx_px / fx) if dx_px is not None and math.isfinite(dx_px) else 0.0
+        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0)
         if m is None:
             return self._estimate(None, "too few correspondences")
         if m.std_m > self.cfg.max_measurement_std_m:
@@ -373,10 +381,10 @@ class LateralEstimator:
         accepted = self.filter.update(m)
         return self._estimate(m, "measured" if accepted else "rejected (inconsistent with the estimate)")
 
-    def _predict(self, now_s: float, lateral_velocity_m_s: float, forward_m_s: float) -> None:
+    def _predict(self, now_s: float, forward_m_s: float, right_m_s: float) -> None:
         if self._last_s is not None:
             # moving forward with the camera turned right of the taught heading drifts right
-            v = lateral_velocity_m_s + forward_m_s * math.sin(self._heading)
+            v = right_m_s + forward_m_s * math.sin(self._heading)
             self.filter.predict(now_s - self._last_s, v)
         self._last_s = now_s
 

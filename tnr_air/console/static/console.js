@@ -21,6 +21,7 @@ function setPhase(phase) {
   const canPress = view.live && !view.ended && phase !== "idle";
   $("land").disabled = !canPress;
   $("take_over").disabled = !canPress;
+  $("return").disabled = !canPress || phase !== "repeat";
 }
 
 function badge(id, text, cls) {
@@ -143,6 +144,15 @@ function showState(state) {
   $("cmd-forward").textContent = fmt(c.forward_m_s, 2, " m/s");
   $("cmd-climb").textContent = fmt(c.climb_m_s, 2, " m/s");
   $("cmd-yaw").textContent = fmt(c.yaw_rate_deg_s, 1, " °/s");
+  $("cmd-right").textContent = fmt(c.right_m_s, 2, " m/s");
+  const lat = state.lateral;
+  // right of the taught path is positive; an estimate not certain enough is shown but not steered by
+  $("lateral").textContent = !lat || lat.offset_m === null ? (lat ? lat.status : "-")
+    : `${(100 * lat.offset_m).toFixed(0)} cm ${lat.offset_m >= 0 ? "right" : "left"} ± ${(100 * lat.std_m).toFixed(0)} cm` +
+      (lat.usable ? "" : " (not used)");
+  if (lat && lat.offset_m !== null && lat.offset_m !== undefined) document.body.dataset.lateral = lat.offset_m.toFixed(3);
+  $("direction").textContent = state.reverse ? "back to the start" : (state.mode === "teaching" ? "-" : "along the route");
+  document.body.dataset.reverse = state.reverse ? "1" : "0";
   $("cmd-action").textContent = state.action || (state.mode === "teaching" ? "pilot" : "-");
   $("cmd-clamped").textContent = state.clamped ? "yes: limited by the safety layer" : "no";
   $("cmd-clamped").className = state.clamped ? "clamped" : "";
@@ -167,7 +177,7 @@ function showState(state) {
 
 function showRequests(msg) {
   const banner = $("banner");
-  const names = { land: "LAND", take_over: "PILOT TAKES OVER" };
+  const names = { land: "LAND", take_over: "PILOT TAKES OVER", return: "RETURN" };
   if (msg.outcomes && msg.outcomes.length) {
     const o = msg.outcomes[msg.outcomes.length - 1];
     $("outcome").textContent = `${names[o.request]}: ${o.outcome}`;
@@ -232,7 +242,7 @@ async function press(kind) {
   if (!view.live || view.ended) return;
   const headers = { "X-TNR-Console": "1" };
   if (token) headers["X-Console-Token"] = token;
-  $("banner").textContent = (kind === "land" ? "LAND" : "PILOT TAKES OVER") + " sent ...";
+  $("banner").textContent = { land: "LAND", take_over: "PILOT TAKES OVER", return: "RETURN" }[kind] + " sent ...";
   $("banner").className = "banner pending";
   try {
     const r = await fetch("/api/" + kind + query, { method: "POST", headers });
@@ -245,10 +255,12 @@ async function press(kind) {
 
 $("land").addEventListener("click", () => press("land"));
 $("take_over").addEventListener("click", () => press("take_over"));
+$("return").addEventListener("click", () => press("return"));
 document.addEventListener("keydown", (ev) => {
   if (ev.repeat || ev.ctrlKey || ev.metaKey || ev.altKey) return;
   if (ev.key === "l" || ev.key === "L") press("land");
   else if (ev.key === "p" || ev.key === "P") press("take_over");
+  else if ((ev.key === "r" || ev.key === "R") && view.phase === "repeat") press("return");
 });
 
 // --- replay -----------------------------------------------------------------------------------------------
