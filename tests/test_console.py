@@ -7,6 +7,7 @@ import asyncio
 import dataclasses
 import json
 import logging
+import math
 import threading
 import time
 from pathlib import Path
@@ -219,6 +220,48 @@ def taken_over_flight(short_route, tmp_path_factory):
     return flight, console.requests.outcomes(), log_path
 
 
+def test_return_flies_the_route_back_to_its_start(short_route):
+    """RETURN pressed over HTTP a few metres along the route: the flight turns back and ends at the route's start."""
+    console = LiveConsole("127.0.0.1:0")
+    console.start()
+    flight = Flight(short_route, console).start()
+    try:
+        deadline = time.monotonic() + 90
+        while not (flight.steps and flight.steps[-1].mode == "tracking" and flight.steps[-1].distance_m > 4.0):
+            assert time.monotonic() < deadline and flight._thread.is_alive(), "the repeat did not get 4 m along"
+            time.sleep(0.05)
+        pressed_at = len(flight.steps)
+
+        async def press():
+            async with aiohttp.ClientSession() as s:
+                async with s.post(console.address("/api/return"), headers={BUTTON_HEADER: "1"}) as r:
+                    assert r.status == 202 and (await r.json())["pending"] == "return"
+
+        _run(press())
+        flight.join()
+    finally:
+        console.close()
+    result, steps = flight.result, flight.steps
+    assert result.completed and result.reverse and result.reason == "end of the route"
+    assert result.turned_back_at_step >= pressed_at - 1
+    assert [o.request for o in console.requests.outcomes()] == [PilotRequest.RETURN]
+    assert "turning back" in console.requests.outcomes()[0].outcome
+    back = [i for i in steps[result.turned_back_at_step + 1:] if i.action == "fly"]
+    assert back and all(i.reverse for i in back) and np.mean([i.command.forward_m_s < 0 for i in back]) > 0.9
+    assert steps[-1].distance_m < 1.0
+    x, y = flight.vehicle.true_pose.position[:2]
+    assert math.hypot(x, y) < 1.0  # the taught route starts at the origin
+
+
+def test_requests_rank_take_over_then_land_then_return():
+    r = PilotRequests()
+    assert r.request("return") is PilotRequest.RETURN
+    assert r.request("land") is PilotRequest.LAND  # landing supersedes returning
+    assert r.request("return") is PilotRequest.LAND  # and is not undone by it
+    r.done("land", "landed")
+    assert r.pending() is None
+
+
 def test_console_request_joins_the_safety_decision_most_severe_wins():
     from tnr_air.control.safety import SafetyAction, SafetyDecision
     from tnr_air.repeat import _with_request
@@ -330,6 +373,11 @@ def test_browser_live_repeat_then_land(short_route, browser, tmp_path):
         _wait(browser, lambda d: abs(float(_data(d, "distance") or first) - first) > 0.05, 40,
               "the estimate to move")
         browser.save_screenshot(str(tmp_path / "console-repeat.png"))
+        assert browser.find_element(By.ID, "lateral").text not in ("", "-")  # the offset from the path
+        assert not browser.find_element(By.ID, "return").get_attribute("disabled")
+        browser.find_element(By.ID, "return").click()
+        _wait(browser, lambda d: _data(d, "reverse") == "1", 40, "the flight turning back")
+        assert browser.find_element(By.ID, "direction").text == "back to the start"
         assert not browser.find_element(By.ID, "land").get_attribute("disabled")
         browser.find_element(By.ID, "land").click()
         _wait(browser, lambda d: _data(d, "outcome") == "land", 40, "the LAND confirmation")
@@ -339,7 +387,7 @@ def test_browser_live_repeat_then_land(short_route, browser, tmp_path):
     finally:
         console.close()
     assert "LAND done" in banner and "landed" in banner
-    assert "console: land" in flight.result.reason
+    assert "console: land" in flight.result.reason and flight.result.reverse
     assert not flight.telemetry.flying and abs(flight.telemetry.altitude_m) < 0.05
     assert (tmp_path / "console-repeat.png").stat().st_size > 10_000
 

@@ -517,7 +517,7 @@ class LateralConfig:
     """The sideways offset from the taught path, from parallax against the taught images
     (tnr_air/localize/lateral.py; docs/repeat.md)."""
 
-    min_points: int = 15  # fewer 2-D/3-D correspondences (or triangulated points): no measurement
+    min_points: int = 12  # fewer 2-D/3-D correspondences (or triangulated points): no measurement
     min_baseline_m: float = 0.3  # a taught pair closer than this (a turn on the spot) gives no depth
     max_baseline_m: float = 4.0
     pair_threshold_px: float = 1.0  # essential-matrix inlier threshold between two taught images
@@ -526,8 +526,10 @@ class LateralConfig:
     min_depth_m: float = 0.2
     max_depth_m: float = 60.0
     min_parallax_deg: float = 1.0  # a point seen at a smaller angle between the pair has no usable depth
+    match_radius_px: float = 60.0  # guided matching: a pair must move by the image shift within this ...
+    min_similarity: float = 0.5  # ... and match at this descriptor cosine (mutual nearest neighbours)
     robust_px: float = 2.0  # Cauchy scale of the pose fit: residuals well beyond this barely count
-    std_scale: float = 1.0  # the fit's standard deviation times this is the measurement's
+    std_scale: float = 1.3  # the fit's standard deviation times this is the measurement's
     max_measurement_std_m: float = 0.15  # a less certain measurement is not used (far or flat scene)
     max_std_m: float = 0.1  # the fused offset is steered by only while its standard deviation is below this
     gate_sigma: float = 4.0  # a measurement further than this many sigma from the prediction is rejected ...
@@ -542,7 +544,9 @@ class LateralConfig:
                "must satisfy 0 < min_baseline_m < max_baseline_m")
         _check(0 < self.min_depth_m < self.max_depth_m, f"{key}.min_depth_m",
                "must satisfy 0 < min_depth_m < max_depth_m")
+        _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
         for name in ("pair_threshold_px", "max_pair_direction_error_deg", "max_pair_turn_error_deg", "robust_px",
+                     "match_radius_px",
                      "std_scale", "max_measurement_std_m", "max_std_m", "gate_sigma"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         for name in ("min_parallax_deg", "offset_noise_m_per_sqrt_s", "drift_noise_m_s_per_sqrt_s",

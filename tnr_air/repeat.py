@@ -260,7 +260,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
                 if cfg.safety.geofence_m else None
             if lateral is not None:
-                lat = lateral.step(now, feats if new_frame else None, est.node_index if tracking else None, dx,
+                lat = lateral.step(now, feats if new_frame else None, est.node_index if tracking else None, dx, dy,
                                    known_velocity(tel, last_cmd))
             ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy, lat, reverse)
             decision = safety.step(SafetyInputs(

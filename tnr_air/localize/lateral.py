@@ -32,6 +32,7 @@ from typing import Optional
 
 import cv2
 import numpy as np
+import torch
 from filterpy.kalman import KalmanFilter
 
 from tnr_air.config import CameraConfig, LateralConfig
@@ -195,20 +196,43 @@ def solve_pose(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, heading0_r
     return C, R, cov[:3, :3], w
 
 
+def guided_matches(query: Features, ref: Features, shift_px: tuple[float, float], radius_px: float,
+                   min_similarity: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual nearest neighbours among the pairs that move by about the image shift: a reference keypoint at r is
+    a candidate for a query keypoint at q only within `radius_px` of q - r = shift (the HoS peak), so each point
+    has a few rivals and a weaker descriptor match (night against day) still counts. Indices into query and ref."""
+    none = np.zeros(0, np.int64)
+    if len(query) == 0 or len(ref) == 0:
+        return none, none
+    with torch.inference_mode():  # torch's matmul: numpy's BLAS stalls when other processes share the cores
+        q_xy = torch.from_numpy(query.keypoints)
+        predicted = torch.from_numpy(ref.keypoints) + torch.tensor(shift_px, dtype=torch.float32)
+        sim = torch.from_numpy(query.descriptors) @ torch.from_numpy(ref.descriptors).T
+        sim[torch.cdist(q_xy, predicted) > radius_px] = -2.0
+        value, best_r = sim.max(1)
+        best_q = sim.argmax(0)
+        q = torch.arange(len(query))
+        keep = (best_q[best_r] == q) & (value >= min_similarity)
+        return q[keep].numpy(), best_r[keep].numpy()
+
+
 def measure_offset(query: Features, node_feats: Features, structure: NodeStructure, K: np.ndarray, hos,
-                   cfg: LateralConfig, heading0_rad: float = 0.0) -> Optional[OffsetMeasurement]:
-    """The query camera's offset from the taught node's, or None with too few correspondences or a failed fit."""
-    iq, inode = hos.mutual_matches(query, node_feats)
-    if iq.size == 0:
+                   cfg: LateralConfig, heading0_rad: float = 0.0,
+                   shift_px: Optional[tuple[float, float]] = None) -> Optional[OffsetMeasurement]:
+    """The query camera's offset from the taught node's, or None with too few correspondences or a failed fit.
+    `shift_px`: the image shift against the node (HoS), which guides the matching when given."""
+    # matched against the node's keypoints that have a depth only: fewer rivals for each, so more mutual matches
+    k = structure.keypoints
+    points3 = Features(node_feats.keypoints[k], node_feats.descriptors[k], node_feats.scores[k],
+                       node_feats.image_size, node_feats.scale)
+    if shift_px is not None and all(v is not None and math.isfinite(v) for v in shift_px):
+        iq, j = guided_matches(query, points3, shift_px, cfg.match_radius_px, cfg.min_similarity)
+    else:
+        iq, j = hos.mutual_matches(query, points3)
+    if iq.size < cfg.min_points:
         return None
-    slot = np.full(len(node_feats), -1, np.int64)
-    slot[structure.keypoints] = np.arange(len(structure))
-    j = slot[inode]
-    use = j >= 0
-    if use.sum() < cfg.min_points:
-        return None
-    points = structure.points[j[use]]
-    pixels = query.keypoints[iq[use]].astype(np.float64)
+    points = structure.points[j]
+    pixels = query.keypoints[iq].astype(np.float64)
     fit = solve_pose(points, pixels, K, heading0_rad, cfg.robust_px)
     if fit is None:
         return None
@@ -311,7 +335,7 @@ def known_velocity(telemetry, command) -> tuple[float, float]:
 
 
 class LateralEstimator:
-    """Per loop step: `step(now_s, query, node, dx_px, velocity)` -> LateralEstimate.
+    """Per loop step: `step(now_s, query, node, dx_px, dy_px, velocity)` -> LateralEstimate.
 
     `route`: a RouteMap (or anything with `features(i)`, `poses()` (N, 4) and `__len__`); `hos`: the recogniser's
     HistogramOfShifts (its matching settings). Node structures are made when a node is first needed and cached
@@ -356,10 +380,11 @@ class LateralEstimator:
         return found
 
     def step(self, now_s: float, query: Optional[Features], node: Optional[int], dx_px: Optional[float],
-             velocity_m_s: tuple[float, float]) -> LateralEstimate:
+             dy_px: Optional[float], velocity_m_s: tuple[float, float]) -> LateralEstimate:
         """One loop step. `node`: the taught node to compare with, None while not localised (the estimate is
         reset: the next node may be anywhere); `query`: the new frame's features, None without a new frame (the
-        filter coasts); `dx_px`: the image shift against the node (the fit starts at the heading it suggests);
+        filter coasts); `dx_px`, `dy_px`: the image shift against the node (it guides the matching, and the fit
+        starts at the heading it suggests);
         `velocity_m_s`: (forward, right) body speed as known (`known_velocity`)."""
         if node is None:
             self.reset()
@@ -371,8 +396,10 @@ class LateralEstimator:
         if structure is None:
             return self._estimate(None, "no depth at this node (a turn on the spot, too few matches)")
         fx = self.K[0, 0]
-        heading0 = -math.atan(dx_px / fx) if dx_px is not None and math.isfinite(dx_px) else 0.0
-        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0)
+        has_shift = dx_px is not None and dy_px is not None and math.isfinite(dx_px) and math.isfinite(dy_px)
+        heading0 = -math.atan(dx_px / fx) if has_shift else 0.0
+        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0,
+                           (dx_px, dy_px) if has_shift else None)
         if m is None:
             return self._estimate(None, "too few correspondences")
         if m.std_m > self.cfg.max_measurement_std_m:

@@ -34,6 +34,8 @@ from tnr_air.vehicles.base import Vehicle, VehicleError
 log = logging.getLogger(__name__)
 
 TAKEOFF_CLIMB_M_S = 0.8
+TAKEOFF_HOLD_GAIN_PER_S = 1.0  # the takeoff's horizontal position hold: speed back per metre off ...
+TAKEOFF_HOLD_MAX_M_S = 0.3  # ... at most this
 LAND_DESCENT_M_S = 0.6
 
 
@@ -109,13 +111,27 @@ class SimVehicle(Vehicle):
         self._flying = True
         dt = self.scenario.control_period_s
         deadline = self._t + 2.0 * target_m / TAKEOFF_CLIMB_M_S + 5.0
-        # climb under a P-loop on altitude until level and still, as an autopilot's takeoff does
+        # climb under a P-loop on altitude until level and still, holding the horizontal position (P-loop), as an
+        # autopilot's takeoff does (PX4 and ArduPilot on GPS, the Tello on its downward camera); at most 3 s after
+        # first coming within 5 cm of the height: with a noisy velocity response the vehicle is never still, and
+        # waiting for the deadline would leave it drifting in the wind for seconds
+        near_since = None
+        hold = self.model.pose
         while self._t < deadline:
-            err = target_m - self.model.pose.altitude_m
+            pose = self.model.pose
+            err = target_m - pose.altitude_m
             if abs(err) < 0.01 and np.linalg.norm(self.model.state.velocity_body) < 0.02:
                 break
+            if near_since is None and abs(err) < 0.05:
+                near_since = self._t
+            if near_since is not None and self._t - near_since >= 3.0:
+                break
             climb = min(max(1.5 * err, -TAKEOFF_CLIMB_M_S), TAKEOFF_CLIMB_M_S)
-            self._advance(VelocityCommand(down_m_s=-climb), dt)
+            c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+            north, east = hold.x_m - pose.x_m, hold.y_m - pose.y_m
+            back = np.clip(TAKEOFF_HOLD_GAIN_PER_S * np.array([c * north + s * east, -s * north + c * east]),
+                           -TAKEOFF_HOLD_MAX_M_S, TAKEOFF_HOLD_MAX_M_S)
+            self._advance(VelocityCommand(float(back[0]), float(back[1]), -climb), dt)
         self._cmd = VelocityCommand.zero()
 
     def land(self) -> None:
