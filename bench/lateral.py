@@ -5,7 +5,8 @@ every second node, views are rendered at random offsets: sideways up to +-0.4 m,
 degrees, height +-0.1 m, by day and at night (the route was taught by day). Each view is measured against the
 node exactly as the repeat loop does (its depth from the node and a neighbour, the robust pose fit); the table
 gives the share of views measured and used (std within lateral.max_measurement_std_m), the error of the used
-ones, their reported standard deviation and how well it matches the error (z = error / std), and the cost.
+ones (also apart on straights and in turns), their reported standard deviation and how well it matches the error
+(z = error / std), and the cost.
 
     python bench/lateral.py [--routes default curved] [--views 4] [--json FILE]
 """
@@ -31,6 +32,9 @@ from tnr_air.teach import ScriptedPilot, teach
 from tnr_air.values import Pose
 from tnr_air.vehicles.sim import SimVehicle
 from tnr_air.vpr.hos import HistogramOfShifts
+
+
+TURN_RAD = math.radians(5.0)  # a node whose next node is turned more than this is "in a turn"
 
 
 def teach_with_truth(scenario, cfg, route_path: Path) -> dict[int, Pose]:
@@ -70,7 +74,8 @@ def main() -> None:
                 for condition in args.conditions:
                     lighting = dataclasses.replace(scenario.lighting, condition=condition)
                     rng = np.random.default_rng(7)
-                    errors, stds, costs, measured, views = [], [], [], 0, 0
+                    errors, stds, costs, measured, views, turning = [], [], [], 0, 0, []
+                    yaw = route.poses()[:, 3]
                     with SimVehicle(scenario, world=world, lighting=lighting) as sim:
                         for k in range(0, len(route) - 2, 2):
                             for _ in range(args.views):
@@ -92,7 +97,8 @@ def main() -> None:
                                 if m.std_m <= cfg.lateral.max_measurement_std_m:
                                     errors.append(m.lateral_m - offset)
                                     stds.append(m.std_m)
-                    e, s = np.array(errors), np.array(stds)
+                                    turning.append(abs(math.remainder(yaw[k + 1] - yaw[k], 2 * math.pi)) > TURN_RAD)
+                    e, s, turn = np.array(errors), np.array(stds), np.array(turning, bool)
                     rows.append({"route": name, "condition": condition, "views": views,
                                  "nodes_with_depth": 100 * with_depth, "measured": 100 * measured / views,
                                  "used": 100 * len(e) / views, "rms_cm": 100 * float(np.sqrt(np.mean(e ** 2))),
@@ -100,6 +106,8 @@ def main() -> None:
                                  "p90_cm": 100 * float(np.quantile(np.abs(e), 0.9)),
                                  "max_cm": 100 * float(np.abs(e).max()), "std_cm": 100 * float(np.median(s)),
                                  "z_rms": float(np.sqrt(np.mean((e / s) ** 2))),
+                                 "turn_rms_cm": 100 * float(np.sqrt(np.mean(e[turn] ** 2))) if turn.any() else None,
+                                 "straight_rms_cm": 100 * float(np.sqrt(np.mean(e[~turn] ** 2))),
                                  "measure_ms": 1e3 * float(np.median(costs)), "structure_ms": structure_ms})
                     r = rows[-1]
                     print(f"  {name} {condition}: used {r['used']:.0f}% of {views}, RMS {r['rms_cm']:.1f} cm, "
@@ -110,6 +118,7 @@ def main() -> None:
                               ("used", "used %", ".0f"), ("rms_cm", "RMS cm", ".1f"), ("median_cm", "median cm", ".1f"),
                               ("p90_cm", "p90 cm", ".1f"), ("max_cm", "max cm", ".1f"),
                               ("std_cm", "median std cm", ".1f"), ("z_rms", "z RMS", ".2f"),
+                              ("straight_rms_cm", "straight RMS cm", ".1f"), ("turn_rms_cm", "turn RMS cm", ".1f"),
                               ("measure_ms", "ms/frame", ".1f"), ("structure_ms", "ms/node (depth)", ".0f")]))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))

@@ -8,6 +8,8 @@ camera:
   hfov_deg: 70.0
 odometry:
   source: telemetry
+control:
+  lateral_mode: steer     # a ground robot cannot strafe: it turns towards the path (Stanley)
 safety:
   max_forward_m_s: 1.0
   max_lateral_m_s: 0.0
@@ -15,7 +17,8 @@ safety:
   max_yaw_rate_deg_s: 60.0
   min_altitude_m: null
   max_altitude_m: null
-  end_action: hover       # ground robots stop
+  end_action: hover       # ground robots stop; return: drive the route back to its start (backwards)
+  return_end_action: hover
 mavlink:
   connect: udpin:0.0.0.0:14550
   camera: "0"

@@ -8,6 +8,8 @@ camera:
   hfov_deg: 90.0
 odometry:
   source: telemetry       # LOCAL_POSITION_NED from the autopilot's estimator
+control:
+  lateral_mode: auto      # auto (strafe on a uav) | strafe | steer (turn towards the path; a fixed wing) | off
 safety:
   max_forward_m_s: 2.0
   max_lateral_m_s: 1.0
@@ -15,6 +17,9 @@ safety:
   max_yaw_rate_deg_s: 45.0
   min_altitude_m: 1.5
   max_altitude_m: 30.0
+  end_action: hover       # hover | land | return (fly the route back to its start)
+  return_end_action: land # back at the start after a return: hover | land
+  link_lost_action: land  # return: a link that comes back after a loss turns the flight back
   low_battery_action: hand_back   # stop commanding; PX4's own battery failsafe acts
 mavlink:
   connect: udpin:0.0.0.0:14540

@@ -8,3 +8,5 @@ camera:
   hfov_deg: 82.6
 odometry:
   source: auto
+control:
+  lateral_mode: auto      # strafe: fly the offset from the taught path out sideways; off: heading only

@@ -12,6 +12,8 @@ features:
 odometry:
   source: auto            # the Tello reports its velocity (vgx/vgy/vgz); dead reckoning otherwise
   time_constant_s: 0.4
+control:
+  lateral_mode: auto      # auto (strafe on a uav) | strafe | steer (turn towards the path; a fixed wing) | off
 safety:
   max_forward_m_s: 1.0
   max_lateral_m_s: 0.5
@@ -21,7 +23,9 @@ safety:
   max_altitude_m: 5.0
   low_battery_pct: 20.0
   low_battery_action: land
-  end_action: land
+  end_action: land        # hover | land | return (fly the route back to its start)
+  return_end_action: land # back at the start after a return: hover | land
+  link_lost_action: land  # return: a link that comes back after a loss turns the flight back
 tello:
   host: 192.168.10.1
   low_battery_pct: 15.0

@@ -60,6 +60,18 @@ def test_ground_robot_teaches_and_repeats(ground_scenario, tmp_path):
                      on_step=lambda i: devs.append(ref.project(i.true_pose[:2])[0]) if i.mode == "tracking" else None)
     assert out.completed, out.reason
     assert np.mean(devs) < 0.25
+    # and back to the start, driving backwards with the camera facing the taught way
+    end = robot.true_pose
+    robot = DiffDriveVehicle(SimVehicle(ground_scenario, start=end), allow_reverse=True)
+    back = []
+    with RouteMap.open(route_path) as route, robot:
+        out = repeat(robot, cfg, route, rng=np.random.default_rng(1), max_seconds=90, reverse=True,
+                     on_step=lambda i: back.append((ref.project(i.true_pose[:2])[0], i.command.forward_m_s))
+                     if i.mode == "tracking" else None)
+        home = np.linalg.norm(robot.true_pose.position[:2] - path[0, :2])
+    assert out.completed and out.reverse, out.reason
+    assert home < 1.0 and np.mean([d for d, _ in back]) < 0.25
+    assert np.mean([v < 0 for _, v in back]) > 0.8  # backwards
 
 
 def test_ros2_backend_says_what_it_needs():

@@ -523,6 +523,9 @@ class LateralConfig:
     pair_threshold_px: float = 1.0  # essential-matrix inlier threshold between two taught images
     max_pair_direction_error_deg: float = 20.0  # the pair's direction of travel must agree with odometry ...
     max_pair_turn_error_deg: float = 5.0  # ... and so must its turn
+    # a node where the route turns faster than this (per metre to a neighbour) gives no measurement: there the
+    # rotation swamps the short baselines and the fit trades offset for heading (the curved route's sharp turn)
+    max_pair_turn_deg_per_m: float = 45.0
     min_depth_m: float = 0.2
     max_depth_m: float = 60.0
     min_parallax_deg: float = 1.0  # a point seen at a smaller angle between the pair has no usable depth
@@ -545,7 +548,8 @@ class LateralConfig:
         _check(0 < self.min_depth_m < self.max_depth_m, f"{key}.min_depth_m",
                "must satisfy 0 < min_depth_m < max_depth_m")
         _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
-        for name in ("pair_threshold_px", "max_pair_direction_error_deg", "max_pair_turn_error_deg", "robust_px",
+        for name in ("pair_threshold_px", "max_pair_direction_error_deg", "max_pair_turn_error_deg",
+                     "max_pair_turn_deg_per_m", "robust_px",
                      "match_radius_px",
                      "std_scale", "max_measurement_std_m", "max_std_m", "gate_sigma"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
@@ -576,7 +580,7 @@ class ControlConfig:
     # the lateral offset from the images (lateral:): strafe (right_m_s), steer (yaw towards the path, for
     # vehicles that cannot move sideways), off; auto = strafe on a uav, steer on a ground robot
     lateral_mode: Literal["auto", "strafe", "steer", "off"] = "auto"
-    lateral_gain_per_s: float = 1.0  # strafe: right_m_s = -gain * offset - drift
+    lateral_gain_per_s: float = 2.0  # strafe: right_m_s = -gain * offset - drift
     lateral_drift_compensation: float = 1.0  # strafe: share of the estimated drift (wind) flown against
     lateral_steer_gain_per_s: float = 1.0  # steer: turn towards the path by atan(gain * offset / speed) ...
     lateral_steer_speed_m_s: float = 0.3  # ... with the speed never taken below this (Stanley's softening)

@@ -3,7 +3,8 @@
 A heading error shifts near and far features alike; a sideways offset shifts near features more than far ones.
 So the offset is measurable wherever the taught view holds features at known, different depths:
 
-1. Structure of a taught node (once per node, cached): the node and a neighbouring node are a stereo pair. Their
+1. Structure of a taught node (once per node, cached): the node and a neighbouring node are a stereo pair (the
+   one behind, which still sees the node's near points, and the one ahead, merged). Their
    relative pose comes from the images (essential matrix with the camera intrinsics, OpenCV's USAC), checked
    against the odometry of the teach flight (direction of travel, turn between them) and scaled by the
    odometry baseline. The matched keypoints are triangulated into 3-D points in the node's camera frame (x right,
@@ -61,7 +62,8 @@ def heading_of(rotation: np.ndarray) -> float:
 @dataclass(frozen=True)
 class NodeStructure:
     """3-D points of a taught node: `keypoints` (M,) index the node's keypoints, `points` (M, 3) are in its camera
-    frame (x right, y down, z forward, metres), triangulated with node `partner` over `baseline_m`."""
+    frame (x right, y down, z forward, metres), triangulated with node `partner` over `baseline_m` (with several
+    partners merged: the first one's)."""
 
     node: int
     partner: int
@@ -125,6 +127,20 @@ def triangulate_pair(node: int, feats: Features, partner: int, partner_feats: Fe
     if good.sum() < cfg.min_points:
         return None
     return NodeStructure(node, partner, baseline, ia[inlier][good], X[good])
+
+
+def merge_structures(pairs: list[NodeStructure]) -> NodeStructure:
+    """One node's points from several pairs; a keypoint triangulated twice keeps the first pair's depth."""
+    first = pairs[0]
+    keypoints, points = [first.keypoints], [first.points]
+    seen = set(first.keypoints.tolist())
+    for pair in pairs[1:]:
+        new = np.array([k not in seen for k in pair.keypoints.tolist()], bool)
+        keypoints.append(pair.keypoints[new])
+        points.append(pair.points[new])
+        seen.update(pair.keypoints[new].tolist())
+    return NodeStructure(first.node, first.partner, first.baseline_m, np.concatenate(keypoints),
+                         np.concatenate(points))
 
 
 # --- 2. one measurement -----------------------------------------------------------------------------------------
@@ -360,24 +376,44 @@ class LateralEstimator:
         self._heading = 0.0
 
     def structure(self, node: int) -> Optional[NodeStructure]:
-        """Node `node`'s 3-D points, from the first neighbour (next, previous, then two away) that gives them."""
+        """Node `node`'s 3-D points, from the nearest neighbour behind it and the nearest ahead that give depth
+        (up to two nodes away), merged: the node behind sees the node's near points (which the one ahead has
+        lost from view), the one ahead adds points the other misses."""
         if node in self._cache:
             self._cache.move_to_end(node)
             return self._cache[node]
-        found = None
         feats = self.route.features(node)
-        for partner in (node + 1, node - 1, node + 2, node - 2):
-            if not 0 <= partner < len(self._poses):
-                continue
-            centre, turn = expected_motion(self._poses[node], self._poses[partner])
-            found = triangulate_pair(node, feats, partner, self.route.features(partner), centre, turn, self.K,
-                                     self.hos, self.cfg)
-            if found is not None:
-                break
-        self._cache[node] = found
+        found = []
+        if self._sharp_turn(node):
+            self._cache[node] = None
+            return None
+        for side in (-1, 1):  # behind, then ahead
+            for partner in (node + side, node + 2 * side):
+                if not 0 <= partner < len(self._poses):
+                    continue
+                centre, turn = expected_motion(self._poses[node], self._poses[partner])
+                pair = triangulate_pair(node, feats, partner, self.route.features(partner), centre, turn, self.K,
+                                        self.hos, self.cfg)
+                if pair is not None:
+                    found.append(pair)
+                    break
+        merged = merge_structures(found) if found else None
+        self._cache[node] = merged
         while len(self._cache) > self._cache_nodes:
             self._cache.popitem(last=False)
-        return found
+        return merged
+
+    def _sharp_turn(self, node: int) -> bool:
+        """Whether the route turns faster than max_pair_turn_deg_per_m between the node and a neighbour: there
+        even the views beside the node do not separate offset from heading well (the curved route's 120 degree
+        turn at 1.2 m radius gave confident errors of 20-40 cm)."""
+        for other in (node - 1, node + 1):
+            if 0 <= other < len(self._poses):
+                centre, turn = expected_motion(self._poses[node], self._poses[other])
+                if abs(math.degrees(turn)) > self.cfg.max_pair_turn_deg_per_m * max(float(np.linalg.norm(centre)),
+                                                                                    1e-6):
+                    return True
+        return False
 
     def step(self, now_s: float, query: Optional[Features], node: Optional[int], dx_px: Optional[float],
              dy_px: Optional[float], velocity_m_s: tuple[float, float]) -> LateralEstimate:
