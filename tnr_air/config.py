@@ -534,6 +534,7 @@ class LateralConfig:
     robust_px: float = 2.0  # Cauchy scale of the pose fit: residuals well beyond this barely count
     std_scale: float = 1.3  # the fit's standard deviation times this is the measurement's
     max_measurement_std_m: float = 0.15  # a less certain measurement is not used (far or flat scene)
+    min_measurement_std_m: float = 0.03  # fused with at least this std: frames against one node share its errors
     max_std_m: float = 0.1  # the fused offset is steered by only while its standard deviation is below this
     gate_sigma: float = 4.0  # a measurement further than this many sigma from the prediction is rejected ...
     reset_after_rejections: int = 5  # ... unless this many come in a row (then the filter starts again)
@@ -549,12 +550,11 @@ class LateralConfig:
                "must satisfy 0 < min_depth_m < max_depth_m")
         _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
         for name in ("pair_threshold_px", "max_pair_direction_error_deg", "max_pair_turn_error_deg",
-                     "max_pair_turn_deg_per_m", "robust_px",
-                     "match_radius_px",
-                     "std_scale", "max_measurement_std_m", "max_std_m", "gate_sigma"):
+                     "max_pair_turn_deg_per_m", "robust_px", "match_radius_px", "std_scale", "max_measurement_std_m",
+                     "max_std_m", "gate_sigma"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
-        for name in ("min_parallax_deg", "offset_noise_m_per_sqrt_s", "drift_noise_m_s_per_sqrt_s",
-                     "initial_drift_std_m_s"):
+        for name in ("min_parallax_deg", "min_measurement_std_m", "offset_noise_m_per_sqrt_s",
+                     "drift_noise_m_s_per_sqrt_s", "initial_drift_std_m_s"):
             _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
         _check(self.reset_after_rejections >= 1, f"{key}.reset_after_rejections", "must be at least 1")
 

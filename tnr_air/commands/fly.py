@@ -152,8 +152,8 @@ def run_repeat(args) -> int:
         dy = f"{i.dy_px:+6.1f}" if i.dy_px is not None else "  -   "
         c = i.command
         lat = i.lateral
-        side = f"{100 * lat.offset_m:+5.0f}+-{100 * lat.std_m:<3.0f}cm" if lat is not None and lat.offset_m is not None \
-            else "     -      "
+        known = lat is not None and lat.offset_m is not None
+        side = f"{100 * lat.offset_m:+5.0f}+-{100 * lat.std_m:<3.0f}cm" if known else "     -      "
         _status(f"{'back ' if i.reverse else ''}{i.mode:12s} {i.distance_m:6.1f} m conf {i.confidence:.2f} "
                 f"node {i.node:4d} dx {dx} dy {dy} side {side} fwd {c.forward_m_s:+.2f} right {c.right_m_s:+.2f} "
                 f"yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}")

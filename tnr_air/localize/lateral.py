@@ -26,6 +26,7 @@ multirotor corrects it with a negative `right_m_s`. docs/repeat.md derives it an
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -403,6 +404,26 @@ class LateralEstimator:
             self._cache.popitem(last=False)
         return merged
 
+    def _from_path(self, m: OffsetMeasurement) -> OffsetMeasurement:
+        """The offset and heading from the taught path where the camera is, rather than from the node's camera
+        line: in a turn the path leaves that line (by about curvature * along^2 / 2: 6 cm 0.4 m past a node on a
+        1.4 m radius), so the neighbouring nodes' positions in the node's frame give the path there. The standard
+        deviation gets the floor `min_measurement_std_m`: frames against one node share its depth errors."""
+        n = m.node
+        lo, hi = max(0, n - 1), min(len(self._poses) - 1, n + 1)
+        path = np.array([expected_motion(self._poses[n], self._poses[i])[0][[0, 2]] for i in range(lo, hi + 1)])
+        x, z = path[:, 0], path[:, 1]  # right, forward of the node's camera
+        offset, heading = m.lateral_m, m.heading_rad
+        if len(z) >= 2 and np.all(np.diff(z) > 1e-3):
+            k = int(np.clip(np.searchsorted(z, m.along_m) - 1, 0, len(z) - 2))
+            t = (m.along_m - z[k]) / (z[k + 1] - z[k])
+            if -1.0 <= t <= 2.0:  # not beyond the neighbours: no extrapolation
+                direction = math.atan2(x[k + 1] - x[k], z[k + 1] - z[k])  # the path's heading there, right positive
+                offset = (m.lateral_m - (x[k] + t * (x[k + 1] - x[k]))) * math.cos(direction)
+                heading = m.heading_rad - direction
+        std = math.hypot(m.std_m, self.cfg.min_measurement_std_m)
+        return dataclasses.replace(m, lateral_m=float(offset), heading_rad=float(heading), std_m=std)
+
     def _sharp_turn(self, node: int) -> bool:
         """Whether the route turns faster than max_pair_turn_deg_per_m between the node and a neighbour: there
         even the views beside the node do not separate offset from heading well (the curved route's 120 degree
@@ -440,6 +461,7 @@ class LateralEstimator:
             return self._estimate(None, "too few correspondences")
         if m.std_m > self.cfg.max_measurement_std_m:
             return self._estimate(m, "not observable (far or flat scene)")
+        m = self._from_path(m)
         self._heading = m.heading_rad
         accepted = self.filter.update(m)
         return self._estimate(m, "measured" if accepted else "rejected (inconsistent with the estimate)")
