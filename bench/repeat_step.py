@@ -1,4 +1,5 @@
-"""Time per stage of one repeat step (extraction, recognition, filter, control) in a simulated repeat.
+"""Time per stage of one repeat step (extraction, recognition, filter, lateral offset, control) in a simulated
+repeat.
 
     python bench/repeat_step.py
 Runs the short demo route at the default working resolution and at the paper's 336 x 336.

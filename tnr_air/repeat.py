@@ -63,9 +63,12 @@ def _outcome(vehicle: Vehicle, action: Optional[SafetyAction], took_over: bool) 
     return f"{action.value if action else 'stopped'}: tnr-air stopped commanding; {where}"
 
 
-def _turn_back_outcome(reverse: bool, vehicle: Vehicle) -> str:
+def _turn_back_outcome(reverse: bool, decision: SafetyDecision, vehicle: Vehicle) -> str:
+    """What a RETURN request does, in words."""
     if reverse:
         return f"already flying back to the start of the route; {vehicle_state(vehicle)}"
+    if decision.action in TERMINAL:
+        return f"not turned back: the safety layer says {decision.action.value}; {vehicle_state(vehicle)}"
     return f"turning back: flying the route back to its start; {vehicle_state(vehicle)}"
 
 
@@ -255,13 +258,15 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": 1e3 * (t2 - t1), "filter": 1e3 * (t3 - t2)}
             else:
                 est = pf.estimate()
-            t4 = time.perf_counter()
             tracking = est.mode is LocalizationMode.TRACKING
-            position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
-                if cfg.safety.geofence_m else None
             if lateral is not None:
+                t_lateral = time.perf_counter()
                 lat = lateral.step(now, feats if new_frame else None, est.node_index if tracking else None, dx, dy,
                                    known_velocity(tel, last_cmd))
+                stage_ms["lateral"] = 1e3 * (time.perf_counter() - t_lateral)
+            t4 = time.perf_counter()
+            position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
+                if cfg.safety.geofence_m else None
             ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy, lat, reverse)
             decision = safety.step(SafetyInputs(
                 now_s=now, command=ctrl.command, telemetry=tel,
@@ -270,8 +275,10 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 position_xy_m=position_xy))
             request = requests.pending() if requests is not None else None
             if getattr(request, "value", request) == "return":  # RETURN: not a stop; the flight turns back
-                requests.done(request, _turn_back_outcome(reverse, vehicle))
-                request, decision = None, dataclasses.replace(decision, turn_back=not reverse)
+                requests.done(request, _turn_back_outcome(reverse, decision, vehicle))
+                request = None
+                if not reverse and decision.action not in TERMINAL:
+                    decision = dataclasses.replace(decision, turn_back=True)
             if request is not None:
                 decision, applied = _with_request(decision, request)
                 if decision.action in TERMINAL:
