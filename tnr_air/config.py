@@ -523,9 +523,9 @@ class LateralConfig:
     pair_threshold_px: float = 1.0  # essential-matrix inlier threshold between two taught images
     max_pair_direction_error_deg: float = 20.0  # the pair's direction of travel must agree with odometry ...
     max_pair_turn_error_deg: float = 5.0  # ... and so must its turn
-    # a node where the route turns faster than this (per metre to a neighbour) gives no measurement: there the
-    # rotation swamps the short baselines and the fit trades offset for heading (the curved route's sharp turn)
-    max_pair_turn_deg_per_m: float = 45.0
+    # a node where the route turns faster than this (per metre to a neighbour) gives no measurement: the rotation
+    # swamps the short baselines (the curved route's 120 degree turn, at 50 deg/m, still helps the loop)
+    max_pair_turn_deg_per_m: float = 90.0
     min_depth_m: float = 0.2
     max_depth_m: float = 60.0
     min_parallax_deg: float = 1.0  # a point seen at a smaller angle between the pair has no usable depth
@@ -535,6 +535,8 @@ class LateralConfig:
     std_scale: float = 1.3  # the fit's standard deviation times this is the measurement's
     max_measurement_std_m: float = 0.15  # a less certain measurement is not used (far or flat scene)
     min_measurement_std_m: float = 0.03  # fused with at least this std: frames against one node share its errors
+    along_std_m_per_m: float = 0.08  # ... and more per metre the camera is beyond 0.5 m from the node
+    switch_along_m: float = 0.7  # this far past the node, the neighbour on that side is measured against too
     max_std_m: float = 0.1  # the fused offset is steered by only while its standard deviation is below this
     gate_sigma: float = 4.0  # a measurement further than this many sigma from the prediction is rejected ...
     reset_after_rejections: int = 5  # ... unless this many come in a row (then the filter starts again)
@@ -553,8 +555,8 @@ class LateralConfig:
                      "max_pair_turn_deg_per_m", "robust_px", "match_radius_px", "std_scale", "max_measurement_std_m",
                      "max_std_m", "gate_sigma"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
-        for name in ("min_parallax_deg", "min_measurement_std_m", "offset_noise_m_per_sqrt_s",
-                     "drift_noise_m_s_per_sqrt_s", "initial_drift_std_m_s"):
+        for name in ("min_parallax_deg", "min_measurement_std_m", "along_std_m_per_m", "switch_along_m",
+                     "offset_noise_m_per_sqrt_s", "drift_noise_m_s_per_sqrt_s", "initial_drift_std_m_s"):
             _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
         _check(self.reset_after_rejections >= 1, f"{key}.reset_after_rejections", "must be at least 1")
 

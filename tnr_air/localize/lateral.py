@@ -408,7 +408,8 @@ class LateralEstimator:
         """The offset and heading from the taught path where the camera is, rather than from the node's camera
         line: in a turn the path leaves that line (by about curvature * along^2 / 2: 6 cm 0.4 m past a node on a
         1.4 m radius), so the neighbouring nodes' positions in the node's frame give the path there. The standard
-        deviation gets the floor `min_measurement_std_m`: frames against one node share its depth errors."""
+        deviation gets the floor `min_measurement_std_m` (frames against one node share its depth errors) and
+        grows by `along_std_m_per_m` per metre beyond 0.5 m from the node."""
         n = m.node
         lo, hi = max(0, n - 1), min(len(self._poses) - 1, n + 1)
         path = np.array([expected_motion(self._poses[n], self._poses[i])[0][[0, 2]] for i in range(lo, hi + 1)])
@@ -421,7 +422,8 @@ class LateralEstimator:
                 direction = math.atan2(x[k + 1] - x[k], z[k + 1] - z[k])  # the path's heading there, right positive
                 offset = (m.lateral_m - (x[k] + t * (x[k + 1] - x[k]))) * math.cos(direction)
                 heading = m.heading_rad - direction
-        std = math.hypot(m.std_m, self.cfg.min_measurement_std_m)
+        beyond = max(0.0, abs(m.along_m) - 0.5)  # further than this from the node the error grows
+        std = math.sqrt(m.std_m ** 2 + self.cfg.min_measurement_std_m ** 2 + (self.cfg.along_std_m_per_m * beyond) ** 2)
         return dataclasses.replace(m, lateral_m=float(offset), heading_rad=float(heading), std_m=std)
 
     def _sharp_turn(self, node: int) -> bool:
@@ -449,22 +451,35 @@ class LateralEstimator:
         self._predict(now_s, *velocity_m_s)
         if query is None:
             return self._estimate(None, "no new frame")
-        structure = self.structure(node)
-        if structure is None:
-            return self._estimate(None, "no depth at this node (a turn on the spot, too few matches)")
-        fx = self.K[0, 0]
         has_shift = dx_px is not None and dy_px is not None and math.isfinite(dx_px) and math.isfinite(dy_px)
-        heading0 = -math.atan(dx_px / fx) if has_shift else 0.0
-        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0,
-                           (dx_px, dy_px) if has_shift else None)
+        m, why = self._measure(query, node, (dx_px, dy_px) if has_shift else None)
+        if m is not None and abs(m.along_m) > self.cfg.switch_along_m:
+            # well past the node (nodes are up to 2 m apart, the filter's estimate lags or leads): the neighbour
+            # on that side sees more of the same points; the error doubles from 1 m along
+            other = node + (1 if m.along_m > 0 else -1)
+            if 0 <= other < len(self._poses):
+                r = self.hos.compare(query, [self.route.features(other)])[0]
+                m2, _ = self._measure(query, other, (r.dx, r.dy) if r.has_shift else None)
+                if m2 is not None and abs(m2.along_m) < abs(m.along_m):
+                    m = m2
         if m is None:
-            return self._estimate(None, "too few correspondences")
+            return self._estimate(None, why)
         if m.std_m > self.cfg.max_measurement_std_m:
             return self._estimate(m, "not observable (far or flat scene)")
         m = self._from_path(m)
         self._heading = m.heading_rad
         accepted = self.filter.update(m)
         return self._estimate(m, "measured" if accepted else "rejected (inconsistent with the estimate)")
+
+    def _measure(self, query: Features, node: int, shift_px) -> tuple[Optional[OffsetMeasurement], str]:
+        """One measurement against `node`, or None and why not."""
+        structure = self.structure(node)
+        if structure is None:
+            return None, "no depth at this node (a sharp turn or one on the spot, too few matches)"
+        heading0 = -math.atan(shift_px[0] / self.K[0, 0]) if shift_px is not None else 0.0
+        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0,
+                           shift_px)
+        return m, "" if m is not None else "too few correspondences"
 
     def _predict(self, now_s: float, forward_m_s: float, right_m_s: float) -> None:
         if self._last_s is not None:
