@@ -18,7 +18,7 @@ So the offset is measurable wherever the taught view holds features at known, di
    certain than `max_measurement_std_m` is not used.
 3. Fusion (`LateralFilter`): a Kalman filter over (offset, drift): between frames the offset moves by the body's
    own lateral velocity plus its forward speed times the measured heading error plus a drift (wind, slowly
-   varying); measurements further than `gate_sigma` standard deviations from the prediction are rejected.
+   varying, relaxing to 0 without measurements); measurements further than `gate_sigma` standard deviations from the prediction are rejected.
 
 Signs: offset > 0 means the vehicle is to the right of the taught path (body FRD, right positive), so a
 multirotor corrects it with a negative `right_m_s`. docs/repeat.md derives it and lists the limits.
@@ -281,7 +281,8 @@ class LateralEstimate:
 
 class LateralFilter:
     """Kalman filter over x = (offset m, drift m/s). predict(dt, lateral_velocity): the offset moves by the
-    velocity the vehicle knows of (its lateral speed plus forward speed times heading error) plus the drift;
+    velocity the vehicle knows of (its lateral speed plus forward speed times heading error) plus the drift, which
+    relaxes to 0 over `drift_time_constant_s`;
     update(measurement) fuses a measured offset, rejecting one beyond `gate_sigma` of the prediction unless
     `reset_after_rejections` come in a row (the estimate was wrong, not the measurements)."""
 
@@ -301,7 +302,10 @@ class LateralFilter:
         if self.kf is None or not dt_s > 0:
             return
         kf, cfg = self.kf, self.cfg
-        kf.F = np.array([[1.0, dt_s], [0.0, 1.0]])
+        # the drift is a slowly varying wind: it relaxes to 0 over drift_time_constant_s, so that a drift learnt
+        # from a few measurements is not flown against for long once they stop
+        decay = math.exp(-dt_s / cfg.drift_time_constant_s)
+        kf.F = np.array([[1.0, dt_s], [0.0, decay]])
         kf.B = np.array([[dt_s], [0.0]])
         kf.Q = np.diag([cfg.offset_noise_m_per_sqrt_s ** 2 * dt_s, cfg.drift_noise_m_s_per_sqrt_s ** 2 * dt_s])
         v = lateral_velocity_m_s if math.isfinite(lateral_velocity_m_s) else 0.0
@@ -453,23 +457,26 @@ class LateralEstimator:
             return self._estimate(None, "no new frame")
         has_shift = dx_px is not None and dy_px is not None and math.isfinite(dx_px) and math.isfinite(dy_px)
         m, why = self._measure(query, node, (dx_px, dy_px) if has_shift else None)
-        if m is not None and abs(m.along_m) > self.cfg.switch_along_m:
-            # well past the node (nodes are up to 2 m apart, the filter's estimate lags or leads): the neighbour
-            # on that side sees more of the same points; the error doubles from 1 m along
+        found = [m] if m is not None else []
+        if m is not None and abs(m.along_m) > self.cfg.second_node_along_m:
+            # between two nodes (up to 2 m apart, and the filter's estimate lags or leads): the neighbour on that
+            # side is measured against too and both are fused; one node's depth errors then count half
             other = node + (1 if m.along_m > 0 else -1)
             if 0 <= other < len(self._poses):
                 r = self.hos.compare(query, [self.route.features(other)])[0]
                 m2, _ = self._measure(query, other, (r.dx, r.dy) if r.has_shift else None)
-                if m2 is not None and abs(m2.along_m) < abs(m.along_m):
-                    m = m2
-        if m is None:
+                if m2 is not None:
+                    found.append(m2)
+        if not found:
             return self._estimate(None, why)
-        if m.std_m > self.cfg.max_measurement_std_m:
+        usable = [self._from_path(x) for x in found if x.std_m <= self.cfg.max_measurement_std_m]
+        if not usable:
             return self._estimate(m, "not observable (far or flat scene)")
-        m = self._from_path(m)
-        self._heading = m.heading_rad
-        accepted = self.filter.update(m)
-        return self._estimate(m, "measured" if accepted else "rejected (inconsistent with the estimate)")
+        accepted = False
+        for x in usable:
+            accepted |= self.filter.update(x)
+        self._heading = usable[0].heading_rad
+        return self._estimate(usable[0], "measured" if accepted else "rejected (inconsistent with the estimate)")
 
     def _measure(self, query: Features, node: int, shift_px) -> tuple[Optional[OffsetMeasurement], str]:
         """One measurement against `node`, or None and why not."""
