@@ -517,7 +517,7 @@ class LateralConfig:
     """The sideways offset from the taught path, from parallax against the taught images
     (tnr_air/localize/lateral.py; docs/repeat.md)."""
 
-    min_points: int = 12  # fewer 2-D/3-D correspondences (or triangulated points): no measurement
+    min_points: int = 9  # fewer 2-D/3-D correspondences (or triangulated points): no measurement
     min_baseline_m: float = 0.3  # a taught pair closer than this (a turn on the spot) gives no depth
     max_baseline_m: float = 4.0
     pair_threshold_px: float = 1.0  # essential-matrix inlier threshold between two taught images
@@ -533,7 +533,7 @@ class LateralConfig:
     min_similarity: float = 0.5  # ... and match at this descriptor cosine (mutual nearest neighbours)
     robust_px: float = 2.0  # Cauchy scale of the pose fit: residuals well beyond this barely count
     std_scale: float = 1.3  # the fit's standard deviation times this is the measurement's
-    max_measurement_std_m: float = 0.15  # a less certain measurement is not used (far or flat scene)
+    max_measurement_std_m: float = 0.25  # a less certain measurement is not used (far or flat scene)
     min_measurement_std_m: float = 0.03  # fused with at least this std: frames against one node share its errors
     along_std_m_per_m: float = 0.08  # ... and more per metre the camera is beyond 0.5 m from the node
     second_node_along_m: float = 0.3  # this far from the node, the neighbour on that side is measured as well
