@@ -51,7 +51,7 @@ def test_teach_records_a_complete_route_denser_in_turns(taught):
     assert np.linalg.norm(xy[-1] - xy[-2]) < 0.2
 
 
-def test_repeat_follows_the_taught_path(taught, short_scenario, tmp_path):
+def test_repeat_follows_the_taught_path(taught, short_scenario, tmp_path, capsys):
     """From 0.3 m right of the path: the lateral offset is measured as such and flown out sideways (a correction
     with the wrong sign would push the vehicle away until the geofence lands it)."""
     cfg, path, xy, _ = taught
@@ -68,8 +68,10 @@ def test_repeat_follows_the_taught_path(taught, short_scenario, tmp_path):
     first = [s for s in steps if s["lateral_usable"]][:5]  # starting right of the path: seen so, strafing left
     assert first and all(s["lateral_m"] > 0.08 and s["right_m_s"] < -0.05 for s in first), first
     assert all(s["lateral_std_m"] > 0 for s in steps if s["lateral_m"] is not None)
+    capsys.readouterr()
     assert main(["report", str(log), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "repeat_report.png").stat().st_size > 10_000
+    assert "lateral offset: measured in" in capsys.readouterr().out
 
 
 def test_lateral_offset_from_the_taught_images(taught, short_scenario):

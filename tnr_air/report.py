@@ -124,3 +124,19 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     fig.suptitle(f"Flight log {log_path.name}")
     return [save(fig, out_dir / f"{log_path.stem}_report.png")]
+
+
+def lateral_summary(steps: list[dict]) -> str:
+    """One line on the lateral offset of a flight log: how often it was measured and steered by, and its size."""
+    frames = [s for s in steps if "lateral_status" in s]
+    if not frames:
+        return "lateral offset: not in this log (lateral correction off, or a log from before it)"
+    measured = [s for s in frames if s.get("lateral_measured_m") is not None]
+    usable = [s for s in frames if s.get("lateral_usable")]
+    if not usable:
+        return f"lateral offset: measured in {len(measured)} of {len(frames)} steps, never certain enough to steer by"
+    offset = np.abs([s["lateral_m"] for s in usable])
+    std = np.array([s["lateral_std_m"] for s in usable])
+    return (f"lateral offset: measured in {100 * len(measured) / len(frames):.0f}% of {len(frames)} steps, steered by "
+            f"in {100 * len(usable) / len(frames):.0f}%; |offset| median {100 * np.median(offset):.1f} cm, max "
+            f"{100 * offset.max():.1f} cm; std median {100 * np.median(std):.1f} cm")

@@ -25,8 +25,9 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
     r = sub.add_parser("report", help="turn a flight log (MCAP) into pictures",
-                       description="Plots the distance estimate and confidence over time, the shifts and the "
-                                   "commands of a repeat flight log (against ground truth for simulated flights).")
+                       description="Plots the distance estimate and confidence over time, the shifts, the "
+                                   "commands and the lateral offset with its uncertainty of a repeat flight log "
+                                   "(against ground truth for simulated flights), and sums up the lateral offset.")
     r.add_argument("log", type=Path, help="flight log written by `tnr-air repeat` or the demo (.mcap)")
     r.add_argument("--out", type=Path, help="directory for the pictures (default: beside the log)")
     r.set_defaults(func=run_report)
@@ -63,8 +64,10 @@ def run(args) -> int:
 
 
 def run_report(args) -> int:
-    from tnr_air.report import log_report
+    from tnr_air.flightlog import read_flight_log
+    from tnr_air.report import lateral_summary, log_report
 
     for p in log_report(args.log, args.out or args.log.parent):
         print(f"wrote {p}")
+    print(lateral_summary(read_flight_log(args.log)["steps"]))
     return 0
