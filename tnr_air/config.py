@@ -534,15 +534,17 @@ class LateralConfig:
     robust_px: float = 2.0  # Cauchy scale of the pose fit: residuals well beyond this barely count
     std_scale: float = 1.3  # the fit's standard deviation times this is the measurement's
     max_measurement_std_m: float = 0.25  # a less certain measurement is not used (far or flat scene)
-    min_measurement_std_m: float = 0.03  # fused with at least this std: frames against one node share its errors
+    min_measurement_std_m: float = 0.03  # fused with at least this std: frames against one node share its errors,
+    full_weight_points: int = 20  # with fewer correspondences the floor grows as full_weight_points / points
     along_std_m_per_m: float = 0.08  # ... and more per metre the camera is beyond 0.5 m from the node
     second_node_along_m: float = 0.3  # this far from the node, the neighbour on that side is measured as well
     max_std_m: float = 0.08  # the fused offset is steered by only while its standard deviation is below this
     gate_sigma: float = 4.0  # a measurement further than this many sigma from the prediction is rejected ...
     reset_after_rejections: int = 5  # ... unless this many come in a row (then the filter starts again)
     offset_noise_m_per_sqrt_s: float = 0.03  # random walk of the offset the model does not explain
-    drift_noise_m_s_per_sqrt_s: float = 0.03  # how fast the drift (wind) may change ...
-    drift_time_constant_s: float = 10.0  # ... relaxing to 0 over this long
+    drift_noise_m_s_per_sqrt_s: float = 0.015  # how fast the drift (wind) may change ...
+    drift_time_constant_s: float = 10.0  # ... relaxing to 0 over this long, and at most
+    max_drift_m_s: float = 0.1
     initial_drift_std_m_s: float = 0.1
 
     def validate(self, key: str) -> None:
@@ -554,12 +556,13 @@ class LateralConfig:
         _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
         for name in ("pair_threshold_px", "max_pair_direction_error_deg", "max_pair_turn_error_deg",
                      "max_pair_turn_deg_per_m", "robust_px", "match_radius_px", "std_scale", "max_measurement_std_m",
-                     "max_std_m", "gate_sigma", "drift_time_constant_s"):
+                     "max_std_m", "gate_sigma", "drift_time_constant_s", "max_drift_m_s"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         for name in ("min_parallax_deg", "min_measurement_std_m", "along_std_m_per_m", "second_node_along_m",
                      "offset_noise_m_per_sqrt_s", "drift_noise_m_s_per_sqrt_s", "initial_drift_std_m_s"):
             _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
         _check(self.reset_after_rejections >= 1, f"{key}.reset_after_rejections", "must be at least 1")
+        _check(self.full_weight_points >= 1, f"{key}.full_weight_points", "must be at least 1")
 
 
 @dataclass(frozen=True)

@@ -9,16 +9,18 @@ So the offset is measurable wherever the taught view holds features at known, di
    against the odometry of the teach flight (direction of travel, turn between them) and scaled by the
    odometry baseline. The matched keypoints are triangulated into 3-D points in the node's camera frame (x right,
    y down, z along the optical axis), keeping those seen at enough parallax.
-2. Measurement (per frame): the query's keypoints matched to the node's (mutual nearest neighbours) give 2-D/3-D
-   correspondences; the query camera's pose relative to the node (centre C, rotation R) is the robust
+2. Measurement (per frame): the query's keypoints matched to the node's that have a depth (mutual nearest
+   neighbours among the pairs that move by about the image shift) give 2-D/3-D correspondences; the query camera's pose relative to the node (centre C, rotation R) is the robust
    least-squares fit of their projections (Gauss-Newton with Cauchy weights, from the heading the image shift
    gives). C_x is the offset to the right of the taught camera; its standard deviation comes from the fit's
    covariance. The offset is not observable when C_x and the heading explain the matches alike (all points
    far or at one depth) or when too few points match: the covariance then grows, and a measurement less
-   certain than `max_measurement_std_m` is not used.
+   certain than `max_measurement_std_m` is not used. Between two nodes both are measured against. The offset is
+   then taken from the taught path where the camera is (the neighbouring nodes give it in a turn).
 3. Fusion (`LateralFilter`): a Kalman filter over (offset, drift): between frames the offset moves by the body's
    own lateral velocity plus its forward speed times the measured heading error plus a drift (wind, slowly
-   varying, relaxing to 0 without measurements); measurements further than `gate_sigma` standard deviations from the prediction are rejected.
+   varying, relaxing to 0 without measurements, at most `max_drift_m_s`); measurements further than `gate_sigma`
+   standard deviations from the prediction are rejected.
 
 Signs: offset > 0 means the vehicle is to the right of the taught path (body FRD, right positive), so a
 multirotor corrects it with a negative `right_m_s`. docs/repeat.md derives it and lists the limits.
@@ -329,6 +331,9 @@ class LateralFilter:
         self._rejected = 0
         kf.R = np.array([[m.std_m ** 2]])
         kf.update(np.array([[m.lateral_m]]))
+        # a multirotor's own velocity loop rejects most of the wind: a larger drift is measurements biased alike
+        # (one node's wrong depths, wrong night-time matches), and flying against it would follow the bias
+        kf.x[1, 0] = float(np.clip(kf.x[1, 0], -cfg.max_drift_m_s, cfg.max_drift_m_s))
         return True
 
     def _start(self, m: OffsetMeasurement) -> None:
@@ -427,7 +432,10 @@ class LateralEstimator:
                 offset = (m.lateral_m - (x[k] + t * (x[k + 1] - x[k]))) * math.cos(direction)
                 heading = m.heading_rad - direction
         beyond = max(0.0, abs(m.along_m) - 0.5)  # further than this from the node the error grows
-        std = math.sqrt(m.std_m ** 2 + self.cfg.min_measurement_std_m ** 2 + (self.cfg.along_std_m_per_m * beyond) ** 2)
+        # the floor grows as the points get fewer: a few matches (at night) are often wrong the same way frame
+        # after frame, which the filter would otherwise average as if independent
+        floor = self.cfg.min_measurement_std_m * max(1.0, self.cfg.full_weight_points / max(m.points, 1))
+        std = math.sqrt(m.std_m ** 2 + floor ** 2 + (self.cfg.along_std_m_per_m * beyond) ** 2)
         return dataclasses.replace(m, lateral_m=float(offset), heading_rad=float(heading), std_m=std)
 
     def _sharp_turn(self, node: int) -> bool:
