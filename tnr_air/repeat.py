@@ -25,13 +25,15 @@ from tnr_air.config import Config
 from tnr_air.control.controller import Controller
 from tnr_air.control.profile import TaughtProfile
 from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
+from tnr_air.exit_codes import Exit, for_signal
 from tnr_air.features import create_extractor
-from tnr_air.flight import FlightClock, bring_to_rest, interrupted_reason, vehicle_state
+from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.lateral import LateralEstimate, LateralEstimator, known_velocity
 from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
+from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle
 from tnr_air.vpr.recognizer import PlaceRecognizer
@@ -132,6 +134,16 @@ class RepeatResult:
     true_path: list = field(default_factory=list)  # simulator only: (x, y) per step
     reverse: bool = False  # the flight ended flying the route back to its start
     turned_back_at_step: Optional[int] = None  # when it turned back (RETURN, end or lost-link action), if it did
+    signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
+    pilot: bool = False  # the pilot took over (RC override, or the console's PILOT TAKES OVER)
+
+    @property
+    def exit_code(self) -> int:
+        if self.completed:
+            return Exit.OK
+        if self.signal is not None:
+            return for_signal(self.signal)
+        return Exit.PILOT if self.pilot else Exit.FAILED
 
 
 
@@ -142,14 +154,19 @@ class OdometryAlignment:
     tracks, each step pairs the odometry position with the taught position at the estimated distance; a 2-D
     rigid fit (Kabsch) over those pairs maps odometry into the route frame. Until the pairs span
     `min_span_m` (and while not tracking) there is no position and the geofence is not checked. A vehicle that
-    leaves the route shows up as odometry moving away from where the visual localisation says it is."""
+    leaves the route shows up as odometry moving away from where the visual localisation says it is.
+
+    A pair is taken only after the odometry has moved `min_step_m` since the last one: while the vehicle hovers
+    the estimate may still drift along the route (odometry noise), and a pile of pairs that all put one spot on
+    many places of the route would bend the fit."""
 
     def __init__(self, node_distances_m: np.ndarray, node_poses: np.ndarray, min_span_m: float = 4.0,
-                 window: int = 400):
+                 window: int = 400, min_step_m: float = 0.2):
         self.d = np.asarray(node_distances_m, float)
         self.xy = np.asarray(node_poses, float)[:, :2]
         self.min_span_m = min_span_m
         self.window = window
+        self.min_step_m = min_step_m
         self._odo: list[np.ndarray] = []
         self._route: list[np.ndarray] = []
 
@@ -158,7 +175,7 @@ class OdometryAlignment:
 
     def position(self, tracking: bool, distance_m: float, odo_xy) -> Optional[tuple[float, float]]:
         p = np.asarray(odo_xy, float)[:2]
-        if tracking:
+        if tracking and (not self._odo or np.linalg.norm(p - self._odo[-1]) >= self.min_step_m):
             self._odo.append(p)
             self._route.append(self.route_xy(distance_m))
             del self._odo[:-self.window], self._route[:-self.window]
@@ -180,14 +197,18 @@ class OdometryAlignment:
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
            backend: str = "sim", rng: Optional[np.random.Generator] = None,
-           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None, reverse: bool = False) -> RepeatResult:
+           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None, reverse: bool = False,
+           start_on_switch: bool = False) -> RepeatResult:
     """Repeat `route` on a connected `vehicle`. Stops at the end of the route, on a terminal safety action
     (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`. `reverse`: fly the route
     back to its start from wherever the vehicle is on it (its end is then the route's start).
 
     `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every step; "land" lands and
     ends the flight, "take_over" sends hover once and stops commanding (no landing), "return" turns back and
-    flies the route to its start; `done(request, outcome)` reports what the vehicle did."""
+    flies the route to its start; `done(request, outcome)` reports what the vehicle did.
+
+    `start_on_switch` (MAVLink): instead of taking off, wait until the pilot, flying by hand, selects
+    GUIDED/OFFBOARD or raises `mavlink.start_channel`; the pilot-override rules apply from then on."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
     # the filter weighs particles by the raw similarities, so the impostor ranking would only cost time here
@@ -221,8 +242,14 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     last_action: Optional[SafetyAction] = None
     acted_on = None  # the console request pending when the flight ended
     took_over = False  # the console's PILOT TAKES OVER (not the RC override) ended it
+    stopped_by = None  # the signal that ended the flight
     try:
-        if takeoff:
+        # on the ground: refused without a camera; the network's first run and the stage-1 index are paid for
+        # before the takeoff, so that the first step in the air is not seconds late
+        recognizer.recognize(extractor.extract(first_frame(vehicle).image), top_k=1)
+        if start_on_switch:
+            vehicle.await_pilot_start(cfg.mavlink.start_channel, cfg.mavlink.start_channel_high_us)
+        elif takeoff:
             vehicle.takeoff()
         t_start = loop.start()
         while True:
@@ -323,11 +350,16 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 break
             loop.pace(now)
     except KeyboardInterrupt as exc:
-        reason = interrupted_reason(exc)
+        reason, stopped_by = interrupted_reason(exc), signal_number(exc)
     finally:
-        # the pilot or the autopilot has the vehicle after a hand-back or an override: command nothing, except
+        # after a hand-back or an override the autopilot or the pilot has the vehicle: command nothing, except
         # the one hover of a console take-over, so that the vehicle holds still while the pilot takes the sticks
-        if last_action not in (SafetyAction.HAND_BACK, SafetyAction.PILOT):
+        if last_action is SafetyAction.HAND_BACK:
+            try:
+                vehicle.hand_back(reason)
+            except Exception:
+                log.exception("repeat: handing the vehicle back failed")
+        elif last_action is not SafetyAction.PILOT:
             end_action = cfg.safety.return_end_action if reverse else cfg.safety.end_action
             bring_to_rest(vehicle, land=not completed or end_action == "land", who="repeat")
         elif took_over:
@@ -337,4 +369,5 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         if flight_log:
             flight_log.close()
     return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
-                        float(pf.estimate().distance_m), route_length, true_path, reverse, turned_back_at)
+                        float(pf.estimate().distance_m), route_length, true_path, reverse, turned_back_at,
+                        stopped_by, last_action is SafetyAction.PILOT)

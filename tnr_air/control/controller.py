@@ -43,8 +43,9 @@ Reverse (fly the route back to its start): the forward speed is the taught speed
 feed-forward turn and climb per metre times that negative speed fly the taught turns and climbs backwards. The
 camera still faces the taught way, so the image shift and the lateral offset mean what they mean forwards.
 
-Forward speed: the taught forward speed at the estimated distance, slowed in turns (linear ramp on |yaw rate|)
-and at low confidence (linear ramp between two confidence thresholds). The taught
+Forward speed: the taught forward speed at the estimated distance (at least min_progress_m_s while the route goes
+on: a stretch the pilot flew slowly, or turned on the spot, must not stop the repeat), slowed in turns (linear
+ramp on |yaw rate|) and at low confidence (linear ramp between two confidence thresholds). The taught
 turns and climbs are flown as feed-forward: heading (altitude) change per metre of the taught profile times the
 forward speed now commanded, so slowing down in a turn keeps its radius. With no shift (black frame, too few
 matches) there is no correction: the yaw rate is the feed-forward only (no_shift_yaw: feedforward) or zero
@@ -156,6 +157,9 @@ class Controller:
                                             cfg.vertical_gain_m_s_per_rad)
 
         taught_forward = max(0.0, self.profile.forward_m_s(distance_m))  # repeat never flies backwards
+        # the route goes on (flying back: towards its start): a repeat always makes progress
+        if (distance_m > self.profile.motion_start_m) if reverse else (distance_m < self.profile.motion_end_m):
+            taught_forward = max(taught_forward, cfg.min_progress_m_s)
         heading_rate_rad_m = self.profile.heading_rate_rad_m(distance_m) if cfg.yaw_feedforward else 0.0
         if not has_shift and cfg.no_shift_yaw == "zero":
             heading_rate_rad_m = 0.0

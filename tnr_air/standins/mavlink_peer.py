@@ -14,16 +14,35 @@ Both flavours:
 ArduPilot: custom_mode is the ArduCopter mode number (STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6,
 LAND 9, POSHOLD 16, BRAKE 17); it sends nothing but HEARTBEAT (and replies) until streams are requested with
 REQUEST_DATA_STREAM or SET_MESSAGE_INTERVAL; mode changes are unchecked while disarmed (the arming checks
-catch it, as in ArduCopter); setpoints act only in GUIDED; a velocity setpoint older than 3 s stops the
-vehicle.
+catch it, as in ArduCopter); setpoints act only in GUIDED; a velocity setpoint older than GUID_TIMEOUT (3 s)
+stops the vehicle; NAV_TAKEOFF is refused (MAV_RESULT_FAILED, no text) unless armed in GUIDED. Started with
+`boot_s` > 0 it boots as ArduCopter SITL started together with the companion:
+- stream requests during the boot are acknowledged, then forgotten when the initialisation ends;
+- arming is refused, "Arm: System not initialised" during the boot, then with the pre-arm checks' words
+  ("PreArm: Gyros inconsistent", "PreArm: EKF attitude is bad", "PreArm: Need Position Estimate", which it also
+  repeats every `prearm_period_s`) until the position estimate is ready (`position_estimate_after_s`);
+- `rc_start_s` after boot its RC input comes up and the mode switch's position (`rc_mode`, STABILIZE) applies,
+  undoing a GUIDED set before.
+Rover (`rover=True`): GUIDED is refused while armed without a position estimate ("Flight mode change failed"),
+and a takeoff is answered MAV_RESULT_UNSUPPORTED.
 
 PX4: custom_mode = main_mode << 16 | sub_mode << 24 (MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 with sub modes
 READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6; OFFBOARD 6); it streams by default; OFFBOARD is
-refused unless setpoints are already streaming, and it leaves OFFBOARD for Hold (AUTO.LOITER) when they stop
-for more than `offboard_timeout_s`; NAV_TAKEOFF climbs to MIS_TAKEOFF_ALT in AUTO.TAKEOFF, then holds.
+refused unless setpoints are already streaming, and it leaves OFFBOARD when they stop for more than
+`offboard_timeout_s` (COM_OF_LOSS_T) for the mode COM_OBL_RC_ACT names (Hold by default here); NAV_TAKEOFF climbs
+in AUTO.TAKEOFF and ends the takeoff (Hold) at `takeoff_settle_fraction` of MIS_TAKEOFF_ALT, as PX4 SIH settles
+short of it; its vertical response is slow (first-order, 0.9 s). After a landing it goes back to the mode it
+was in before (OFFBOARD, when tnr-air landed it from there), where it refuses to arm
+(MAV_RESULT_TEMPORARILY_REJECTED, no text); it refuses in RTL as well.
 
-Test hooks: `pilot_set_mode(name)` (the pilot's mode switch), `go_silent()` (link loss: nothing goes out),
-`inject_raw(bytes)` (noise on the link). Every loop is bounded by `stop()` and `max_lifetime_s`.
+RC: RC_CHANNELS (18 channels, PWM in microseconds, 1500 at rest) streams as asked (PX4 by default at 5 Hz;
+ArduPilot in its RC_CHANNELS stream group).
+
+Test hooks, the pilot with the transmitter: `pilot_set_mode(name)` (the mode switch), `pilot_takeoff(height_m,
+mode)` (arms and climbs in a pilot mode, as a pilot taking off by hand), `pilot_sticks(forward, right, down,
+yaw_rate)` (what the sticks fly in the pilot's modes), `pilot_set_channel(n, pwm)` (a switch on channel n);
+`go_silent()` (link loss: nothing goes out), `inject_raw(bytes)` (noise on the link). Every loop is bounded by
+`stop()` and `max_lifetime_s`.
 """
 
 from __future__ import annotations
@@ -39,6 +58,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
+from tnr_air.standins.base import StandIn  # noqa: E402
 from tnr_air.standins.flight import PeerUav  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -61,30 +81,53 @@ ARDUPILOT_STREAM_GROUPS = {
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
     M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS,),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_RC_CHANNELS,),
 }
 PX4_DEFAULT_STREAMS_HZ = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
                           M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
-                          M.MAVLINK_MSG_ID_ATTITUDE: 20.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5}
+                          M.MAVLINK_MSG_ID_ATTITUDE: 20.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+                          M.MAVLINK_MSG_ID_RC_CHANNELS: 5.0}
+
+# the modes in which the pilot's sticks fly the vehicle
+PILOT_MODES = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED")
 
 VELOCITY_IGNORED = M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE | \
     M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
 HOME_LAT_E7, HOME_LON_E7, HOME_AMSL_M = 501020000, 143930000, 380.0
 
 
-class MavlinkPeer:
+class MavlinkPeer(StandIn):
     def __init__(self, flavour: str, connect: str, *, system_id: int = 1, position_estimate_after_s: float = 0.0,
                  offboard_timeout_s: float = 0.5, climb_m_s: float = 1.5, land_m_s: float = 1.0,
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
-                 message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False):
+                 message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False,
+                 boot_s: float = 0.0, rc_start_s: Optional[float] = None, rc_mode: Optional[str] = None,
+                 prearm_period_s: float = 2.0, takeoff_settle_fraction: float = 0.85):
         """`rover=True` (ArduPilot only): an ArduPilot Rover, a ground vehicle with Rover's mode numbers, no
-        takeoff and no auto-disarm on the ground."""
+        takeoff and no auto-disarm on the ground. `boot_s`, `rc_start_s`, `rc_mode` (ArduPilot): the boot of an
+        autopilot started together with tnr-air (see the module's doc); `takeoff_settle_fraction` (PX4): where
+        its takeoff ends, as a share of the target."""
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
         if rover and flavour != "ardupilot":
             raise ValueError("rover=True needs the ardupilot flavour")
         self.flavour = flavour
         self.rover = rover
-        self.uav = uav or PeerUav("ground" if rover else flavour)
+        # PX4 SIH's vertical response is slow; the stand-in's is too
+        self.uav = uav or PeerUav("ground" if rover else flavour,
+                                  **({"vertical_time_constant_s": 0.9} if flavour == "px4" else {}))
+        self.boot_s = boot_s if flavour == "ardupilot" else 0.0
+        self.rc_start_s = rc_start_s if rc_start_s is not None else (boot_s + 2.0 if boot_s > 0 else None)
+        self.rc_mode = rc_mode or ("MANUAL" if rover else "STABILIZE")
+        self.prearm_period_s = prearm_period_s
+        self.takeoff_settle_fraction = takeoff_settle_fraction if flavour == "px4" else 1.0
+        self._booted = self.boot_s <= 0
+        self._rc_started = self.rc_start_s is None or flavour != "ardupilot"
+        self._next_prearm_t = 0.0
+        self._mode_before_land = ""
+        self._hold_alt_m: Optional[float] = None  # the altitude a holding mode keeps
+        self.rc_channels = [1500] * 18  # PWM (us); the pilot's switches are test hooks
+        self._sticks = (0.0, 0.0, 0.0, 0.0)  # what the pilot flies in the pilot's modes (body FRD, rad/s)
         self.position_estimate_after_s = position_estimate_after_s
         self.offboard_timeout_s = offboard_timeout_s
         self.climb_m_s = climb_m_s
@@ -95,14 +138,16 @@ class MavlinkPeer:
         self.conn = mavutil.mavlink_connection(connect, source_system=system_id, source_component=1)
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
-        self.params = ({"MIS_TAKEOFF_ALT": 2.5} if flavour == "px4"
-                       else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0})
+        # a few parameters, with the autopilots' defaults (the offboard-loss action: Hold, as PX4 without RC)
+        self.params = ({"MIS_TAKEOFF_ALT": 2.5, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0} if flavour == "px4"
+                       else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0, "GUID_TIMEOUT": 3.0,
+                             "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "SYSID_MYGCS": 255.0})
+        if flavour == "px4":
+            self.params["COM_OF_LOSS_T"] = offboard_timeout_s
         self.mode = ("MANUAL" if rover else "STABILIZE") if flavour == "ardupilot" else "POSCTL"
         self.armed = False
         self._send_lock = threading.Lock()
-        self._stop = threading.Event()
         self._silent = threading.Event()
-        self._boot_t = time.monotonic()
         self._armed_t = 0.0
         self._landed_t: Optional[float] = None
         self._target_alt_m: Optional[float] = None  # takeoff/land in progress
@@ -122,33 +167,33 @@ class MavlinkPeer:
         self.mode_history: list[str] = [self.mode]
         self.gcs_heartbeats = 0
         self.companion_types: set[int] = set()
-        self._threads = [threading.Thread(target=f, name=f"mavlink-peer-{f.__name__}", daemon=True)
-                         for f in (self._rx_loop, self._tx_loop)]
+        super().__init__("mavlink-peer", [self._rx_loop, self._tx_loop], max_lifetime_s)
 
     # --- control from the test -----------------------------------------------------------------------------
 
-    def start(self) -> "MavlinkPeer":
-        self._boot_t = time.monotonic()
-        for t in self._threads:
-            t.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            if t.is_alive():
-                t.join(timeout=2.0)
+    def _close(self) -> None:
         self.conn.close()
-
-    def __enter__(self) -> "MavlinkPeer":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def pilot_set_mode(self, name: str) -> None:
         """The pilot flips the mode switch (RC): no checks, as the pilot always wins."""
         self._set_mode(name, reason="RC")
+
+    def pilot_takeoff(self, height_m: float, mode: Optional[str] = None) -> None:
+        """The pilot arms and takes off by hand, in a pilot mode (ArduCopter LOITER, PX4 POSCTL)."""
+        self._set_mode(mode or ("LOITER" if self.flavour == "ardupilot" else "POSCTL"), reason="RC")
+        if self._arm() != M.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"{self.flavour} stand-in: the pilot could not arm")
+        self._target_alt_m = float(height_m)
+        self._landed_t = None
+
+    def pilot_sticks(self, forward_m_s: float = 0.0, right_m_s: float = 0.0, down_m_s: float = 0.0,
+                     yaw_rate_rad_s: float = 0.0) -> None:
+        """What the pilot's sticks fly while a pilot mode is on (zero: hold)."""
+        self._sticks = (forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
+
+    def pilot_set_channel(self, channel: int, pwm_us: int) -> None:
+        """A switch on the transmitter: channel 1..18 to `pwm_us` (1000 low, 2000 high)."""
+        self.rc_channels[channel - 1] = int(pwm_us)
 
     def go_silent(self) -> None:
         self._silent.set()
@@ -253,6 +298,8 @@ class MavlinkPeer:
                        [4133, 4133, 4133] + [65535] * 7, -1, -1, -1, int(self.battery_pct))
         elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._send("extended_sys_state_send", M.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+        elif msg_id == M.MAVLINK_MSG_ID_RC_CHANNELS:
+            self._send("rc_channels_send", self._time_boot_ms(), 18, *self.rc_channels, 255)
 
     def _send_home_position(self) -> int:
         """PX4 sets home at the start point once it has a position estimate; a request before that is denied."""
@@ -268,9 +315,6 @@ class MavlinkPeer:
         return M.MAV_LANDED_STATE_IN_AIR if self.uav.is_airborne() else M.MAV_LANDED_STATE_ON_GROUND
 
     # --- loops ---------------------------------------------------------------------------------------------
-
-    def _alive(self) -> bool:
-        return not self._stop.is_set() and time.monotonic() - self._boot_t < self.max_lifetime_s
 
     def _rx_loop(self) -> None:
         while self._alive():
@@ -288,11 +332,13 @@ class MavlinkPeer:
                 log.exception("mavlink peer: handling %s failed", msg.get_type())
 
     def _tx_loop(self) -> None:
-        dt = 0.02
-        next_hb = time.monotonic()
+        tick_s = 0.02
+        next_hb = last_t = time.monotonic()
         while self._alive():
             t0 = time.monotonic()
-            self._physics(dt, t0)
+            # the flight model advances by the time that really passed (a loaded machine runs late), at most 0.1 s
+            self._physics(min(0.1, t0 - last_t), t0)
+            last_t = t0
             if t0 >= next_hb:
                 next_hb = t0 + 1.0
                 self._send_heartbeat()
@@ -300,33 +346,88 @@ class MavlinkPeer:
                 if period > 0 and t0 >= self._next_send_t.get(msg_id, 0.0):
                     self._next_send_t[msg_id] = t0 + period
                     self._send_stream(msg_id)
-            time.sleep(max(0.0, dt - (time.monotonic() - t0)))
+            time.sleep(max(0.0, tick_s - (time.monotonic() - t0)))
+
+    def _boot_events(self, now: float) -> None:
+        """ArduPilot's boot: the end of its initialisation (streams asked for before are forgotten), its RC
+        input coming up (the mode switch applies), and the pre-arm failures it keeps reporting."""
+        since = now - self._boot_t
+        if not self._booted and since >= self.boot_s:
+            self._booted = True
+            self._intervals_s.clear()  # the stream rates asked for during the initialisation are gone
+            self._statustext(M.MAV_SEVERITY_INFO, "ArduCopter V4.7.0 initialised" if not self.rover
+                             else "ArduRover V4.7.0 initialised")
+        if not self._rc_started and since >= self.rc_start_s:
+            self._rc_started = True
+            if self.mode != self.rc_mode:
+                self._set_mode(self.rc_mode, reason="RC mode switch at RC start")
+        if self.flavour == "ardupilot" and not self.armed and now >= self._next_prearm_t and \
+                self._prearm_failure() is not None:
+            self._next_prearm_t = now + self.prearm_period_s
+            self._statustext(M.MAV_SEVERITY_CRITICAL, self._prearm_failure())
+
+    def _prearm_failure(self) -> Optional[str]:
+        """What ArduPilot's pre-arm checks say now (None once they pass)."""
+        if not self._booted:
+            return "Arm: System not initialised"
+        if self.position_ok or self.rover:
+            return None
+        if self.boot_s <= 0:  # booted long ago: only the position estimate is missing
+            return "PreArm: Need Position Estimate"
+        ready_t = max(self.position_estimate_after_s - self.boot_s, 1e-9)
+        progress = (time.monotonic() - self._boot_t - self.boot_s) / ready_t
+        if progress < 1 / 3:
+            return "PreArm: Gyros inconsistent"
+        if progress < 2 / 3:
+            return "PreArm: EKF attitude is bad"
+        return "PreArm: Need Position Estimate"
 
     def _physics(self, dt: float, now: float) -> None:
+        self._boot_events(now)
+        alt = self.uav.altitude_m
         if self._target_alt_m is not None:
-            err = self._target_alt_m - self.uav.altitude_m
+            # PX4 ends its takeoff short of the target (settle fraction); a proportional climb (the autopilot's
+            # altitude controller), so that a slow response does not overshoot
+            goal = self._target_alt_m * (self.takeoff_settle_fraction if self._target_alt_m > 0 else 1.0)
+            err = goal - alt
             rate = self.climb_m_s if err > 0 else self.land_m_s
-            self.uav.command(0.0, 0.0, -math.copysign(min(rate, 2 * abs(err) + 0.2), err), 0.0)
-            if self._target_alt_m > 0 and abs(err) < 0.1:
+            self.uav.command(0.0, 0.0, -math.copysign(min(rate, 0.8 * abs(err) + 0.15), err), 0.0)
+            still = abs(self.uav.velocity_ned()[2]) < 0.15
+            if self._target_alt_m > 0 and abs(err) < 0.1 and still:
                 self._target_alt_m = None
+                self._hold_alt_m = alt
                 self.uav.command(0.0, 0.0, 0.0, 0.0)
-                if self.flavour == "px4":
+                if self.mode == "AUTO.TAKEOFF":
                     self._set_mode("AUTO.LOITER", reason="takeoff done")
-            elif self._target_alt_m <= 0 and self.uav.altitude_m <= 0.0:
+            elif self._target_alt_m <= 0 and alt <= 0.0:
                 self._target_alt_m = None
                 self._landed_t = now
-        elif self.in_command_mode and self.armed:
+                if self.flavour == "px4" and self._mode_before_land:  # PX4 returns to where it was
+                    back, self._mode_before_land = self._mode_before_land, ""
+                    self._set_mode(back, reason="landed")
+        elif self.in_command_mode and self.armed and self.uav.is_airborne():
             age = now - self._setpoint_t
             if self.flavour == "px4" and age > self.offboard_timeout_s:
-                self._statustext(M.MAV_SEVERITY_WARNING, "Failsafe: offboard control signal lost, holding")
+                action = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND"}.get(
+                    int(self.params["COM_OBL_RC_ACT"]), "AUTO.LOITER")
+                self._statustext(M.MAV_SEVERITY_WARNING, f"Failsafe: offboard control signal lost, "
+                                                         f"{'holding' if action == 'AUTO.LOITER' else action}")
                 self.uav.command(0.0, 0.0, 0.0, 0.0)
-                self._set_mode("AUTO.LOITER", reason="offboard loss")
-            elif self.flavour == "ardupilot" and age > 3.0:
+                self._set_mode(action, reason="offboard loss")
+            elif self.flavour == "ardupilot" and age > self.params["GUID_TIMEOUT"]:
                 self.uav.command(0.0, 0.0, 0.0, 0.0)  # ArduCopter's guided velocity timeout
             else:
                 self.uav.command(*self._setpoint)
+        elif self.uav.is_airborne():  # any other mode (Hold, the pilot's): the sticks, else hold the altitude
+            if self._hold_alt_m is None or self._sticks[2] != 0.0:
+                self._hold_alt_m = alt
+            fwd, right, down, yaw = self._sticks if self.mode in PILOT_MODES else (0.0, 0.0, 0.0, 0.0)
+            hold = max(-1.0, min(1.0, 0.8 * (alt - self._hold_alt_m)))
+            self.uav.command(fwd, right, down or hold, yaw)
         else:
-            self.uav.command(0.0, 0.0, 0.0, 0.0)  # the peer's "pilot" holds position
+            self.uav.command(0.0, 0.0, 0.0, 0.0)
+        if self.in_command_mode or self._target_alt_m is not None:
+            self._hold_alt_m = None  # a new hold altitude when the vehicle is handed back
         self.uav.step(dt)
         # auto-disarm (copters): after landing, or 10 s armed on the ground without a takeoff
         if self.armed and not self.rover and not self.uav.is_airborne() and self._target_alt_m is None:
@@ -430,15 +531,16 @@ class MavlinkPeer:
     def _arm(self) -> int:
         if self.armed:
             return M.MAV_RESULT_ACCEPTED
-        if not self.position_ok:
-            if self.flavour == "ardupilot":
-                self._statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
+        if self.flavour == "ardupilot":
+            failure = self._prearm_failure()
+            if failure is not None:
+                self._statustext(M.MAV_SEVERITY_CRITICAL, failure)
                 return M.MAV_RESULT_FAILED
+        elif not self.position_ok:
             self._statustext(M.MAV_SEVERITY_CRITICAL, "Arming denied: no valid position estimate")
             return M.MAV_RESULT_DENIED
-        if self.flavour == "px4" and self.mode == "OFFBOARD" and time.monotonic() - self._setpoint_t > 0.5:
-            self._statustext(M.MAV_SEVERITY_CRITICAL, "Arming denied: offboard signal lost")
-            return M.MAV_RESULT_DENIED
+        elif self.mode == "AUTO.RTL" or (self.mode == "OFFBOARD" and time.monotonic() - self._setpoint_t > 0.5):
+            return M.MAV_RESULT_TEMPORARILY_REJECTED  # as PX4 SITL after a landing: no text at all
         self.armed = True
         self.uav.motors_on = True
         self._armed_t = time.monotonic()
@@ -481,7 +583,8 @@ class MavlinkPeer:
         if self.flavour == "ardupilot":
             needs_position = ARDUROVER_NEEDS_POSITION if self.rover else ARDUCOPTER_NEEDS_POSITION
             if self.armed and name in needs_position and not self.position_ok:
-                self._statustext(M.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: requires position")
+                self._statustext(M.MAV_SEVERITY_WARNING, "Flight mode change failed" if self.rover
+                                 else f"Mode change to {name} failed: requires position")
                 return M.MAV_RESULT_FAILED
         elif name == "OFFBOARD" and time.monotonic() - self._setpoint_t > self.offboard_timeout_s:
             self._statustext(M.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
@@ -491,6 +594,8 @@ class MavlinkPeer:
 
     def _set_mode(self, name: str, reason: str) -> None:
         if name != self.mode:
+            if name in ("LAND", "AUTO.LAND"):
+                self._mode_before_land = self.mode
             log.info("%s peer: mode %s -> %s (%s)", self.flavour, self.mode, name, reason)
             self.mode = name
             self.mode_history.append(name)

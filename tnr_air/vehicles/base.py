@@ -52,12 +52,21 @@ class Vehicle(abc.ABC):
     @abc.abstractmethod
     def telemetry(self) -> Telemetry: ...
 
+    def hand_back(self, reason: str) -> None:
+        """Stop commanding for good and leave the vehicle to its autopilot (the safety layer's HAND_BACK, and the
+        dead-man's); land() and hover() do nothing afterwards. A vehicle with no autopilot to hand to lands."""
+        self.land()
+
     def emergency_stop(self) -> None:
         """Stop the motors at once (a UAV falls). Default: land."""
         self.land()
 
     def hover(self) -> None:
         self.send_velocity(VelocityCommand.zero())
+
+    def lands_on_exit(self) -> bool:
+        """Whether leaving the `with` block should land: when the vehicle flies under tnr-air's command."""
+        return self.telemetry().flying
 
     def __enter__(self) -> "Vehicle":
         self.connect()
@@ -68,7 +77,7 @@ class Vehicle(abc.ABC):
             if exc_type is not None:
                 log.error("%s: leaving on %s: %s; landing", self.name, exc_type.__name__, exc)
             self.hover()
-            if self.telemetry().flying:
+            if self.lands_on_exit():
                 self.land()
         except Exception:  # landing must not hide the original error
             log.exception("%s: landing on exit failed", self.name)
