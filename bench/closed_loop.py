@@ -9,7 +9,10 @@ control.lateral_mode: off); `replay` (the taught commands played back, dead reck
 plus SIFT shift yaw correction against the node at the odometry distance, no localisation). Every method flies
 the same routes with the same wind and noise seeds. The baselines have no return flight.
 
-    python bench/closed_loop.py [--routes default curved] [--methods ...] [--json FILE]
+`--calm`: the same flights without wind or response noise (the teach flight's conditions), to check that the
+lateral correction costs nothing where heading-only control is already good.
+
+    python bench/closed_loop.py [--routes default curved] [--methods ...] [--calm] [--json FILE]
 """
 
 import argparse
@@ -76,6 +79,7 @@ def main() -> None:
     ap.add_argument("--routes", nargs="+", default=["default", "curved"])
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--out", type=Path, default=Path("out/closed_loop"))
+    ap.add_argument("--calm", action="store_true", help="no wind, no response noise")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     _common.set_threads(2)
@@ -91,7 +95,7 @@ def main() -> None:
         world = scenario.build_world()
         ended = {}  # method -> where its normal-start flight ended (the return starts there)
         for i, case in enumerate(CASES):
-            windy = disturbed(scenario, i)
+            windy = scenario if args.calm else disturbed(scenario, i)
             done = len(rows)
             for method in args.methods:
                 if method in ("replay", "bearnav"):
@@ -117,7 +121,8 @@ def main() -> None:
                       f"max {r['max_dev_cm']:.0f} cm final {r['final_error_cm']:.0f} cm{conv}", flush=True)
             if args.json:  # after every scenario: a long run cut short keeps what it measured
                 args.json.write_text(json.dumps(rows, indent=2))
-    print(f"\nClosed loop in the simulator, deviation from the taught path (ground truth); {_common.machine()}")
+    air = "calm air" if args.calm else "light wind, noisy response"
+    print(f"\nClosed loop in the simulator ({air}), deviation from the taught path (ground truth); {_common.machine()}")
     print(format_table(rows, [("route", "route", None), ("scenario", "scenario", None), ("method", "method", None),
                               ("completed", "completed", None), ("mean_dev_cm", "mean dev cm", ".0f"),
                               ("max_dev_cm", "max dev cm", ".0f"), ("final_error_cm", "final err cm", ".0f"),
