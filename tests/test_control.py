@@ -139,6 +139,9 @@ def test_a_hover_whose_odometry_creeps_is_not_part_of_the_profile_and_the_repeat
     crawl_m = float(np.interp(50.0, t, d))
     assert ctrl.command(crawl_m, 1.0, 5, 0.0, 0.0).command.forward_m_s == pytest.approx(
         ControlConfig().min_progress_m_s)
+    # flying the route back, the crawl is crossed towards the start just the same
+    assert ctrl.command(crawl_m, 1.0, 5, 0.0, 0.0, reverse=True).command.forward_m_s == pytest.approx(
+        -ControlConfig().min_progress_m_s)
     assert ControlConfig().min_progress_m_s > 0.1
 
 
