@@ -10,8 +10,8 @@ So the offset is measurable wherever the taught view holds features at known, di
    odometry baseline. The matched keypoints are triangulated into 3-D points in the node's camera frame (x right,
    y down, z along the optical axis), keeping those seen at enough parallax.
 2. Measurement (per frame): the query's keypoints matched to the node's that have a depth (mutual nearest
-   neighbours among the pairs that move by about the image shift) give 2-D/3-D correspondences; the query camera's pose relative to the node (centre C, rotation R) is the robust
-   least-squares fit of their projections (Gauss-Newton with Cauchy weights, from the heading the image shift
+   neighbours among the pairs that move by about the image shift) give 2-D/3-D correspondences; the query
+   camera's pose relative to the node (centre C, rotation R) is the robust least-squares fit of their projections (Gauss-Newton with Cauchy weights, from the heading the image shift
    gives). C_x is the offset to the right of the taught camera; its standard deviation comes from the fit's
    covariance. The offset is not observable when C_x and the heading explain the matches alike (all points
    far or at one depth) or when too few points match: the covariance then grows, and a measurement less
