@@ -11,9 +11,10 @@ COLUMNS = [("scenario", "scenario", None), ("method", "method", None), ("complet
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "demo", help="teach a route in the simulator and repeat it (normal, shifted, middle start, night)",
+        "demo", help="teach a route in the simulator and repeat it (normal, shifted, middle start, night, return)",
         description="Teaches the scenario's route in the simulator, repeats it from the start, from 0.3 m to the "
-                    "side, from the middle and at night, prints a table and writes a report with pictures.")
+                    "side, from the middle and at night, flies it back from where the first repeat ended to its "
+                    "start, prints a table and writes a report with pictures.")
     p.add_argument("--scenario", default="default", help="scenario name or YAML file (default: default)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="report directory (default: out/demo)")
     p.add_argument("--config", type=Path, help="platform config YAML (the camera comes from the scenario)")
