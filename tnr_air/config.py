@@ -257,6 +257,7 @@ class Config:
     tello: "TelloConfig" = field(default_factory=lambda: TelloConfig())
     mavlink: "MavlinkConfig" = field(default_factory=lambda: MavlinkConfig())
     localize: "LocalizeConfig" = field(default_factory=lambda: LocalizeConfig())
+    lateral: "LateralConfig" = field(default_factory=lambda: LateralConfig())
     control: "ControlConfig" = field(default_factory=lambda: ControlConfig())
     safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
 
@@ -541,6 +542,59 @@ class LocalizeConfig:
 
 
 @dataclass(frozen=True)
+class LateralConfig:
+    """The sideways offset from the taught path, from parallax against the taught images
+    (tnr_air/localize/lateral.py; docs/repeat.md)."""
+
+    min_points: int = 9  # fewer 2-D/3-D correspondences (or triangulated points): no measurement
+    min_baseline_m: float = 0.3  # a taught pair closer than this (a turn on the spot) gives no depth
+    max_baseline_m: float = 4.0
+    pair_threshold_px: float = 1.0  # essential-matrix inlier threshold between two taught images
+    max_pair_direction_error_deg: float = 20.0  # the pair's direction of travel must agree with odometry ...
+    max_pair_turn_error_deg: float = 5.0  # ... and so must its turn
+    # a node where the route turns faster than this (per metre to a neighbour) gives no measurement: the rotation
+    # swamps the short baselines (the curved route's 120 degree turn, at 50 deg/m, still helps the loop)
+    max_pair_turn_deg_per_m: float = 90.0
+    min_depth_m: float = 0.2
+    max_depth_m: float = 60.0
+    min_parallax_deg: float = 1.0  # a point seen at a smaller angle between the pair has no usable depth
+    match_radius_px: float = 60.0  # guided matching: a pair must move by the image shift within this ...
+    min_similarity: float = 0.5  # ... and match at this descriptor cosine (mutual nearest neighbours)
+    robust_px: float = 2.0  # Cauchy scale of the pose fit: residuals well beyond this barely count
+    std_scale: float = 1.3  # the fit's standard deviation times this is the measurement's
+    max_measurement_std_m: float = 0.25  # a less certain measurement is not used (far or flat scene)
+    min_measurement_std_m: float = 0.03  # fused with at least this std: frames against one node share its errors,
+    full_weight_points: int = 20  # with fewer correspondences the floor grows as full_weight_points / points
+    along_std_m_per_m: float = 0.08  # ... and more per metre the camera is beyond 0.5 m from the node
+    second_node_along_m: float = 0.3  # this far from the node, the neighbour on that side is measured as well
+    max_std_m: float = 0.08  # the fused offset is steered by only while its standard deviation is below this
+    gate_sigma: float = 4.0  # a measurement further than this many sigma from the prediction is rejected ...
+    reset_after_rejections: int = 5  # ... unless this many come in a row (then the filter starts again)
+    offset_noise_m_per_sqrt_s: float = 0.03  # random walk of the offset the model does not explain
+    drift_noise_m_s_per_sqrt_s: float = 0.015  # how fast the drift (wind) may change ...
+    drift_time_constant_s: float = 10.0  # ... relaxing to 0 over this long, and at most
+    max_drift_m_s: float = 0.1
+    initial_drift_std_m_s: float = 0.1
+
+    def validate(self, key: str) -> None:
+        _check(self.min_points >= 6, f"{key}.min_points", "must be at least 6 (a pose has 6 unknowns)")
+        _check(0 < self.min_baseline_m < self.max_baseline_m, f"{key}.min_baseline_m",
+               "must satisfy 0 < min_baseline_m < max_baseline_m")
+        _check(0 < self.min_depth_m < self.max_depth_m, f"{key}.min_depth_m",
+               "must satisfy 0 < min_depth_m < max_depth_m")
+        _check(-1 <= self.min_similarity < 1, f"{key}.min_similarity", "must be in [-1, 1)")
+        for name in ("pair_threshold_px", "max_pair_direction_error_deg", "max_pair_turn_error_deg",
+                     "max_pair_turn_deg_per_m", "robust_px", "match_radius_px", "std_scale", "max_measurement_std_m",
+                     "max_std_m", "gate_sigma", "drift_time_constant_s", "max_drift_m_s"):
+            _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
+        for name in ("min_parallax_deg", "min_measurement_std_m", "along_std_m_per_m", "second_node_along_m",
+                     "offset_noise_m_per_sqrt_s", "drift_noise_m_s_per_sqrt_s", "initial_drift_std_m_s"):
+            _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
+        _check(self.reset_after_rejections >= 1, f"{key}.reset_after_rejections", "must be at least 1")
+        _check(self.full_weight_points >= 1, f"{key}.full_weight_points", "must be at least 1")
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """Image shift -> yaw and vertical rate, forward speed from the taught profile (tnr_air/control)."""
 
@@ -559,9 +613,20 @@ class ControlConfig:
     low_confidence_speed_factor: float = 0.3  # creep on at low confidence: the next node is what restores it
     no_shift_yaw: Literal["feedforward", "zero"] = "feedforward"  # yaw rate when no shift is available
     no_shift_speed_factor: float = 0.5  # forward speed factor when no shift is available
+    # the lateral offset from the images (lateral:): strafe (right_m_s), steer (yaw towards the path, for
+    # vehicles that cannot move sideways), off; auto = strafe on a uav, steer on a ground robot
+    lateral_mode: Literal["auto", "strafe", "steer", "off"] = "auto"
+    lateral_gain_per_s: float = 2.0  # strafe: right_m_s = -gain * offset - drift
+    lateral_drift_compensation: float = 1.0  # strafe: share of the estimated drift (wind) flown against
+    lateral_steer_gain_per_s: float = 1.0  # steer: turn towards the path by atan(gain * offset / speed) ...
+    lateral_steer_speed_m_s: float = 0.3  # ... with the speed never taken below this (Stanley's softening)
 
     def validate(self, key: str) -> None:
         _check(self.yaw_gain_per_s >= 0, f"{key}.yaw_gain_per_s", "must be >= 0")
+        for name in ("lateral_gain_per_s", "lateral_steer_gain_per_s"):
+            _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
+        _check(0 <= self.lateral_drift_compensation <= 1, f"{key}.lateral_drift_compensation", "must be in [0, 1]")
+        _check(self.lateral_steer_speed_m_s > 0, f"{key}.lateral_steer_speed_m_s", "must be positive")
         _check(self.vertical_gain_m_s_per_rad >= 0, f"{key}.vertical_gain_m_s_per_rad", "must be >= 0")
         _check(0 <= self.node_shift_weight <= 1, f"{key}.node_shift_weight", "must be in [0, 1]")
         _check(self.profile_window_m > 0, f"{key}.profile_window_m", "must be positive")
@@ -593,8 +658,12 @@ class SafetyConfig:
     low_battery_pct: float = 20.0  # at or below: low_battery_action
     low_battery_action: Literal["auto", "land", "hand_back"] = "auto"  # auto: hand_back on mavlink, else land
     lost_land_after_s: Optional[float] = 10.0  # localisation lost: hover (stop), land after this long
-    end_action: Literal["hover", "land"] = "hover"
+    end_action: Literal["hover", "land", "return"] = "hover"  # return: fly the route back to its start
     end_margin_m: float = 0.5  # the route ends this far before its last node
+    return_end_action: Literal["hover", "land"] = "land"  # back at the start after a return
+    # link lost: hover, land after stale_land_after_s; "return": if the link comes back before that, fly the route
+    # back to its start instead of going on
+    link_lost_action: Literal["land", "return"] = "land"
     frame_timeout_s: float = 1.0  # no new camera frame for this long: stale
     decision_timeout_s: float = 0.5  # the command was computed this long ago: stale
     stale_land_after_s: Optional[float] = 5.0  # stale or invalid inputs: zero velocity, land after this long

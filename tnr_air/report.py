@@ -84,9 +84,10 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     def col(key):
         return np.array([np.nan if s.get(key) is None else s[key] for s in steps], float)
 
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig, axes = plt.subplots(5, 1, figsize=(9, 12.5), sharex=True)
     axes[0].plot(t, col("distance_m"), label="estimate")
     truth = [s.get("true_pose") for s in steps]
+    ref = None
     if data["route"] is not None and all(p is not None for p in truth):
         from tnr_air.eval.path import PathRef
 
@@ -103,12 +104,39 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     axes[2].set_ylabel("shift (px)")
     axes[2].legend(fontsize=8)
     axes[3].plot(t, col("forward_m_s"), label="forward m/s")
+    axes[3].plot(t, col("right_m_s"), label="right m/s")
     axes[3].plot(t, col("yaw_rate_rad_s"), label="yaw rate rad/s")
     axes[3].plot(t, col("down_m_s"), label="down m/s")
     axes[3].set_ylabel("command")
-    axes[3].set_xlabel("time (s)")
     axes[3].legend(fontsize=8)
+    # the lateral offset from the images (right of the taught path positive), with its 1-sigma band
+    lat, std = 100 * col("lateral_m"), 100 * col("lateral_std_m")
+    axes[4].plot(t, lat, color="tab:blue", label="estimate (fused)")
+    axes[4].fill_between(t, lat - std, lat + std, color="tab:blue", alpha=0.2, label="+-1 sigma")
+    axes[4].plot(t, 100 * col("lateral_measured_m"), ".", ms=2, color="tab:orange", label="per-frame measurement")
+    if ref is not None:
+        axes[4].plot(t, [100 * ref.signed_offset(p[:2]) for p in truth], "k-", alpha=0.4, lw=2,
+                     label="true (from the taught nodes)")
+    axes[4].set_ylabel("right of the path (cm)")
+    axes[4].set_xlabel("time (s)")
+    axes[4].legend(fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(f"Flight log {log_path.name}")
     return [save(fig, out_dir / f"{log_path.stem}_report.png")]
+
+
+def lateral_summary(steps: list[dict]) -> str:
+    """One line on the lateral offset of a flight log: how often it was measured and steered by, and its size."""
+    frames = [s for s in steps if "lateral_status" in s]
+    if not frames:
+        return "lateral offset: not in this log (lateral correction off, or a log from before it)"
+    measured = [s for s in frames if s.get("lateral_measured_m") is not None]
+    usable = [s for s in frames if s.get("lateral_usable")]
+    if not usable:
+        return f"lateral offset: measured in {len(measured)} of {len(frames)} steps, never certain enough to steer by"
+    offset = np.abs([s["lateral_m"] for s in usable])
+    std = np.array([s["lateral_std_m"] for s in usable])
+    return (f"lateral offset: measured in {100 * len(measured) / len(frames):.0f}% of {len(frames)} steps, steered by "
+            f"in {100 * len(usable) / len(frames):.0f}%; |offset| median {100 * np.median(offset):.1f} cm, max "
+            f"{100 * offset.max():.1f} cm; std median {100 * np.median(std):.1f} cm")

@@ -11,9 +11,10 @@ COLUMNS = [("scenario", "scenario", None), ("method", "method", None), ("complet
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "demo", help="teach a route in the simulator and repeat it (normal, shifted, middle start, night)",
+        "demo", help="teach a route in the simulator and repeat it (normal, shifted, middle start, night, return)",
         description="Teaches the scenario's route in the simulator, repeats it from the start, from 0.3 m to the "
-                    "side, from the middle and at night, prints a table and writes a report with pictures.")
+                    "side, from the middle and at night, flies it back from where the first repeat ended to its "
+                    "start, prints a table and writes a report with pictures.")
     p.add_argument("--scenario", default="default", help="scenario name or YAML file (default: default)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="report directory (default: out/demo)")
     p.add_argument("--config", type=Path, help="platform config YAML (the camera comes from the scenario)")
@@ -25,8 +26,9 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
     r = sub.add_parser("report", help="turn a flight log (MCAP) into pictures",
-                       description="Plots the distance estimate and confidence over time, the shifts and the "
-                                   "commands of a repeat flight log (against ground truth for simulated flights).")
+                       description="Plots the distance estimate and confidence over time, the shifts, the "
+                                   "commands and the lateral offset with its uncertainty of a repeat flight log "
+                                   "(against ground truth for simulated flights), and sums up the lateral offset.")
     r.add_argument("log", type=Path, help="flight log written by `tnr-air repeat` or the demo (.mcap)")
     r.add_argument("--out", type=Path, help="directory for the pictures (default: beside the log)")
     r.set_defaults(func=run_report)
@@ -63,8 +65,10 @@ def run(args) -> int:
 
 
 def run_report(args) -> int:
-    from tnr_air.report import log_report
+    from tnr_air.flightlog import read_flight_log
+    from tnr_air.report import lateral_summary, log_report
 
     for p in log_report(args.log, args.out or args.log.parent):
         print(f"wrote {p}")
+    print(lateral_summary(read_flight_log(args.log)["steps"]))
     return 0
