@@ -172,31 +172,9 @@ def _keyboard(proc: subprocess.Popen, plan: list[tuple[str, float]]) -> None:
         proc.stdin.flush()
 
 
-def fly_back_to_the_start(connect: str) -> None:
-    """The scripted flight back to the route's start (the stand-in's NED origin, heading north)."""
-    from tnr_air.config import MavlinkConfig
-
-    with MavlinkVehicle(MavlinkConfig(connect=connect, takeoff_height_m=1.5, heartbeat_timeout_s=5.0)) as v:
-        v.takeoff()
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:
-            t = v.telemetry()
-            n, e, _ = t.position_ned_m
-            yaw = t.yaw_rad
-            far = math.hypot(n, e)
-            if far < 0.2 and abs(math.remainder(yaw, 2 * math.pi)) < 0.05:
-                break
-            c, s = math.cos(yaw), math.sin(yaw)
-            speed = min(1.0, 0.8 * far)
-            fwd, right = (-n * c - e * s) / max(far, 1e-6) * speed, (n * s - e * c) / max(far, 1e-6) * speed
-            v.send_velocity(VelocityCommand(fwd, right, 0.0, -0.8 * math.remainder(yaw, 2 * math.pi)))
-            time.sleep(0.05)
-        v.land()
-
-
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_teach_check_return_and_repeat_on_one_autopilot(flavour, tmp_path):
-    """A keyboard teach, `vehicle check --fly`, the flight back to the start, and a full repeat to the end of
+    """A keyboard teach, `vehicle check --fly`, `repeat --reverse` back to the start, and a full repeat to the end of
     the route, on one stand-in autopilot that is never restarted (PX4: back in OFFBOARD after every landing)."""
     port = free_port()
     peer = MavlinkPeer(flavour, f"udpout:127.0.0.1:{port}", climb_m_s=2.0, land_m_s=2.0,
@@ -223,8 +201,11 @@ def test_teach_check_return_and_repeat_on_one_autopilot(flavour, tmp_path):
                         "--fly", "--step-s", "2", timeout=120)
         assert check.returncode == 0, check.stdout + check.stderr
 
-        fly_back_to_the_start(connect)
-        assert math.hypot(peer.uav.pose().x_m, peer.uav.pose().y_m) < 0.5 and not peer.uav.is_airborne()
+        back = run_cli("repeat", "--vehicle", "mavlink", "--config", config, "--connect", connect, "--route", route,
+                       "--reverse", "--max-seconds", "150", "--log", tmp_path / "back.mcap", timeout=300)
+        assert back.returncode == 0, back.stdout + back.stderr
+        assert "completed" in back.stdout
+        assert math.hypot(peer.uav.pose().x_m, peer.uav.pose().y_m) < 1.5 and not peer.uav.is_airborne()
 
         repeat = run_cli("repeat", "--vehicle", "mavlink", "--config", config, "--connect", connect, "--route", route,
                          "--max-seconds", "150", "--log", tmp_path / "repeat.mcap", timeout=300)
