@@ -464,10 +464,10 @@ class LocalizeConfig:
     particles: int = 1000
     motion_noise_fraction: float = 0.1  # odometry error (1 sigma) as a share of each distance increment ...
     motion_noise_m: float = 0.03  # ... plus this much (1 sigma) per predict() call
-    score_exponent: float = 2.0  # likelihood ~ (normalised score) ** exponent; > 1 sharpens
-    score_floor: float = 0.05  # likelihood of a node without a score (outside the candidates); never 0
-    reference_frames: int = 100  # scores are normalised by max(the frame's best, a reference): the ...
-    reference_quantile: float = 0.75  # ... this quantile of the best scores of the last reference_frames frames
+    # scores are HoS similarity / the node's impostor level: 1 is what unrelated images score
+    score_exponent: float = 2.0  # likelihood = max(score, 1) ** exponent; an unscored node counts as 1
+    evidence_score_none: float = 1.5  # agreement: a score at or below this is no evidence for the place ...
+    evidence_score_full: float = 3.0  # ... at or above this full evidence (linear between)
     agreement_smoothing: float = 0.2  # weight of the newest frame in the running agreement (part of confidence)
     blind_decay: float = 0.02  # the agreement shrinks by this share per frame without information (black frame)
     min_peak_score: float = 0.0  # a frame whose best score is at or below this carries no information
@@ -491,10 +491,10 @@ class LocalizeConfig:
         _check(self.motion_noise_fraction >= 0, f"{key}.motion_noise_fraction", "must be >= 0")
         _check(self.motion_noise_m >= 0, f"{key}.motion_noise_m", "must be >= 0")
         _check(self.score_exponent > 0, f"{key}.score_exponent", "must be positive")
-        _check(0 < self.score_floor < 1, f"{key}.score_floor", "must be in (0, 1)")
+        _check(self.evidence_score_none >= 0, f"{key}.evidence_score_none", "must be >= 0")
+        _check(self.evidence_score_full > self.evidence_score_none, f"{key}.evidence_score_full",
+               "must exceed evidence_score_none")
         _check(self.min_peak_score >= 0, f"{key}.min_peak_score", "must be >= 0")
-        _check(self.reference_frames >= 1, f"{key}.reference_frames", "must be at least 1")
-        _check(0 <= self.reference_quantile <= 1, f"{key}.reference_quantile", "must be in [0, 1]")
         _check(0 < self.agreement_smoothing <= 1, f"{key}.agreement_smoothing", "must be in (0, 1]")
         _check(0 <= self.blind_decay < 1, f"{key}.blind_decay", "must be in [0, 1)")
         _check(0 < self.resample_ess_fraction <= 1, f"{key}.resample_ess_fraction", "must be in (0, 1]")

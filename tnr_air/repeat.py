@@ -22,11 +22,11 @@ from tnr_air.control.profile import TaughtProfile
 from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
 from tnr_air.features import create_extractor
 from tnr_air.flightlog import FlightLogWriter
-from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
+from tnr_air.localize.localizer import Localizer
+from tnr_air.localize.particle_filter import LocalizationMode
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
 from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
-from tnr_air.vpr.recognizer import PlaceRecognizer
 
 log = logging.getLogger(__name__)
 
@@ -163,10 +163,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     reports what the vehicle did."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
-    # the filter weighs particles by the raw similarities, so the impostor ranking would only cost time here
-    recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(cfg.features.extractor),
-                                 rank_by_impostor=False)
-    pf = ParticleFilter(route.distances, cfg.localize, rng)
+    localizer = Localizer.for_route(route, cfg, rng)
+    pf = localizer.pf
     profile = TaughtProfile.from_route(route, cfg.control.profile_window_m)
     controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control)
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
@@ -204,7 +202,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             tel = vehicle.telemetry()
             odo = odometry.update(now, last_cmd, tel)
             if prev_odo is not None:
-                pf.predict(odo.distance_m - prev_odo)
+                localizer.predict(odo.distance_m - prev_odo)
             prev_odo = odo.distance_m
             frame = vehicle.latest_frame()
             new_frame = frame is not None and frame.seq != last_seq
@@ -213,20 +211,14 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 t0 = time.perf_counter()
                 feats = extractor.extract(frame.image)
                 t1 = time.perf_counter()
-                candidates = pf.candidate_nodes()
-                matches = recognizer.recognize(feats, candidates)
-                t2 = time.perf_counter()
-                est = pf.update({m.node: m.similarity for m in matches if m.similarity > 0})
-                t3 = time.perf_counter()
-                n_cand = len(matches)
-                by_node = {m.node: m for m in matches}
-                m = by_node.get(est.node_index)
-                if m is None:  # the nearest node was not compared (e.g. stage 1 did not rank it)
-                    m = recognizer.recognize(feats, [est.node_index])[0]
-                match_sim, dx, dy = m.similarity, m.dx, m.dy
-                stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": 1e3 * (t2 - t1), "filter": 1e3 * (t3 - t2)}
+                located = localizer.step(feats)
+                est, m = located.estimate, located.match
+                n_cand = len(located.matches)
+                match_sim, dx, dy = (m.similarity, m.dx, m.dy) if m is not None else (0.0, None, None)
+                stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": located.recognize_ms,
+                            "filter": located.filter_ms}
             else:
-                est = pf.estimate()
+                est = localizer.estimate()
             t4 = time.perf_counter()
             tracking = est.mode is LocalizationMode.TRACKING
             position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \

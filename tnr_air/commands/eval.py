@@ -55,6 +55,28 @@ def register(sub) -> None:
     _common(pv)
     pv.set_defaults(func=run_vpr)
 
+    pl = esub.add_parser(
+        "localize", help="the repeat loop's localisation on a recorded sequence",
+        description="Flies the repeat images, in order, through the localisation the repeat loop runs (stage 1 "
+                    "and 2, the candidate window while tracking, the particle filter and its modes) against the "
+                    "route made of the teach images, with odometry from the places' spacing plus noise. Truth: "
+                    "each repeat image's own place (same file name).")
+    pl.add_argument("--teach", type=Path, required=True, help="directory of taught images (the route, in order)")
+    pl.add_argument("--repeat", type=Path, required=True, help="directory of repeat images (the frames, in order)")
+    where = pl.add_mutually_exclusive_group()
+    where.add_argument("--spacing-m", type=float, default=1.0, help="distance between places (default 1.0)")
+    where.add_argument("--positions", type=Path, metavar="FILE",
+                       help="CSV of name,distance_m for the teach images (instead of --spacing-m)")
+    pl.add_argument("--odometry-noise", type=float, default=0.1,
+                    help="odometry error, 1 sigma as a share of each step (default 0.1)")
+    pl.add_argument("--starts", default="0,30,60",
+                    help="comma-separated first frames of the runs (default 0,30,60; those past the end are skipped)")
+    pl.add_argument("--seeds", type=int, default=3, help="runs per start (default 3)")
+    pl.add_argument("--off-route", action="store_true",
+                    help="the repeat images are not of the route: no truth, and every TRACKING frame is false")
+    _common(pl)
+    pl.set_defaults(func=run_localize)
+
 
 def _config(args):
     from tnr_air.config import ConfigError, load_config
@@ -124,4 +146,33 @@ def run_vpr(args) -> int:
 
         title = f"Place recognition: {args.repeat.name} in {args.teach.name}"
         print(f"wrote {plot_vpr_recall(ranks, args.plot, title)}")
+    return 0
+
+
+def run_localize(args) -> int:
+    from tnr_air.config import ConfigError
+    from tnr_air.eval.datasets import list_images
+    from tnr_air.eval.localize_eval import LOCALIZE_COLUMNS, evaluate_localize
+    from tnr_air.progress import bar
+
+    cfg = _config(args)
+    extractors = args.extractor or [cfg.features.extractor]
+    try:
+        starts = sorted({int(s) for s in args.starts.split(",") if s.strip()})
+    except ValueError:
+        raise ConfigError(f"--starts: expected comma-separated frame numbers, got {args.starts!r}") from None
+    n_frames = len(list_images(args.repeat))
+    starts = [s for s in starts if s < n_frames] or [0]  # a short sequence keeps the starts that fit
+    runs: dict = {}
+    rows = evaluate_localize(cfg, args.teach, args.repeat, extractors, spacing_m=args.spacing_m,
+                             positions=args.positions, odometry_noise=args.odometry_noise, starts=starts,
+                             seeds=args.seeds, off_route=args.off_route, progress=bar, runs=runs)
+    _emit(rows, LOCALIZE_COLUMNS, args)
+    if args.plot:
+        from tnr_air.eval.plots import plot_localize
+
+        for name, extractor_runs in runs.items():
+            path = args.plot if len(runs) == 1 else args.plot.with_name(f"{args.plot.stem}_{name}{args.plot.suffix}")
+            title = f"Localisation: {args.repeat.name} along {args.teach.name} ({name})"
+            print(f"wrote {plot_localize(extractor_runs, path, title)}")
     return 0

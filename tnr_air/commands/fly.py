@@ -134,7 +134,7 @@ def run_repeat(args) -> int:
     import time
 
     from tnr_air.repeat import repeat
-    from tnr_air.route import RouteMap
+    from tnr_air.route import RouteError, RouteMap
 
     cfg, _scenario, vehicle = _setup(args, start=args.start)
     log_path = args.log or args.route.with_suffix(f".repeat-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
@@ -159,6 +159,14 @@ def run_repeat(args) -> int:
 
         on_step = status_and_console
 
+    from tnr_air.route.upgrade import ensure_impostor_levels
+
+    try:
+        upgraded = ensure_impostor_levels(args.route, cfg)  # an older route gets them once, before the flight
+    except RouteError as exc:  # e.g. a read-only file: the flight makes them in memory (or open says what is wrong)
+        upgraded = f"{exc}; the levels are made in memory for this flight"
+    if upgraded:
+        print(upgraded)
     try:
         with RouteMap.open(args.route) as route, vehicle:
             if console is not None:

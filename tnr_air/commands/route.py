@@ -1,4 +1,5 @@
-"""`tnr-air route info|verify|export|show ROUTE`: look into a taught route file."""
+"""`tnr-air route info|verify|export|show|upgrade ROUTE`: look into a taught route file, or bring an older one up
+to date."""
 
 from __future__ import annotations
 
@@ -35,6 +36,16 @@ def register(subparsers) -> None:
                    help="map PNG (default ROUTE.map.png); the contact sheet goes beside it as *.contact.png")
     p.add_argument("--max-images", type=int, default=48, help="images on the contact sheet (default 48)")
     p.set_defaults(func=_show)
+
+    p = sub.add_parser("upgrade", help="store the impostor levels repeat needs (schema 1 routes, interrupted teaches)",
+                       description="Makes every node's impostor level (its mean similarity to unrelated images of "
+                                   "the route) with the configured matching and stores it in the route, in one "
+                                   "transaction: a schema-1 route becomes schema 2, and a crash leaves it as it "
+                                   "was. Nothing else in the route changes. `tnr-air repeat` does the same when it "
+                                   "opens a route without them.")
+    p.add_argument("route", type=Path)
+    p.add_argument("--config", type=Path, help="platform config YAML (default: built-in defaults)")
+    p.set_defaults(func=_upgrade)
 
 
 def _fail(exc: Exception) -> int:
@@ -75,6 +86,8 @@ def _info(args) -> int:
         ("global descriptor", summary["global_descriptor"]),
         ("created", summary["created_utc"]),
         ("schema version", str(summary["schema_version"])),
+        ("impostor levels", "stored" if summary["impostor_levels"] else
+         "missing: `tnr-air route upgrade` stores them (repeat makes them before flying)"),
         ("size on disk", f"{summary['size_bytes'] / 1e6:.2f} MB"
          + ("" if per_node is None else f" ({per_node / 1024:.1f} KiB per node)")),
     ]
@@ -153,4 +166,17 @@ def _show(args) -> int:
     except RouteError as exc:
         return _fail(exc)
     print(f"wrote {map_png} and {sheet_png}")
+    return 0
+
+
+def _upgrade(args) -> int:
+    from tnr_air.config import load_config
+    from tnr_air.progress import bar
+    from tnr_air.route.upgrade import ensure_impostor_levels
+
+    try:
+        done = ensure_impostor_levels(args.route, load_config(args.config), progress=bar)
+    except RouteError as exc:
+        return _fail(exc)
+    print(done or f"{args.route}: up to date (schema 2, impostor levels stored)")
     return 0

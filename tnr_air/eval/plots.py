@@ -58,3 +58,34 @@ def plot_vpr_recall(ranks: dict[str, VprRanks], path: Path, title: str = "") -> 
     n = len(next(iter(ranks.values())).rank) if ranks else 0
     ax.set_title(title or f"Place recognition, {n} queries (dashed: kept by stage 1)")
     return save(fig, path)
+
+
+# the localisation modes as `eval localize --plot` shades them
+MODE_COLOURS = {"initialising": "0.85", "tracking": "tab:green", "lost": "tab:red"}
+
+
+def plot_localize(runs: list, path: Path, title: str = "") -> Path:
+    """Estimated place (one line per seed) and true place (black) over the frames, one panel per start; the
+    background is shaded by the first seed's mode (grey initialising, green tracking, red lost).
+    `runs`: one extractor's list of tnr_air.eval.localize_eval.LocalizeRun."""
+    plt = pyplot()
+    starts = sorted({r.start for r in runs})
+    fig, axes = plt.subplots(len(starts), 1, figsize=(9, 2.4 * len(starts) + 0.6), squeeze=False, sharex=True)
+    for ax, start in zip(axes[:, 0], starts):
+        mine = [r for r in runs if r.start == start]
+        shaded = mine[0]
+        for k, (frame, mode) in enumerate(zip(shaded.frames, shaded.mode)):
+            ax.axvspan(frame - 0.5, frame + 0.5, color=MODE_COLOURS.get(mode, "white"), alpha=0.25, lw=0,
+                       label=mode if mode not in shaded.mode[:k] else None)
+        truth = np.array(shaded.truth, float)
+        if (truth >= 0).any():
+            ax.plot(shaded.frames, np.where(truth >= 0, truth, np.nan), "k-", lw=2.2, alpha=0.6, label="true place")
+        for r in mine:
+            ax.plot(r.frames, r.node, ".-", ms=2.5, lw=0.8, label=f"estimate, seed {r.seed}")
+        ax.set_ylabel("place")
+        ax.set_title(f"start at frame {start}", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=3, loc="upper left")
+    axes[-1, 0].set_xlabel("repeat frame")
+    fig.suptitle(title or "Localisation along the route")
+    return save(fig, path)

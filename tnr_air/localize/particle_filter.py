@@ -8,31 +8,32 @@ stage 1 over the whole route).
 
 Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
 - Start: particles uniform over the whole route (the vehicle may start anywhere on it).
-- Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; particles stay
-  on the route (clipped to its first and last node).
-- Measurement: a frame's scores are normalised, n = score / max(the frame's best score, reference), where the
-  reference is the reference_quantile of the best scores of the last reference_frames informative frames (what
-  a good match scores lately; a quantile, so that a few outlier frames do not set it), so a frame that matches
-  nothing well does not look like a perfect match. n is
-  interpolated linearly between the two nodes around each particle (a node without a score has n = 0), and the
-  particle's weight is multiplied by score_floor + (1 - score_floor) * n ** score_exponent. The floor keeps
-  every weight positive, so a frame that matches no particle cannot collapse the cloud to all zeros, and a
-  particle outside the compared nodes is down-weighted, not killed. A frame with no usable score (black frame,
-  no matches) carries no information and leaves the weights alone.
+- Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; a particle
+  moved past either end of the route is drawn again uniformly over it (a guess that has left the route).
+- Measurement: the scores are normalised by each node's impostor level (the recogniser's `PlaceMatch.score`):
+  about 1 for an image unrelated to the node, far above 1 at its own place. A score s is interpolated linearly
+  between the two nodes around each particle (a node without a score counts as 1, an impostor), and the
+  particle's weight is multiplied by max(s, 1) ** score_exponent: an absolute likelihood ratio, so a frame
+  that matches nothing better than unrelated images do changes nothing, and only a strong match sharpens the
+  cloud. (Computed as (max(s, 1) / max(peak, 1)) ** score_exponent, in (0, 1], for the numbers' sake.) A frame
+  with no usable score (black frame, no matches) carries no information and leaves the weights alone.
 - Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
 - Recovery: while confidence is below reseed_below_confidence, each informative update re-seeds a share of the
   particles (reseed_fraction); on becoming LOST a larger share (lost_reseed_fraction). Of the re-seeded
-  particles, reseed_at_scores go to the nodes this frame scored (drawn in proportion to their likelihood,
-  within +-mode_window_m), the rest uniformly over the route. Seeding at the scores makes a global fix as
-  quick on a 100 km route as on a 100 m one, where uniform particles alone would lie 100 m apart.
+  particles, reseed_at_scores go to the nodes this frame scored above the impostor level (drawn in proportion
+  to their likelihood, within +-mode_window_m), the rest uniformly over the route. Seeding at the scores makes
+  a global fix as quick on a 100 km route as on a 100 m one, where uniform particles alone would lie 100 m
+  apart.
 - Estimate: the weighted mean of the particles within +-mode_window_m of the densest spot of the cloud (the
   window holding the most weight), so a second mode does not pull the estimate into the gap between them.
 - Confidence = concentration * agreement. Concentration: the share of weight within +-confidence_window_m of
-  the estimate. Agreement: a running mean (agreement_smoothing) over informative frames of the cloud's mean n
-  before the update, i.e. how well the frames match where the filter thinks it is. A compact cloud in the wrong
-  place (the vehicle was moved, or the route looks different now) thus loses confidence and goes LOST. Frames
-  without information leave the weights alone and shrink the agreement by blind_decay, so confidence cannot
-  rise on them and a long blind stretch ends in LOST.
+  the estimate. Agreement: a running mean (agreement_smoothing) over informative frames of the evidence at the
+  cloud before the update, where a score s is evidence (s - evidence_score_none) / (evidence_score_full -
+  evidence_score_none), clipped to [0, 1]: how far the place the filter believes in stands out against
+  unrelated images. It is absolute: where the route does not exist, no place stands out, and the filter never
+  becomes confident however compact its cloud; a compact cloud in the wrong place (the vehicle was moved)
+  loses confidence and goes LOST. Frames without information leave the weights alone and shrink the agreement
+  by blind_decay, so confidence cannot rise on them and a long blind stretch ends in LOST.
 
 Cost per frame is O(P log P + P log N) (sort of the particles, binary searches on the node distances): it
 never builds an array as long as the route, so tracking costs the same on any route length.
@@ -55,6 +56,7 @@ from tnr_air.config import LocalizeConfig
 # filterpy walks the cumulative sum until it passes each sample position and does not clamp its last value to 1;
 # a sum that rounds to just below 1 would run past the end, so weights are scaled up by this before resampling.
 _RESAMPLE_ROUNDING_MARGIN = 1e-9
+_MAX_SCORE = 1e6  # scores above this count as this (a score of 10 is already certain)
 
 
 class LocalizationMode(enum.Enum):
@@ -105,6 +107,13 @@ class ParticleFilter:
 
     # -- public API --------------------------------------------------------------------------------------------
     @property
+    def node_distances(self) -> np.ndarray:
+        """(N,) the nodes' distances along the route, metres (read-only view)."""
+        view = self._distances.view()
+        view.flags.writeable = False
+        return view
+
+    @property
     def route_length_m(self) -> float:
         return self._end_m - self._start_m
 
@@ -134,8 +143,6 @@ class ParticleFilter:
         self._mode = LocalizationMode.INITIALISING
         self._streak = 0  # consecutive updates meeting the condition of the next mode change
         self._last_scores = {}
-        self._recent_peaks = np.zeros(self.cfg.reference_frames)  # ring buffer of informative frames' best scores
-        self._n_peaks = 0
         self._agreement = 0.0  # running mean of how well frames match the cloud
         self._cached: Optional[Estimate] = None
 
@@ -148,11 +155,19 @@ class ParticleFilter:
         self._positions += delta
         if sigma > 0:
             self._positions += self._rng.normal(0.0, sigma, self._positions.size)
-        np.clip(self._positions, self._start_m, self._end_m, out=self._positions)
+        # a particle moved past either end is a guess that has left the route: it is drawn again uniformly, with
+        # an average particle's weight. Clipping would pile such guesses up on the end node, whose spike then
+        # looks like the densest spot of an uncertain cloud.
+        off = (self._positions < self._start_m) | (self._positions > self._end_m)
+        if off.any():
+            self._positions[off] = self._rng.uniform(self._start_m, self._end_m, int(off.sum()))
+            self._weights[off] = 1.0 / self._weights.size
+            self._weights /= self._weights.sum()
         self._cached = None
 
     def update(self, scores: Mapping[int, float]) -> Estimate:
-        """Weigh the particles by this frame's place-recognition scores {node_index: similarity >= 0}.
+        """Weigh the particles by this frame's place-recognition scores {node_index: score >= 0}, each a HoS
+        similarity divided by the node's impostor level (1: as unrelated images score).
 
         Nodes left out score the floor. Non-finite scores are ignored and negative ones count as 0; an empty
         mapping, or one whose best score is at most `min_peak_score`, carries no information (a black frame):
@@ -196,31 +211,34 @@ class ParticleFilter:
 
     # -- measurement -------------------------------------------------------------------------------------------
     def _weigh(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
-        """Multiply the weights by the frame's likelihood. Returns the frame's (places, normalised scores), or
-        None when the frame carries no information."""
+        """Multiply the weights by the frame's likelihood. Returns the frame's (places, scores), or None when the
+        frame carries no information."""
         table = self._place_scores(scores)
         if table is None:
             return None
-        places, normalised = table
+        places, best = table
         x = self._positions
         m = self._places_m
         j = np.clip(np.searchsorted(m, x, side="right") - 1, 0, m.size - 2)
         t = np.clip((x - m[j]) / (m[j + 1] - m[j]), 0.0, 1.0)
-        n = (1.0 - t) * self._lookup(places, normalised, j) + t * self._lookup(places, normalised, j + 1)
-        alpha = self.cfg.agreement_smoothing
-        self._agreement = (1.0 - alpha) * self._agreement + alpha * float(np.dot(self._weights, n))
-        floor = self.cfg.score_floor
-        w = self._weights * (floor + (1.0 - floor) * n ** self.cfg.score_exponent)
+        s = (1.0 - t) * self._lookup(places, best, j) + t * self._lookup(places, best, j + 1)
+        cfg = self.cfg
+        evidence = np.clip((s - cfg.evidence_score_none) / (cfg.evidence_score_full - cfg.evidence_score_none),
+                           0.0, 1.0)
+        alpha = cfg.agreement_smoothing
+        self._agreement = (1.0 - alpha) * self._agreement + alpha * float(np.dot(self._weights, evidence))
+        peak = max(float(best.max()), 1.0)
+        w = self._weights * (np.maximum(s, 1.0) / peak) ** cfg.score_exponent
         total = w.sum()
-        if not (total > 0 and math.isfinite(total)):  # cannot happen with a positive floor; never divide by 0
+        if not (total > 0 and math.isfinite(total)):  # cannot happen: every factor is positive; never divide by 0
             w = np.ones_like(w)
             total = w.sum()
         self._weights = w / total
         return table
 
     def _place_scores(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
-        """(sorted place indices, their normalised scores) for the scored nodes, or None for an uninformative
-        frame."""
+        """(sorted place indices, their scores) for the scored nodes, or None for an uninformative frame. A node
+        without a score counts as 1 (an impostor); see `_lookup`."""
         if not scores:
             return None
         n_nodes = self._distances.size
@@ -235,30 +253,22 @@ class ParticleFilter:
                 raise ValueError(f"scores: node {i} is not on the route (nodes 0..{n_nodes - 1})")
             nodes[k] = i
             values[k] = float(value)
-        values = np.where(np.isfinite(values), np.maximum(values, 0.0), 0.0)
+        # a huge score is as good as certain; capped so that its power stays finite
+        values = np.where(np.isfinite(values), np.clip(values, 0.0, _MAX_SCORE), 0.0)
         peak = values.max()
         if peak <= 0 or peak <= self.cfg.min_peak_score:
             return None
-        reference = max(peak, self._reference(peak))
         self._last_scores = {int(i): float(v) for i, v in zip(nodes, values)}
         places, slot = np.unique(self._place_of_node[nodes], return_inverse=True)
         best = np.zeros(places.size)
-        np.maximum.at(best, slot, values / reference)  # nodes sharing a place: the best one counts
+        np.maximum.at(best, slot, values)  # nodes sharing a place: the best one counts
         return places, best
-
-    def _reference(self, peak: float) -> float:
-        """Record this frame's best score; return what a good match scores lately (a high quantile of recent
-        frames' best scores, this one included)."""
-        self._recent_peaks[self._n_peaks % self._recent_peaks.size] = peak
-        self._n_peaks += 1
-        recent = self._recent_peaks[: min(self._n_peaks, self._recent_peaks.size)]
-        return float(np.quantile(recent, self.cfg.reference_quantile))
 
     @staticmethod
     def _lookup(places: np.ndarray, table: np.ndarray, query: np.ndarray) -> np.ndarray:
-        """The table's value for each queried place, 0 for a place without a score."""
+        """The table's value for each queried place, 1 (an impostor's score) for a place without a score."""
         pos = np.minimum(np.searchsorted(places, query), places.size - 1)
-        return np.where(places[pos] == query, table[pos], 0.0)
+        return np.where(places[pos] == query, table[pos], 1.0)
 
     # -- resampling, recovery, mode ----------------------------------------------------------------------------
     def _resample_if_degenerate(self) -> None:
@@ -281,8 +291,8 @@ class ParticleFilter:
         fresh = self._rng.uniform(self._start_m, self._end_m, k)
         k_scored = int(round(self.cfg.reseed_at_scores * k)) if table is not None else 0
         if k_scored:
-            places, normalised = table
-            p = normalised ** self.cfg.score_exponent
+            places, best = table
+            p = np.maximum(best, 1.0) ** self.cfg.score_exponent - 1.0  # only places that beat an impostor
             if p.sum() > 0:
                 pick = self._rng.choice(places.size, size=k_scored, p=p / p.sum())
                 win = self.cfg.mode_window_m

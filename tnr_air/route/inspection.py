@@ -37,7 +37,8 @@ def summarize(route: RouteMap) -> dict:
         "descriptor_encoding": storage.get("descriptor_encoding", "?"),
         "global_descriptor": m.global_descriptor,
         "created_utc": m.created_utc,
-        "schema_version": m.schema_version,
+        "schema_version": route.version,
+        "impostor_levels": route.impostor_levels() is not None,
         "size_bytes": size,
         "bytes_per_node": size / len(route) if len(route) else None,
     }
@@ -99,6 +100,15 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
             except RouteError as exc:
                 report.problems.append(str(exc))
             report.nodes_checked += 1
+        try:
+            levels = route.impostor_levels()  # damaged values raise; missing ones are only a note
+            if levels is None and "impostor" in route.info:
+                report.problems.append("impostor levels: the settings are stored but not one level per node")
+            elif levels is None:
+                report.notes.append("no impostor levels (schema 1 or an interrupted teach): "
+                                    "`tnr-air route upgrade` stores them")
+        except RouteError as exc:
+            report.problems.append(str(exc))
         try:
             c = route.commands()
             if not (np.isfinite(c.time_s).all() and np.isfinite(c.distance_m).all() and np.isfinite(c.velocity).all()):

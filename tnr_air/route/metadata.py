@@ -10,7 +10,7 @@ from typing import Any
 
 from tnr_air.route.errors import RouteError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: impostor levels per node (table node_impostor); 1 is read and upgraded
 UNITS = {
     "distance": "m", "time": "s", "angle": "rad",
     "position": "m, local NED-like (x ahead/north, y right/east, z down)",

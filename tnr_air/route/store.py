@@ -40,6 +40,9 @@ SQLITE_MAGIC = b"SQLite format 3\x00"
 COMMAND_BATCH = 256  # commands buffered before they are written without waiting for the next node
 ROW_OVERHEAD_BYTES = 200  # SQLite record and b-tree overhead of one node's four rows, for the size budget
 
+# schema 2: each node's impostor level (its mean HoS similarity to unrelated images of the route), made once the
+# whole route is known (end of teaching, or `tnr-air route upgrade`); the meta key `impostor` holds the settings
+IMPOSTOR_TABLE = "CREATE TABLE node_impostor (idx INTEGER PRIMARY KEY, level REAL NOT NULL);"
 SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE nodes (
@@ -58,8 +61,8 @@ CREATE TABLE node_images (idx INTEGER PRIMARY KEY, width INTEGER NOT NULL, heigh
     quality INTEGER NOT NULL, jpeg BLOB NOT NULL, crc32 INTEGER NOT NULL);
 CREATE TABLE commands (id INTEGER PRIMARY KEY, time_s REAL NOT NULL, distance_m REAL NOT NULL,
     forward_m_s REAL NOT NULL, right_m_s REAL NOT NULL, down_m_s REAL NOT NULL, yaw_rate_rad_s REAL NOT NULL);
-"""
-TABLES = ("meta", "nodes", "node_features", "node_global", "node_images", "commands")
+""" + IMPOSTOR_TABLE
+TABLES = ("meta", "nodes", "node_features", "node_global", "node_images", "commands")  # every schema version
 
 
 @dataclass(frozen=True)
@@ -183,7 +186,13 @@ class RouteWriter:
             conn = sqlite3.connect(str(path), isolation_level=None)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("BEGIN IMMEDIATE")
             conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('complete', 'false')")
+            # new nodes change every node's sample of unrelated images: the levels are made again at the end
+            if route_version(conn) >= 2:
+                conn.execute("DELETE FROM node_impostor")
+                conn.execute("DELETE FROM meta WHERE key='impostor'")
+            conn.execute("COMMIT")
         except sqlite3.Error as exc:
             raise RouteError(f"{path}: cannot reopen the route for writing: {exc}") from exc
         writer = cls(path, conn, metadata, storage)
@@ -393,6 +402,47 @@ def _storage_dict(storage: RouteStorageConfig) -> dict:
     return dataclasses.asdict(storage)
 
 
+def route_version(conn: sqlite3.Connection) -> int:
+    return int(conn.execute("PRAGMA user_version").fetchone()[0])
+
+
+def write_impostor_levels(path: str | os.PathLike, levels: np.ndarray, settings: dict) -> int:
+    """Store every node's impostor level and the `settings` they were made with, in one transaction: a crash
+    leaves the route as it was. A schema-1 route becomes schema 2 in the same transaction (nothing else in it
+    changes). Returns the schema version before."""
+    path = Path(path)
+    with RouteMap.open(path) as route:
+        count = len(route)
+    levels = np.asarray(levels, float).reshape(-1)
+    if levels.size != count:
+        raise RouteError(f"{path}: {levels.size} impostor levels for {count} nodes")
+    if not (np.isfinite(levels).all() and (levels > 0).all()):
+        raise RouteError(f"{path}: impostor levels must be positive and finite")
+    conn = None
+    try:
+        conn = sqlite3.connect(str(path), isolation_level=None)
+        conn.execute("BEGIN IMMEDIATE")
+        before = route_version(conn)
+        if before < 2:
+            conn.execute(IMPOSTOR_TABLE)
+            conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)",
+                         (json.dumps(SCHEMA_VERSION),))
+        conn.execute("DELETE FROM node_impostor")
+        conn.executemany("INSERT INTO node_impostor (idx, level) VALUES (?, ?)",
+                         [(i, float(v)) for i, v in enumerate(levels)])
+        conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('impostor', ?)", (json.dumps(settings),))
+        conn.execute("COMMIT")
+    except sqlite3.Error as exc:
+        if conn is not None and conn.in_transaction:
+            conn.execute("ROLLBACK")
+        raise RouteError(f"{path}: cannot store the impostor levels (the route is unchanged): {exc}") from exc
+    finally:
+        if conn is not None:
+            conn.close()
+    return before
+
+
 # --- reading ---------------------------------------------------------------------------------------------------
 
 def _check_header(path: Path) -> None:
@@ -438,6 +488,7 @@ class RouteMap:
         self._cache_nodes = cache_nodes
         self._distances: Optional[np.ndarray] = None
         self._global: Optional[np.ndarray] = None
+        self.version = route_version(conn)
 
     @classmethod
     def open(cls, path: str | os.PathLike, expect: Optional[RouteMetadata] = None) -> "RouteMap":
@@ -480,7 +531,7 @@ class RouteMap:
                              f"({SCHEMA_VERSION}); upgrade tnr-air to open it")
         if version < 1:
             raise RouteError(f"{path}: damaged: route schema version {version} is invalid")
-        missing = [t for t in TABLES if t not in tables]
+        missing = [t for t in TABLES + (("node_impostor",) if version >= 2 else ()) if t not in tables]
         if missing:
             raise RouteError(f"{path}: damaged: missing table(s) {', '.join(missing)}")
         try:
@@ -613,6 +664,20 @@ class RouteMap:
                 raise RouteError(f"{self.path}: damaged: node {bad} global descriptor holds non-finite values")
             self._global = matrix
         return self._global
+
+    def impostor_levels(self, settings: Optional[dict] = None) -> Optional[np.ndarray]:
+        """(N,) every node's impostor level, or None when the route holds none (schema 1, an interrupted or
+        resumed teach) or, given `settings`, when they were made with other settings."""
+        stored = self.info.get("impostor")
+        if self.version < 2 or stored is None or (settings is not None and stored != settings):
+            return None
+        rows = self._query("SELECT idx, level FROM node_impostor ORDER BY idx", "reading impostor levels")
+        if len(rows) != self._count or any(i != k for k, (i, _) in enumerate(rows)):
+            return None
+        levels = np.array([v for _, v in rows], float)
+        if not (np.isfinite(levels).all() and (levels > 0).all()):
+            raise RouteError(f"{self.path}: damaged: impostor levels hold non-positive or non-finite values")
+        return levels
 
     def commands(self) -> CommandLog:
         rows = self._query("SELECT time_s, distance_m, forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s "

@@ -4,11 +4,13 @@ Stage 1 ranks every node of the map by its global descriptor and keeps the top K
 the histogram-of-shifts similarity and gives each its image shift. Passing `candidates` skips stage 1 (the
 particle filter does this while it is confident).
 
-After stage 1, stage 2 ranks by `score` = similarity / the node's impostor level: the node's mean HoS similarity
-to a fixed sample of other map images that are not its neighbours, computed from the map alone the first time
-the node is a candidate, then cached (with given candidates the score is the raw similarity). Images of generic
-texture (foliage, gravel) match everything a little; this keeps them from outranking the true place (on
-grief-seasons recall@1 over all places goes from 0.64 to 0.70).
+Stage 2 ranks by `score` = similarity / the node's impostor level: the node's mean HoS similarity to a fixed
+sample of other map images that are not its neighbours. It comes from the map alone: a route stores every
+node's level (made at the end of teaching, see tnr_air/route/impostor.py); otherwise it is computed the first
+time the node is compared, then cached. Images of generic texture (foliage, gravel) match everything a little;
+this keeps them from outranking the true place (on grief-seasons recall@1 over all places goes from 0.64 to
+0.70). The score is also what the particle filter takes: about 1 for an image unrelated to the node, well above
+1 for the node's own place, on any route and in any light, so it is absolute evidence, not only a ranking.
 """
 
 from __future__ import annotations
@@ -60,21 +62,24 @@ class PlaceMatch:
     dy: Optional[float]
     n_matches: int
     stage1_similarity: Optional[float]  # cosine of the global descriptors; None when stage 1 was skipped
-    score: float = 0.0  # what stage 2 ranks by: similarity / the node's impostor level after stage 1, else similarity
+    score: float = 0.0  # what stage 2 ranks by: similarity / the node's impostor level (raw similarity without levels)
 
 
 class PlaceRecognizer:
     def __init__(self, database: PlaceDatabase, vpr: VprConfig | None = None, hos: HosConfig | None = None,
-                 device: str = "cpu", rank_by_impostor: bool = True):
-        """`rank_by_impostor=False`: every search ranks by raw similarity and no impostor level is computed
-        (for a caller that only reads the raw similarities, such as the particle filter)."""
+                 device: str = "cpu", impostor_levels: Optional[Sequence[float]] = None):
+        """`impostor_levels`: every node's level, made beforehand with the same settings (a route stores them);
+        without them each level is computed the first time its node is compared."""
         self.db = database
-        self.rank_by_impostor = rank_by_impostor
         self.cfg = vpr or VprConfig()
         self.hos = HistogramOfShifts(hos or HosConfig(), device=device)
         self.device = device
         self._index: Optional[GlobalIndex] = None
         self._impostor: dict[int, float] = {}
+        if impostor_levels is not None:
+            if len(impostor_levels) != len(database):
+                raise ValueError(f"{len(impostor_levels)} impostor levels for {len(database)} nodes")
+            self._impostor = {i: float(v) for i, v in enumerate(impostor_levels)}
 
     @property
     def index(self) -> GlobalIndex:
@@ -100,12 +105,8 @@ class PlaceRecognizer:
         refs = PaddedFeatures.stack([self.db.features(i) for i in nodes], dim=query.dim if len(query) else None,
                                     device=self.device)
         results = self.hos.compare(query, refs)
-        # a global search ranks by the impostor-normalised score; a tracking window (given candidates) feeds the
-        # particle filter, which takes raw similarities, so it skips the normalisation and its first-time cost
-        normalise = candidates is None and self.rank_by_impostor
         matches = [PlaceMatch(node, r.similarity, r.dx, r.dy, r.n_matches, stage1.get(node),
-                              r.similarity / self.impostor_level(node) if normalise else r.similarity)
-                   for node, r in zip(nodes, results)]
+                              r.similarity / self.impostor_level(node)) for node, r in zip(nodes, results)]
         matches.sort(key=lambda m: (-m.score, -(m.stage1_similarity or 0.0), m.node))
         return matches
 
@@ -133,3 +134,10 @@ class PlaceRecognizer:
             level = max(float(np.mean(sims[:-1])), 0.005 * sims[-1], 1e-6)
         self._impostor[node] = level
         return level
+
+    def impostor_levels(self, progress=None) -> np.ndarray:
+        """(N,) every node's impostor level (made where missing); `progress(items, desc, total)` wraps the loop."""
+        nodes = range(len(self.db))
+        for node in (progress(nodes, "impostor levels", len(nodes)) if progress else nodes):
+            self.impostor_level(node)
+        return np.array([self._impostor[i] for i in nodes], float)

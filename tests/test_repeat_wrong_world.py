@@ -1,0 +1,68 @@
+"""A route repeated where it does not exist: the filter must never become confident, the vehicle must hover and
+land without flying off. Real simulator worlds (the real renderer, route file, loop and safety layer)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tnr_air.config import replace
+from tnr_air.demo import sim_config, teach_route
+from tnr_air.repeat import repeat
+from tnr_air.route import RouteMap
+from tnr_air.sim.scenario import load_scenario
+from tnr_air.vehicles.sim import SimVehicle
+
+LAND_AFTER_S = 4.0  # safety.lost_land_after_s for these flights (the default is 10 s), to keep them short
+
+
+@pytest.fixture(scope="module")
+def default_route(tmp_path_factory):
+    """The default scenario's first straight and turn, taught in its own world."""
+    sc = load_scenario("default")
+    sc = dataclasses.replace(sc, route=sc.route[:3], control_period_s=0.1)
+    cfg = sim_config(sc)
+    path = tmp_path_factory.mktemp("teach") / "default.db"
+    teach_route(sc, cfg, path)
+    return cfg, path
+
+
+def wrong_world(name: str):
+    """Scenarios whose world is not the default route's (same camera, so the route is accepted)."""
+    if name == "default layout, another seed":
+        sc = load_scenario("default")
+        return dataclasses.replace(sc, scene=dataclasses.replace(sc.scene, seed=5))
+    if name == "curved world at night":
+        sc = load_scenario("curved")
+        return dataclasses.replace(sc, lighting=dataclasses.replace(sc.lighting, condition="night"))
+    return load_scenario(name)
+
+
+@pytest.mark.parametrize("world", ["curved", "corridor", "default layout, another seed", "curved world at night"])
+def test_a_route_repeated_in_another_world_never_tracks_hovers_and_lands(default_route, world):
+    """`tnr-air repeat --vehicle sim --scenario curved --route default.db` used to reach TRACKING within about
+    15 frames and fly the route's commands off into the curved world, reporting it completed."""
+    cfg, path = default_route
+    cfg = replace(cfg, safety=replace(cfg.safety, lost_land_after_s=LAND_AFTER_S))
+    sc = dataclasses.replace(wrong_world(world), control_period_s=0.1)
+    vehicle = SimVehicle(sc, start="repeat")
+    modes, confidences, xy, actions = [], [], [], []
+
+    def record(info):
+        modes.append(info.mode)
+        confidences.append(info.confidence)
+        xy.append(info.true_pose[:2])
+        actions.append((info.t_s, info.action))
+
+    with RouteMap.open(path) as route, vehicle:
+        result = repeat(vehicle, cfg, route, on_step=record, max_seconds=3 * LAND_AFTER_S,
+                        rng=np.random.default_rng(0))
+        flying = vehicle.telemetry().flying
+    assert "tracking" not in modes, f"TRACKING at step {modes.index('tracking')}"
+    assert max(confidences) < cfg.localize.tracking_confidence
+    assert not result.completed and "localisation lost" in result.reason, result.reason
+    assert not flying  # landed
+    assert {a for _, a in actions[:-1]} == {"hover"}  # hovered all along, then landed
+    assert actions[-1][1] == "land" and LAND_AFTER_S <= actions[-1][0] <= LAND_AFTER_S + 1.0
+    moved = np.linalg.norm(np.array(xy) - np.array(xy[0]), axis=1).max()
+    assert moved < 1.0, f"moved {moved:.2f} m"
