@@ -22,7 +22,8 @@ def route_distances(n_nodes: int, seed: int = 0) -> np.ndarray:
 
 
 class SceneScores:
-    """Synthetic place recognition: scores peak at the true place with noise; a global search (candidates None)
+    """Synthetic place recognition, scores normalised by each node's impostor level as the recogniser gives
+    them: about 1 (0.7-1.3) for unrelated places, up to 5 at the true place; a global search (candidates None)
     returns top-K nodes that hold the true neighbourhood and random distractors, some nearly as good."""
 
     def __init__(self, distances: np.ndarray, rng: np.random.Generator, top_k: int = 10, distractors: int = 4):
@@ -37,10 +38,10 @@ class SceneScores:
             far = self.rng.choice(self.d.size, self.distractors, replace=False)
             candidates = np.concatenate((near, far))
         candidates = np.asarray(candidates, int)
-        peak = np.exp(-0.5 * ((self.d[candidates] - true_m) / 1.0) ** 2)
-        noise = self.rng.uniform(0.0, 0.3, candidates.size)
+        peak = 4.0 * np.exp(-0.5 * ((self.d[candidates] - true_m) / 1.0) ** 2)
+        noise = self.rng.uniform(0.7, 1.3, candidates.size)
         scores = peak + noise
-        scores[self.rng.random(candidates.size) < 0.1] += 0.6  # occasional strong distractor
+        scores[self.rng.random(candidates.size) < 0.1] += 2.0  # occasional strong distractor
         return {int(i): float(s) for i, s in zip(candidates, scores)}
 
 
@@ -156,7 +157,7 @@ def test_kidnapped_vehicle_is_detected_and_relocalised():
 
 
 @pytest.mark.parametrize("when", ["first frame", "while tracking"])
-def test_one_outlier_frame_does_not_set_the_score_reference(when):
+def test_one_outlier_frame_does_not_upset_localisation(when):
     """A frame scoring 100 times the usual (say, a close-up full of texture) must not make every later frame look
     like a poor match."""
     d = route_distances(300, 17)
@@ -194,7 +195,7 @@ def test_candidate_window_always_holds_the_nearest_node_and_its_neighbours():
     d = np.arange(50) * 10.0  # sparse nodes: the +-3 m window alone would hold at most one
     pf = ParticleFilter(d, LocalizeConfig(mode_window_m=5.0, confidence_window_m=5.0), np.random.default_rng(0))
     for _ in range(10):
-        pf.update({20: 1.0, 19: 0.2, 21: 0.2})
+        pf.update({20: 5.0, 19: 1.0, 21: 1.0})
     assert pf.mode is LocalizationMode.TRACKING
     assert pf.estimate().node_index == 20
     assert {19, 20, 21} <= set(pf.candidate_nodes())
@@ -205,21 +206,22 @@ def test_scores_are_interpolated_between_nodes():
     d = np.arange(20) * 2.0
     pf = ParticleFilter(d, LocalizeConfig(particles=4000), np.random.default_rng(1))
     for _ in range(15):
-        pf.update({10: 1.0, 11: 1.0})
+        pf.update({10: 4.0, 11: 4.0})
         pf.predict(0.0)
     assert pf.estimate().distance_m == pytest.approx(21.0, abs=0.3)
 
 
-def test_floor_keeps_weights_positive_when_no_particle_is_near_the_scored_nodes():
+def test_unscored_nodes_keep_weights_positive_when_no_particle_is_near_the_scored_nodes():
     d = np.arange(100) * 1.0
-    pf = ParticleFilter(d, LocalizeConfig(particles=200, reseed_fraction=0.0), np.random.default_rng(2))
+    pf = ParticleFilter(d, LocalizeConfig(particles=200, reseed_fraction=0.0, motion_noise_m=0.0),
+                        np.random.default_rng(2))
     for _ in range(30):
-        pf.update({50: 1.0})
+        pf.update({50: 1e6})
     # move every particle far from node 50, then score only node 50 again
     pf.predict(-45.0)
     before = pf.particles.copy()
     assert abs(before - 50).min() > 2.0
-    pf.update({50: 1.0})
+    pf.update({50: 1e6})
     assert np.isfinite(pf.weights).all() and pf.weights.min() > 0
     assert pf.weights.sum() == pytest.approx(1.0)
 
@@ -228,7 +230,7 @@ def test_nodes_captured_on_the_spot_share_a_place_and_the_best_scored_one_is_rep
     d = np.array([0.0, 1.0, 2.0, 2.0, 2.0, 3.0, 4.0, 5.0])  # nodes 2-4: a turn on the spot
     pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(3))
     for _ in range(10):
-        pf.update({2: 0.3, 3: 0.9, 4: 0.5, 1: 0.1, 5: 0.1})
+        pf.update({2: 1.5, 3: 4.5, 4: 2.5, 1: 0.5, 5: 0.5})
     est = pf.estimate()
     assert est.distance_m == pytest.approx(2.0, abs=0.3)
     assert est.node_index == 3
@@ -238,7 +240,7 @@ def test_estimate_follows_the_heavier_mode_not_the_gap_between_two():
     d = np.arange(200) * 1.0
     pf = ParticleFilter(d, LocalizeConfig(particles=2000, reseed_fraction=0.0), np.random.default_rng(4))
     for _ in range(6):
-        pf.update({40: 1.0, 140: 0.9})
+        pf.update({40: 4.0, 140: 3.8})
     est = pf.estimate()
     assert est.distance_m == pytest.approx(40.0, abs=1.0)
     assert est.confidence < 0.9  # part of the weight sits on the other mode
@@ -262,19 +264,27 @@ def test_resampling_keeps_particle_count_and_resets_weights(resampler):
     cfg = LocalizeConfig(particles=500, resampler=resampler, resample_ess_fraction=0.9, reseed_fraction=0.0)
     pf = ParticleFilter(d, cfg, np.random.default_rng(6))
     near_before = np.mean(np.abs(pf.particles - 30) < 1.0)
-    pf.update({30: 1.0})  # most particles get the floor: the effective sample size collapses
+    pf.update({30: 20.0})  # most particles count as impostors: the effective sample size collapses
     assert pf.particles.size == 500
     assert 1.0 / np.sum(pf.weights ** 2) == pytest.approx(500)  # resampled: equal weights
     assert np.mean(np.abs(pf.particles - 30) < 1.0) > 5 * near_before
 
 
-def test_particles_stay_on_the_route():
+def test_particles_stay_on_the_route_without_piling_up_at_its_ends():
     d = np.arange(10) * 1.0
     pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(7))
     pf.predict(100.0)
     assert pf.particles.max() <= 9.0 and pf.particles.min() >= 0.0
     pf.predict(-1000.0)
     assert pf.particles.min() >= 0.0
+    # a cloud that knows nothing, moved forward frame by frame, stays spread: the guesses that leave the route
+    # are drawn again over it instead of being clipped onto its last node, where they would look like a fix
+    pf = ParticleFilter(np.arange(101) * 1.0, LocalizeConfig(), np.random.default_rng(8))
+    for _ in range(20):
+        pf.predict(1.0)
+        pf.update({})
+    assert np.mean(pf.particles > 99.0) < 0.05
+    assert abs(pf.estimate().distance_m - 100.0) > 3.0
 
 
 def test_particles_view_is_read_only():
@@ -309,7 +319,7 @@ def test_restart_goes_back_to_a_uniform_cloud():
     d = np.arange(100) * 1.0
     pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(10))
     for _ in range(10):
-        pf.update({50: 1.0, 51: 0.5})
+        pf.update({50: 5.0, 51: 2.5})
     assert pf.mode is LocalizationMode.TRACKING
     pf.restart()
     assert pf.mode is LocalizationMode.INITIALISING
@@ -320,8 +330,10 @@ def test_restart_goes_back_to_a_uniform_cloud():
 def test_config_rejects_bad_values_naming_the_key():
     with pytest.raises(ConfigError, match="localize.lost_confidence"):
         from_dict(LocalizeConfig, {"tracking_confidence": 0.3, "lost_confidence": 0.5}, "localize")
-    with pytest.raises(ConfigError, match="localize.score_floor"):
-        from_dict(LocalizeConfig, {"score_floor": 0.0}, "localize")
+    with pytest.raises(ConfigError, match="localize.evidence_score_full"):
+        from_dict(LocalizeConfig, {"evidence_score_none": 2.0, "evidence_score_full": 2.0}, "localize")
+    with pytest.raises(ConfigError, match="localize.score_floor: unknown key"):
+        from_dict(LocalizeConfig, {"score_floor": 0.05}, "localize")
     with pytest.raises(ConfigError, match="localize.resampler"):
         from_dict(LocalizeConfig, {"resampler": "multinomial"}, "localize")
 

@@ -52,14 +52,35 @@ class PathRef:
         self._len2 = np.maximum((seg ** 2).sum(1), 1e-12)
         self.s = np.concatenate([[0.0], np.cumsum(np.sqrt(self._len2))])
 
-    def project(self, p) -> tuple[float, float]:
-        """(distance from the path, arc length of the nearest point)."""
+    def project(self, p, around_m: Optional[float] = None, window_m: float = 5.0) -> tuple[float, float]:
+        """(distance from the path, arc length of the nearest point). With `around_m`, only the part of the path
+        within +-window_m of that arc length is searched: on a route that loops back over itself, the nearest
+        point of the whole path may belong to another lap."""
         p = np.asarray(p, float)[:2]
         t = np.clip(((p - self.xy[:-1]) * self._seg).sum(1) / self._len2, 0, 1)
         closest = self.xy[:-1] + t[:, None] * self._seg
         d = np.linalg.norm(closest - p, axis=1)
+        if around_m is not None:
+            outside = (self.s[1:] < around_m - window_m) | (self.s[:-1] > around_m + window_m)
+            d = np.where(outside, np.inf, d)
         i = int(np.argmin(d))
         return float(d[i]), float(self.s[i] + t[i] * math.sqrt(self._len2[i]))
+
+
+class PathProgress:
+    """The arc length along a path of a vehicle followed step by step: each step is projected onto the part of
+    the path near the previous step's (continuity), so on a looped or self-crossing route the truth follows the
+    vehicle's progress instead of jumping to the nearest point of another lap. The first step, with no history,
+    takes the nearest point of the whole path."""
+
+    def __init__(self, ref: PathRef, window_m: float = 5.0):
+        self.ref = ref
+        self.window_m = window_m
+        self.s: Optional[float] = None
+
+    def update(self, p) -> float:
+        self.s = self.ref.project(p, self.s, self.window_m)[1]
+        return self.s
 
 
 def sim_config(scenario: Scenario, base: Optional[Config] = None) -> Config:
@@ -117,11 +138,13 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
     sc = dataclasses.replace(scenario, lighting=lighting)
     vehicle = SimVehicle(sc, start=Pose(start.x_m, start.y_m, start.z_m, start.yaw_rad), world=world)
     ref = PathRef(taught_xy)
+    progress = PathProgress(ref)
     series = {"t": [], "est_m": [], "true_m": [], "dev_m": [], "mode": [], "xy": []}
 
     def record(info):
         if info.true_pose is not None:
-            dev, s_true = ref.project(info.true_pose[:2])
+            dev = ref.project(info.true_pose[:2])[0]  # from any part of the taught path
+            s_true = progress.update(info.true_pose[:2])
             series["t"].append(info.t_s)
             series["est_m"].append(info.distance_m)
             series["true_m"].append(s_true)

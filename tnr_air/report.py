@@ -88,11 +88,11 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     axes[0].plot(t, col("distance_m"), label="estimate")
     truth = [s.get("true_pose") for s in steps]
     if data["route"] is not None and all(p is not None for p in truth):
-        from tnr_air.demo import PathRef
+        from tnr_air.demo import PathProgress, PathRef
 
-        ref = PathRef(np.array(data["route"]["xy_m"]))
-        axes[0].plot(t, [ref.project(p[:2])[1] for p in truth], "k-", alpha=0.4, lw=2,
-                     label="true (nearest point of the taught nodes)")
+        progress = PathProgress(PathRef(np.array(data["route"]["xy_m"])))
+        axes[0].plot(t, [progress.update(p[:2]) for p in truth], "k-", alpha=0.4, lw=2,
+                     label="true (along the taught nodes, step by step)")
     axes[0].set_ylabel("along route (m)")
     axes[0].legend(fontsize=8)
     axes[1].plot(t, col("confidence"), color="tab:green")

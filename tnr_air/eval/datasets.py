@@ -13,27 +13,45 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+# the file types OpenCV's imread reads (its documentation's list); any other file whose header OpenCV recognises
+# counts too, so a format added by a newer OpenCV is read without a change here
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".jpe", ".png", ".bmp", ".dib", ".tif", ".tiff", ".webp", ".avif", ".jp2",
+                  ".ppm", ".pgm", ".pbm", ".pnm", ".pxm", ".pfm", ".sr", ".ras", ".exr", ".hdr", ".pic", ".gif")
 
 
 class DatasetError(ValueError):
     """An evaluation directory is missing, empty or inconsistent; the message names the file."""
 
 
+def is_image(path: Path) -> bool:
+    """An image OpenCV reads: by its suffix, or by its header (a file named otherwise)."""
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        return True
+    try:
+        return path.is_file() and bool(cv2.haveImageReader(str(path)))
+    except cv2.error:
+        return False
+
+
 def list_images(directory: Path) -> list[Path]:
+    """The images in `directory`, sorted by name (text files such as displacements.txt are left out)."""
     directory = Path(directory)
     if not directory.is_dir():
         raise DatasetError(f"{directory}: not a directory")
-    files = sorted(p for p in directory.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    files = sorted(p for p in directory.iterdir() if p.is_file() and is_image(p))
     if not files:
-        raise DatasetError(f"{directory}: no images ({', '.join(IMAGE_SUFFIXES)})")
+        raise DatasetError(f"{directory}: no images (any format OpenCV reads: {', '.join(IMAGE_SUFFIXES)})")
     return files
 
 
 def read_rgb(path: Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    """An image as RGB uint8 (grey and 16-bit images converted), or a DatasetError naming the file."""
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    except cv2.error as exc:
+        raise DatasetError(f"{path}: cannot decode image: {exc}") from None
     if img is None:
-        raise DatasetError(f"{path}: cannot decode image")
+        raise DatasetError(f"{path}: cannot decode image (damaged, or a format this OpenCV does not read)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
