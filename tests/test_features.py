@@ -1,5 +1,6 @@
 """Every extractor on real photos (scikit-image's samples): known shifts, odd images, clear errors."""
 
+import cv2
 import numpy as np
 import pytest
 import skimage.data
@@ -122,3 +123,21 @@ def test_xfeat_post_processing_matches_kornia(size):
     assert torch.equal(kp, ref["keypoints"])
     assert torch.allclose(desc, ref["descriptors"], atol=1e-6)
     assert torch.allclose(scores, ref["scores"], atol=1e-6)
+
+
+@pytest.mark.parametrize("camera, working", [((1024, 384), (512, 192)), ((480, 360), (352, 256)),
+                                             ((320, 240), (320, 224)), ((160, 120), (160, 96))])
+def test_working_size_is_the_pixel_budget_but_never_above_the_input(camera, working):
+    """A 160 x 120 camera used to be magnified to 352 x 288 (4.7 times its pixels)."""
+    from tnr_air.features.base import Extractor
+
+    ext = Extractor(FeaturesConfig())
+    assert ext.working_size(*camera) == working
+    exact = Extractor(FeaturesConfig(keep_aspect=False, working_width=336, working_height=336))
+    assert exact.working_size(*camera) == tuple(min(336, c // 32 * 32 if c < 336 else 336) for c in camera)
+
+
+def test_a_small_image_is_never_upsampled():
+    ext = create_extractor(FeaturesConfig(extractor="orb", max_keypoints=256))
+    f = ext.extract(cv2.resize(skimage.data.coffee(), (160, 120)))
+    assert f.image_size == (160, 120) and min(f.scale) >= 1.0

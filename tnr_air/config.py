@@ -130,7 +130,9 @@ class HosConfig:
     # None: the extractor's default
     neighbours: Optional[int] = None
     refine_radius_px: float = 8.0
-    precision: Literal["auto", "float32", "bfloat16"] = "auto"  # descriptor matmul; auto = bf16 where native
+    # descriptor matmul. float32 (default) gives the same votes on every CPU; auto takes bfloat16 where the CPU
+    # or GPU has it natively (faster there, a few pairs of 101 differ on grief-seasons); bfloat16 forces it
+    precision: Literal["auto", "float32", "bfloat16"] = "float32"
 
     def for_extractor(self, extractor: str) -> "HosConfig":
         """This config with the unset matching keys filled in with `extractor`'s defaults."""
@@ -157,7 +159,9 @@ class VprConfig:
     """Two-stage place recognition."""
 
     top_k: int = 50
-    global_descriptor: Literal["pooled"] = "pooled"
+    # stage 1: VLAD over a vocabulary learned from the route (stored in it), or the pooled grid descriptor
+    global_descriptor: Literal["vlad", "pooled"] = "vlad"
+    vlad_words: int = 64  # VLAD vocabulary size (the vector has words x descriptor-dimension values)
     exact_search_max: int = 20000  # above this many nodes, stage 1 uses an approximate (HNSW) index
     # stage 2 ranks by HoS similarity divided by the node's mean similarity to this many other map images (more
     # than `impostor_gap` nodes away): a node full of generic texture (foliage) scores high against anything.
@@ -167,6 +171,7 @@ class VprConfig:
 
     def validate(self, key: str) -> None:
         _check(self.top_k >= 1, f"{key}.top_k", "must be at least 1")
+        _check(2 <= self.vlad_words <= 1024, f"{key}.vlad_words", "must be in [2, 1024]")
         _check(self.impostor_samples >= 0, f"{key}.impostor_samples", "must be >= 0")
         _check(self.impostor_gap >= 0, f"{key}.impostor_gap", "must be >= 0")
         _check(self.exact_search_max >= 1, f"{key}.exact_search_max", "must be at least 1")

@@ -19,7 +19,7 @@ from tnr_air.features import create_extractor
 from tnr_air.odometry import create_odometry
 from tnr_air.odometry.base import Pose
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
-from tnr_air.route.upgrade import ensure_impostor_levels
+from tnr_air.route.upgrade import ensure_route_index
 from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
 from tnr_air.vpr.global_descriptor import pooled_descriptor
 from tnr_air.vpr.hos import HistogramOfShifts
@@ -226,7 +226,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     if completed and len(node_distances) >= 2:
         # the levels need the whole route (each node against a sample spread along all of it); an interrupted
         # teach has none until repeat or `tnr-air route upgrade` makes them
-        ensure_impostor_levels(route_path, cfg)
+        ensure_route_index(route_path, cfg)
     if len(node_distances) < 2:
         log.warning("teach: only %d node(s) recorded; a route needs at least 2 to be repeated", len(node_distances))
     return TeachResult(Path(route_path), len(node_distances), node_distances[-1] if node_distances else 0.0,

@@ -159,10 +159,10 @@ def run_repeat(args) -> int:
 
         on_step = status_and_console
 
-    from tnr_air.route.upgrade import ensure_impostor_levels
+    from tnr_air.route.upgrade import ensure_route_index
 
     try:
-        upgraded = ensure_impostor_levels(args.route, cfg)  # an older route gets them once, before the flight
+        upgraded = ensure_route_index(args.route, cfg)  # an older route gets them once, before the flight
     except RouteError as exc:  # e.g. a read-only file: the flight makes them in memory (or open says what is wrong)
         upgraded = f"{exc}; the levels are made in memory for this flight"
     if upgraded:

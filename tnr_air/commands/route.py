@@ -37,12 +37,13 @@ def register(subparsers) -> None:
     p.add_argument("--max-images", type=int, default=48, help="images on the contact sheet (default 48)")
     p.set_defaults(func=_show)
 
-    p = sub.add_parser("upgrade", help="store the impostor levels repeat needs (schema 1 routes, interrupted teaches)",
-                       description="Makes every node's impostor level (its mean similarity to unrelated images of "
-                                   "the route) with the configured matching and stores it in the route, in one "
+    p = sub.add_parser("upgrade", help="store the route index repeat needs (schema 1 routes, interrupted teaches)",
+                       description="Makes the route index with the configured settings: every node's impostor "
+                                   "level (its mean similarity to unrelated images of the route), the VLAD "
+                                   "vocabulary and every node's VLAD vector, and stores it in the route in one "
                                    "transaction: a schema-1 route becomes schema 2, and a crash leaves it as it "
                                    "was. Nothing else in the route changes. `tnr-air repeat` does the same when it "
-                                   "opens a route without them.")
+                                   "opens a route without it.")
     p.add_argument("route", type=Path)
     p.add_argument("--config", type=Path, help="platform config YAML (default: built-in defaults)")
     p.set_defaults(func=_upgrade)
@@ -86,8 +87,10 @@ def _info(args) -> int:
         ("global descriptor", summary["global_descriptor"]),
         ("created", summary["created_utc"]),
         ("schema version", str(summary["schema_version"])),
-        ("impostor levels", "stored" if summary["impostor_levels"] else
-         "missing: `tnr-air route upgrade` stores them (repeat makes them before flying)"),
+        ("route index", "impostor levels " + ("stored" if summary["impostor_levels"] else "missing") + ", VLAD "
+         + ("stored" if summary["vlad"] else "missing")
+         + ("" if summary["impostor_levels"] and summary["vlad"] else
+            " (`tnr-air route upgrade` stores them; repeat makes them before flying)")),
         ("size on disk", f"{summary['size_bytes'] / 1e6:.2f} MB"
          + ("" if per_node is None else f" ({per_node / 1024:.1f} KiB per node)")),
     ]
@@ -172,11 +175,11 @@ def _show(args) -> int:
 def _upgrade(args) -> int:
     from tnr_air.config import load_config
     from tnr_air.progress import bar
-    from tnr_air.route.upgrade import ensure_impostor_levels
+    from tnr_air.route.upgrade import ensure_route_index
 
     try:
-        done = ensure_impostor_levels(args.route, load_config(args.config), progress=bar)
+        done = ensure_route_index(args.route, load_config(args.config), progress=bar)
     except RouteError as exc:
         return _fail(exc)
-    print(done or f"{args.route}: up to date (schema 2, impostor levels stored)")
+    print(done or f"{args.route}: up to date (schema 2, route index stored)")
     return 0

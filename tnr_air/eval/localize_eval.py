@@ -162,10 +162,12 @@ def evaluate_localize(cfg: Config, teach_dir: Path, repeat_dir: Path, extractors
         db = FeatureList([extractor.extract(read_rgb(p)) for p in progress(teach, f"route {name}", len(teach))])
         queries = [extractor.extract(read_rgb(p)) for p in progress(repeat, f"frames {name}", len(repeat))]
         recognizer = PlaceRecognizer(db, c.vpr, c.hos)
-        recognizer.impostor_levels(progress)  # made with the route, as teaching does: not part of ms/frame
+        levels = recognizer.impostor_levels(progress)  # made with the route, as teaching does: not in ms/frame
+        if c.vpr.global_descriptor == "vlad":
+            recognizer.vlad()
 
         def localizer_for(rng: np.random.Generator) -> Localizer:
-            return Localizer(recognizer, ParticleFilter(node_m, c.localize, rng))
+            return Localizer(recognizer, ParticleFilter(node_m, c.localize, rng, levels))
 
         plan = [(s, seed) for s in starts for seed in range(seeds)]
         done = [fly_sequence(localizer_for, queries, truth, frame_m, s, seed, odometry_noise)

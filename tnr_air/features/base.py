@@ -81,6 +81,11 @@ def select_device(name: str) -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
+def _down32(pixels: float) -> int:
+    """Rounded down to a multiple of 32, at least 32."""
+    return max(32, int(pixels) // 32 * 32)
+
+
 class Extractor:
     """Base class: resize to the working resolution, call `_extract`, map keypoints back, cap and normalise."""
 
@@ -107,14 +112,20 @@ class Extractor:
     def working_size(self, width: int, height: int) -> tuple[int, int]:
         """The size the backend sees. With `keep_aspect`, the input's aspect ratio at the pixel budget
         `working_pixels`, rounded to multiples of 32 (the learned networks' stride): every camera
-        costs about the same, and a wide image keeps its horizontal resolution, which the yaw control lives on."""
+        costs about the same, and a wide image keeps its horizontal resolution, which the yaw control lives on.
+        Never larger than the input: a small camera (160 x 120) keeps its own pixels, rounded down to multiples
+        of 32, instead of being magnified several times (which adds no detail, only cost and blur)."""
         cfg = self.cfg
         if not cfg.keep_aspect:
-            return cfg.working_width, cfg.working_height
+            ww, wh = cfg.working_width, cfg.working_height
+            return (ww if ww <= width else _down32(width)), (wh if wh <= height else _down32(height))
         budget = cfg.working_pixels
         aspect = width / height
         ww = max(32, int(round((budget * aspect) ** 0.5 / 32)) * 32)
         wh = max(32, int(round((budget / aspect) ** 0.5 / 32)) * 32)
+        shrink = min(1.0, width / ww, height / wh)
+        if shrink < 1.0:
+            ww, wh = _down32(ww * shrink), _down32(wh * shrink)
         return ww, wh
 
     def extract(self, image: np.ndarray) -> Features:

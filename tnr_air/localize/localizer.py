@@ -5,8 +5,9 @@ The repeat loop (tnr_air/repeat.py) and `tnr-air eval localize` (tnr_air/eval/lo
 
 - not TRACKING: stage 1 ranks the whole route and stage 2 compares its top K; TRACKING: only the filter's
   candidate window is compared (stage 1 skipped);
-- the filter takes each compared node's score, HoS similarity / the node's impostor level (about 1 for an
-  image unrelated to the node, far above 1 at its own place);
+- the filter takes each compared node's HoS similarity and knows every node's impostor level (what unrelated
+  images score against it): similarity / level is about 1 for an image unrelated to the node, far above 1 at its
+  own place;
 - the shift to steer by is the one against the estimate's node, compared on its own when the search did not
   include it.
 """
@@ -43,17 +44,19 @@ class Localizer:
 
     @classmethod
     def for_route(cls, route, cfg, rng=None) -> "Localizer":
-        """The repeat loop's localiser for an open RouteMap with config `cfg`. The route's stored impostor levels
-        are used when they fit the configured matching; otherwise they are all made here, before the flight,
-        rather than at its first frames."""
-        from tnr_air.route.upgrade import levels_for_repeat
+        """The repeat loop's localiser for an open RouteMap with config `cfg`. The route's index (impostor levels,
+        VLAD) is used where it fits the configuration; what is missing is made here, before the flight, rather
+        than at its first frames."""
+        from tnr_air.route.upgrade import index_for_repeat
 
-        levels = levels_for_repeat(route, cfg)
+        levels, vlad = index_for_repeat(route, cfg)
         recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(cfg.features.extractor),
-                                     impostor_levels=levels)
+                                     impostor_levels=levels, vlad=vlad)
         if levels is None:
             recognizer.impostor_levels()
-        return cls(recognizer, ParticleFilter(route.distances, cfg.localize, rng))
+        if cfg.vpr.global_descriptor == "vlad" and vlad is None:
+            recognizer.vlad()
+        return cls(recognizer, ParticleFilter(route.distances, cfg.localize, rng, recognizer.impostor_levels()))
 
     def predict(self, delta_m: float) -> None:
         self.pf.predict(delta_m)
@@ -65,7 +68,7 @@ class Localizer:
         t0 = time.perf_counter()
         matches = self.recognizer.recognize(features, self.pf.candidate_nodes())
         t1 = time.perf_counter()
-        est = self.pf.update({m.node: m.score for m in matches if m.similarity > 0})
+        est = self.pf.update({m.node: m.similarity for m in matches if m.similarity > 0})
         t2 = time.perf_counter()
         match = next((m for m in matches if m.node == est.node_index), None)
         if match is None:  # the nearest node was not compared (stage 1 did not rank it)

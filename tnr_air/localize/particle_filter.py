@@ -10,13 +10,14 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
 - Start: particles uniform over the whole route (the vehicle may start anywhere on it).
 - Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; a particle
   moved past either end of the route is drawn again uniformly over it (a guess that has left the route).
-- Measurement: the scores are normalised by each node's impostor level (the recogniser's `PlaceMatch.score`):
-  about 1 for an image unrelated to the node, far above 1 at its own place. A score s is interpolated linearly
-  between the two nodes around each particle (a node without a score counts as 1, an impostor), and the
-  particle's weight is multiplied by max(s, 1) ** score_exponent: an absolute likelihood ratio, so a frame
-  that matches nothing better than unrelated images do changes nothing, and only a strong match sharpens the
-  cloud. (Computed as (max(s, 1) / max(peak, 1)) ** score_exponent, in (0, 1], for the numbers' sake.) A frame
-  with no usable score (black frame, no matches) carries no information and leaves the weights alone.
+- Measurement: the scores are HoS similarities, and each node's impostor level (what unrelated images score
+  against it) is known. A score is interpolated linearly between the two places around each particle, a place
+  without a score, or scoring below its level, counting as scoring its level; the particle's weight is
+  multiplied by that score ** score_exponent (computed relative to the frame's best, in (0, 1], for the
+  numbers' sake). So a frame that matches nothing better than unrelated images do changes nothing, a strong
+  match sharpens the cloud, and between neighbouring nodes the likelihood follows the raw similarity, which
+  falls off smoothly with the distance from a node. A frame with no usable score (black frame, no matches)
+  carries no information and leaves the weights alone.
 - Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
 - Recovery: while confidence is below reseed_below_confidence, each informative update re-seeds a share of the
   particles (reseed_fraction); on becoming LOST a larger share (lost_reseed_fraction). Of the re-seeded
@@ -28,12 +29,13 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
   window holding the most weight), so a second mode does not pull the estimate into the gap between them.
 - Confidence = concentration * agreement. Concentration: the share of weight within +-confidence_window_m of
   the estimate. Agreement: a running mean (agreement_smoothing) over informative frames of the evidence at the
-  cloud before the update, where a score s is evidence (s - evidence_score_none) / (evidence_score_full -
-  evidence_score_none), clipped to [0, 1]: how far the place the filter believes in stands out against
-  unrelated images. It is absolute: where the route does not exist, no place stands out, and the filter never
-  becomes confident however compact its cloud; a compact cloud in the wrong place (the vehicle was moved)
-  loses confidence and goes LOST. Frames without information leave the weights alone and shrink the agreement
-  by blind_decay, so confidence cannot rise on them and a long blind stretch ends in LOST.
+  cloud before the update. The evidence of a place is its score divided by its impostor level, mapped from
+  evidence_score_none (no evidence) to evidence_score_full (full evidence) and clipped to [0, 1]: how far the
+  place the filter believes in stands out against unrelated images. It is absolute: where the route does not
+  exist, no place stands out, and the filter never becomes confident however compact its cloud; a compact cloud
+  in the wrong place (the vehicle was moved) loses confidence and goes LOST. Frames without information leave
+  the weights alone and shrink the agreement by blind_decay, so confidence cannot rise on them and a long blind
+  stretch ends in LOST.
 
 Cost per frame is O(P log P + P log N) (sort of the particles, binary searches on the node distances): it
 never builds an array as long as the route, so tracking costs the same on any route length.
@@ -76,11 +78,13 @@ class Estimate:
 
 class ParticleFilter:
     """Particle filter along a route. `distances_m` are the nodes' distances along the route (RouteMap.distances:
-    non-decreasing; nodes captured on the spot share a distance). `rng` makes runs reproducible, except for the
-    resampling offset, which filterpy draws from numpy's global generator."""
+    non-decreasing; nodes captured on the spot share a distance). `impostor_levels`: each node's impostor level
+    (what unrelated images score against it); the scores given to `update` are then HoS similarities. Without
+    it the scores are taken as already divided by the levels (a level of 1 everywhere). `rng` makes runs
+    reproducible, except for the resampling offset, which filterpy draws from numpy's global generator."""
 
     def __init__(self, distances_m, cfg: Optional[LocalizeConfig] = None,
-                 rng: Optional[np.random.Generator] = None):
+                 rng: Optional[np.random.Generator] = None, impostor_levels=None):
         self.cfg = cfg if cfg is not None else LocalizeConfig()
         self._rng = rng if rng is not None else np.random.default_rng()
         d = np.asarray(distances_m, dtype=float)
@@ -100,6 +104,16 @@ class ParticleFilter:
         # Nodes captured on the spot share one distance: the filter sees them as one place and takes the best of
         # their scores. Built once, O(N); nothing per frame is O(N).
         self._places_m, self._place_of_node = np.unique(d, return_inverse=True)
+        # each place's impostor level (the mean of its nodes'): what an unrelated image scores there
+        if impostor_levels is None:
+            self._place_level = np.ones(self._places_m.size)
+        else:
+            levels = np.asarray(impostor_levels, dtype=float)
+            if levels.shape != d.shape or not (np.isfinite(levels).all() and (levels > 0).all()):
+                raise ValueError(f"impostor_levels must be {d.size} positive finite values, one per node")
+            self._place_level = (np.bincount(self._place_of_node, levels)
+                                 / np.bincount(self._place_of_node).astype(float))
+        self._max_level = float(self._place_level.max())
         self._start_m = float(d[0])
         self._end_m = float(d[-1])
         self._last_scores: dict[int, float] = {}
@@ -166,10 +180,10 @@ class ParticleFilter:
         self._cached = None
 
     def update(self, scores: Mapping[int, float]) -> Estimate:
-        """Weigh the particles by this frame's place-recognition scores {node_index: score >= 0}, each a HoS
-        similarity divided by the node's impostor level (1: as unrelated images score).
+        """Weigh the particles by this frame's place-recognition scores {node_index: HoS similarity >= 0} (divided
+        by the node's impostor level when the filter was built without the levels).
 
-        Nodes left out score the floor. Non-finite scores are ignored and negative ones count as 0; an empty
+        Nodes left out score their impostor level. Non-finite scores are ignored and negative ones count as 0; an empty
         mapping, or one whose best score is at most `min_peak_score`, carries no information (a black frame):
         the weights stay, the mode logic still runs. A node index outside the route is an error."""
         table = self._weigh(scores)
@@ -219,16 +233,21 @@ class ParticleFilter:
         places, best = table
         x = self._positions
         m = self._places_m
+        level = self._place_level
         j = np.clip(np.searchsorted(m, x, side="right") - 1, 0, m.size - 2)
         t = np.clip((x - m[j]) / (m[j + 1] - m[j]), 0.0, 1.0)
-        s = (1.0 - t) * self._lookup(places, best, j) + t * self._lookup(places, best, j + 1)
+        # a place without a score, or scoring below its impostor level, counts as scoring its level
+        at_j = np.maximum(self._lookup(places, best, j, level[j]), level[j])
+        at_k = np.maximum(self._lookup(places, best, j + 1, level[j + 1]), level[j + 1])
+        s = (1.0 - t) * at_j + t * at_k
+        ratio = s / ((1.0 - t) * level[j] + t * level[j + 1])  # >= 1: how far this place stands out
         cfg = self.cfg
-        evidence = np.clip((s - cfg.evidence_score_none) / (cfg.evidence_score_full - cfg.evidence_score_none),
+        evidence = np.clip((ratio - cfg.evidence_score_none) / (cfg.evidence_score_full - cfg.evidence_score_none),
                            0.0, 1.0)
         alpha = cfg.agreement_smoothing
         self._agreement = (1.0 - alpha) * self._agreement + alpha * float(np.dot(self._weights, evidence))
-        peak = max(float(best.max()), 1.0)
-        w = self._weights * (np.maximum(s, 1.0) / peak) ** cfg.score_exponent
+        peak = max(float(best.max()), self._max_level)
+        w = self._weights * (s / peak) ** cfg.score_exponent
         total = w.sum()
         if not (total > 0 and math.isfinite(total)):  # cannot happen: every factor is positive; never divide by 0
             w = np.ones_like(w)
@@ -237,8 +256,7 @@ class ParticleFilter:
         return table
 
     def _place_scores(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
-        """(sorted place indices, their scores) for the scored nodes, or None for an uninformative frame. A node
-        without a score counts as 1 (an impostor); see `_lookup`."""
+        """(sorted place indices, their scores) for the scored nodes, or None for an uninformative frame."""
         if not scores:
             return None
         n_nodes = self._distances.size
@@ -265,10 +283,10 @@ class ParticleFilter:
         return places, best
 
     @staticmethod
-    def _lookup(places: np.ndarray, table: np.ndarray, query: np.ndarray) -> np.ndarray:
-        """The table's value for each queried place, 1 (an impostor's score) for a place without a score."""
+    def _lookup(places: np.ndarray, table: np.ndarray, query: np.ndarray, default) -> np.ndarray:
+        """The table's value for each queried place, `default` for a place without a score."""
         pos = np.minimum(np.searchsorted(places, query), places.size - 1)
-        return np.where(places[pos] == query, table[pos], 1.0)
+        return np.where(places[pos] == query, table[pos], default)
 
     # -- resampling, recovery, mode ----------------------------------------------------------------------------
     def _resample_if_degenerate(self) -> None:
@@ -292,7 +310,8 @@ class ParticleFilter:
         k_scored = int(round(self.cfg.reseed_at_scores * k)) if table is not None else 0
         if k_scored:
             places, best = table
-            p = np.maximum(best, 1.0) ** self.cfg.score_exponent - 1.0  # only places that beat an impostor
+            # only places that beat an impostor, in proportion to their likelihood ratio
+            p = np.maximum(best / self._place_level[places], 1.0) ** self.cfg.score_exponent - 1.0
             if p.sum() > 0:
                 pick = self._rng.choice(places.size, size=k_scored, p=p / p.sum())
                 win = self.cfg.mode_window_m

@@ -100,6 +100,26 @@ def decode_float16(blob: bytes, count: int, what: str) -> np.ndarray:
     return v
 
 
+def encode_scaled_int8(vector: np.ndarray) -> bytes:
+    """A vector as its largest magnitude (float32) and int8 codes of value / that * 127: a 4,096-value VLAD
+    vector in 4 KiB. Decoded vectors are unit-normalised again (their direction is what stage 1 compares)."""
+    v = np.asarray(vector, np.float32).reshape(-1)
+    peak = float(np.abs(v).max()) if v.size else 0.0
+    q = np.round(v / peak * 127).astype(np.int8) if peak > 0 else np.zeros(v.size, np.int8)
+    return np.float32(peak).astype("<f4").tobytes() + q.tobytes()
+
+
+def decode_scaled_int8(blob: bytes, count: int, what: str) -> np.ndarray:
+    if len(blob) != 4 + count:
+        raise ValueError(f"{what} take {len(blob)} bytes, expected {4 + count} for {count} values")
+    peak = float(np.frombuffer(blob[:4], "<f4")[0])
+    if not (np.isfinite(peak) and peak >= 0):
+        raise ValueError(f"{what} hold a non-finite scale")
+    v = np.frombuffer(blob[4:], np.int8).astype(np.float32)
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else v
+
+
 def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:

@@ -39,6 +39,7 @@ def summarize(route: RouteMap) -> dict:
         "created_utc": m.created_utc,
         "schema_version": route.version,
         "impostor_levels": route.impostor_levels() is not None,
+        "vlad": route.vlad() is not None,
         "size_bytes": size,
         "bytes_per_node": size / len(route) if len(route) else None,
     }
@@ -101,12 +102,14 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
                 report.problems.append(str(exc))
             report.nodes_checked += 1
         try:
-            levels = route.impostor_levels()  # damaged values raise; missing ones are only a note
-            if levels is None and "impostor" in route.info:
-                report.problems.append("impostor levels: the settings are stored but not one level per node")
-            elif levels is None:
-                report.notes.append("no impostor levels (schema 1 or an interrupted teach): "
-                                    "`tnr-air route upgrade` stores them")
+            # damaged values raise; a missing part is only a note
+            for what, key, part in (("impostor levels", "impostor", route.impostor_levels()),
+                                    ("VLAD vectors", "vlad", route.vlad())):
+                if part is None and key in route.info:
+                    report.problems.append(f"{what}: the settings are stored but not one per node")
+                elif part is None:
+                    report.notes.append(f"no {what} (schema 1 or an interrupted teach): "
+                                        "`tnr-air route upgrade` stores them")
         except RouteError as exc:
             report.problems.append(str(exc))
         try:

@@ -97,8 +97,8 @@ class RouteMetadata:
             out.append(f"{self.extractor} weights hash is {self.weights_hash}, configured {expected.weights_hash}")
         if self.descriptor_dim != expected.descriptor_dim:
             out.append(f"descriptor dimension is {self.descriptor_dim}, configured {expected.descriptor_dim}")
-        if self.global_descriptor != expected.global_descriptor:
-            out.append(f"global descriptor is {self.global_descriptor!r}, configured {expected.global_descriptor!r}")
+        # the stage-1 descriptor is not checked: every route stores the pooled one per node, and the VLAD vocabulary
+        # and vectors are made from the stored features once the route is taught (tnr_air/route/upgrade.py)
         if (self.working_width, self.working_height) != (expected.working_width, expected.working_height):
             out.append(f"working resolution is {self.working_width}x{self.working_height}, configured "
                        f"{expected.working_width}x{expected.working_height}")

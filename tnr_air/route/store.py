@@ -40,9 +40,17 @@ SQLITE_MAGIC = b"SQLite format 3\x00"
 COMMAND_BATCH = 256  # commands buffered before they are written without waiting for the next node
 ROW_OVERHEAD_BYTES = 200  # SQLite record and b-tree overhead of one node's four rows, for the size budget
 
-# schema 2: each node's impostor level (its mean HoS similarity to unrelated images of the route), made once the
-# whole route is known (end of teaching, or `tnr-air route upgrade`); the meta key `impostor` holds the settings
-IMPOSTOR_TABLE = "CREATE TABLE node_impostor (idx INTEGER PRIMARY KEY, level REAL NOT NULL);"
+# schema 2, the route index: what is made from the whole route once it is taught (end of teaching, `tnr-air route
+# upgrade`, or a repeat that opens a route without it): each node's impostor level (its mean HoS similarity to
+# unrelated images of the route), the VLAD vocabulary and each node's VLAD vector. The meta keys `impostor` and
+# `vlad` hold the settings they were made with.
+INDEX_TABLES = {
+    "node_impostor": "CREATE TABLE node_impostor (idx INTEGER PRIMARY KEY, level REAL NOT NULL)",
+    "node_vlad": "CREATE TABLE node_vlad (idx INTEGER PRIMARY KEY, dim INTEGER NOT NULL, vector BLOB NOT NULL, "
+                 "crc32 INTEGER NOT NULL)",
+    "vocabulary": "CREATE TABLE vocabulary (id INTEGER PRIMARY KEY CHECK (id = 0), words INTEGER NOT NULL, "
+                  "dim INTEGER NOT NULL, centroids BLOB NOT NULL, crc32 INTEGER NOT NULL)",
+}
 SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE nodes (
@@ -61,7 +69,7 @@ CREATE TABLE node_images (idx INTEGER PRIMARY KEY, width INTEGER NOT NULL, heigh
     quality INTEGER NOT NULL, jpeg BLOB NOT NULL, crc32 INTEGER NOT NULL);
 CREATE TABLE commands (id INTEGER PRIMARY KEY, time_s REAL NOT NULL, distance_m REAL NOT NULL,
     forward_m_s REAL NOT NULL, right_m_s REAL NOT NULL, down_m_s REAL NOT NULL, yaw_rate_rad_s REAL NOT NULL);
-""" + IMPOSTOR_TABLE
+""" + "".join(f"{statement};\n" for statement in INDEX_TABLES.values())
 TABLES = ("meta", "nodes", "node_features", "node_global", "node_images", "commands")  # every schema version
 
 
@@ -190,8 +198,9 @@ class RouteWriter:
             conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('complete', 'false')")
             # new nodes change every node's sample of unrelated images: the levels are made again at the end
             if route_version(conn) >= 2:
-                conn.execute("DELETE FROM node_impostor")
-                conn.execute("DELETE FROM meta WHERE key='impostor'")
+                for table in INDEX_TABLES:
+                    conn.execute(f"DELETE FROM {table}")
+                conn.execute("DELETE FROM meta WHERE key IN ('impostor', 'vlad')")
             conn.execute("COMMIT")
         except sqlite3.Error as exc:
             raise RouteError(f"{path}: cannot reopen the route for writing: {exc}") from exc
@@ -406,37 +415,61 @@ def route_version(conn: sqlite3.Connection) -> int:
     return int(conn.execute("PRAGMA user_version").fetchone()[0])
 
 
-def write_impostor_levels(path: str | os.PathLike, levels: np.ndarray, settings: dict) -> int:
-    """Store every node's impostor level and the `settings` they were made with, in one transaction: a crash
-    leaves the route as it was. A schema-1 route becomes schema 2 in the same transaction (nothing else in it
-    changes). Returns the schema version before."""
+def write_route_index(path: str | os.PathLike, *, impostor: Optional[tuple[np.ndarray, dict]] = None,
+                      vlad: Optional[tuple[np.ndarray, np.ndarray, dict]] = None) -> int:
+    """Store the route index, in one transaction (a crash leaves the route as it was): `impostor` = (every node's
+    level, settings), `vlad` = (vocabulary (W, D), every node's vector (N, W * D), settings); a part left None is
+    kept as it is. A schema-1 route becomes schema 2 in the same transaction (nothing else in it changes).
+    Returns the schema version before."""
     path = Path(path)
     with RouteMap.open(path) as route:
         count = len(route)
-    levels = np.asarray(levels, float).reshape(-1)
-    if levels.size != count:
-        raise RouteError(f"{path}: {levels.size} impostor levels for {count} nodes")
-    if not (np.isfinite(levels).all() and (levels > 0).all()):
-        raise RouteError(f"{path}: impostor levels must be positive and finite")
+    rows: list[tuple[str, list]] = []
+    meta = []
+    if impostor is not None:
+        levels, settings = np.asarray(impostor[0], float).reshape(-1), impostor[1]
+        if levels.size != count:
+            raise RouteError(f"{path}: {levels.size} impostor levels for {count} nodes")
+        if not (np.isfinite(levels).all() and (levels > 0).all()):
+            raise RouteError(f"{path}: impostor levels must be positive and finite")
+        rows.append(("INSERT INTO node_impostor (idx, level) VALUES (?, ?)",
+                     [(i, float(v)) for i, v in enumerate(levels)]))
+        meta.append(("impostor", settings, "node_impostor"))
+    if vlad is not None:
+        vocabulary, vectors, settings = np.asarray(vlad[0], np.float32), np.asarray(vlad[1], np.float32), vlad[2]
+        if vectors.shape != (count, vocabulary.size) or not np.isfinite(vectors).all():
+            raise RouteError(f"{path}: VLAD vectors of shape {vectors.shape} for {count} nodes and "
+                             f"{vocabulary.shape[0]} words of {vocabulary.shape[1]}-D")
+        blobs = [codec.encode_scaled_int8(v) for v in vectors]
+        rows.append(("INSERT INTO node_vlad (idx, dim, vector, crc32) VALUES (?, ?, ?, ?)",
+                     [(i, vectors.shape[1], b, _crc(b)) for i, b in enumerate(blobs)]))
+        words = codec.encode_float16(vocabulary)
+        rows.append(("INSERT INTO vocabulary (id, words, dim, centroids, crc32) VALUES (0, ?, ?, ?, ?)",
+                     [(vocabulary.shape[0], vocabulary.shape[1], words, _crc(words))]))
+        meta.append(("vlad", settings, "node_vlad"))
     conn = None
     try:
         conn = sqlite3.connect(str(path), isolation_level=None)
         conn.execute("BEGIN IMMEDIATE")
         before = route_version(conn)
         if before < 2:
-            conn.execute(IMPOSTOR_TABLE)
+            for statement in INDEX_TABLES.values():
+                conn.execute(statement)
             conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
             conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)",
                          (json.dumps(SCHEMA_VERSION),))
-        conn.execute("DELETE FROM node_impostor")
-        conn.executemany("INSERT INTO node_impostor (idx, level) VALUES (?, ?)",
-                         [(i, float(v)) for i, v in enumerate(levels)])
-        conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('impostor', ?)", (json.dumps(settings),))
+        for key, settings, table in meta:
+            conn.execute(f"DELETE FROM {table}")
+            if table == "node_vlad":
+                conn.execute("DELETE FROM vocabulary")
+            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, json.dumps(settings)))
+        for sql, values in rows:
+            conn.executemany(sql, values)
         conn.execute("COMMIT")
     except sqlite3.Error as exc:
         if conn is not None and conn.in_transaction:
             conn.execute("ROLLBACK")
-        raise RouteError(f"{path}: cannot store the impostor levels (the route is unchanged): {exc}") from exc
+        raise RouteError(f"{path}: cannot store the route index (the route is unchanged): {exc}") from exc
     finally:
         if conn is not None:
             conn.close()
@@ -531,7 +564,7 @@ class RouteMap:
                              f"({SCHEMA_VERSION}); upgrade tnr-air to open it")
         if version < 1:
             raise RouteError(f"{path}: damaged: route schema version {version} is invalid")
-        missing = [t for t in TABLES + (("node_impostor",) if version >= 2 else ()) if t not in tables]
+        missing = [t for t in TABLES + (tuple(INDEX_TABLES) if version >= 2 else ()) if t not in tables]
         if missing:
             raise RouteError(f"{path}: damaged: missing table(s) {', '.join(missing)}")
         try:
@@ -678,6 +711,31 @@ class RouteMap:
         if not (np.isfinite(levels).all() and (levels > 0).all()):
             raise RouteError(f"{self.path}: damaged: impostor levels hold non-positive or non-finite values")
         return levels
+
+    def vlad(self, settings: Optional[dict] = None) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """(vocabulary (W, D), every node's VLAD vector (N, W * D)), or None when the route holds none (or, given
+        `settings`, ones made with other settings)."""
+        stored = self.info.get("vlad")
+        if self.version < 2 or stored is None or (settings is not None and stored != settings):
+            return None
+        voc = self._query("SELECT words, dim, centroids, crc32 FROM vocabulary", "reading the VLAD vocabulary")
+        rows = self._query("SELECT idx, dim, vector, crc32 FROM node_vlad ORDER BY idx", "reading VLAD vectors")
+        if not voc or len(rows) != self._count:
+            return None
+        words, dim, blob, crc = voc[0]
+        if _crc(blob) != crc:
+            raise RouteError(f"{self.path}: damaged: the VLAD vocabulary: checksum mismatch")
+        try:
+            vocabulary = codec.decode_float16(blob, words * dim, "the VLAD vocabulary").reshape(words, dim)
+            vectors = np.empty((len(rows), words * dim), np.float32)
+            for k, (i, d, vblob, vcrc) in enumerate(rows):
+                if i != k or d != words * dim:
+                    raise ValueError(f"node {i}: a {d}-value VLAD vector for {words} x {dim}")
+                self._check_crc(i, "VLAD vector", vcrc, vblob)
+                vectors[k] = codec.decode_scaled_int8(vblob, d, f"node {i} VLAD vector")
+        except ValueError as exc:
+            raise RouteError(f"{self.path}: damaged: {exc}") from None
+        return vocabulary, vectors
 
     def commands(self) -> CommandLog:
         rows = self._query("SELECT time_s, distance_m, forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s "

@@ -1,10 +1,13 @@
-"""Impostor levels for a route file: made at the end of teaching, by `tnr-air route upgrade`, or when repeat opens
-a route that lacks them (schema 1, an interrupted or resumed teach).
+"""The route index: what is made from the whole route once it is taught, and stored in it (schema 2).
 
-A node's impostor level is its mean histogram-of-shifts similarity to a fixed sample of the route's other images
-(tnr_air.vpr.recognizer.PlaceRecognizer.impostor_level). Repeat divides every similarity by it, so 1 means "as
-unrelated images score"; the particle filter's confidence rests on that scale. The levels depend on the matching
-settings, which are stored with them: a repeat configured otherwise makes its own.
+- Each node's impostor level: its mean histogram-of-shifts similarity to a fixed sample of the route's other
+  images (tnr_air.vpr.recognizer.PlaceRecognizer.impostor_level). Repeat divides every similarity by it, so 1
+  means "as unrelated images score"; the particle filter's confidence rests on that scale.
+- The VLAD vocabulary, learned from the route's descriptors, and each node's VLAD vector (stage 1).
+
+It is made at the end of teaching, by `tnr-air route upgrade`, or when `tnr-air repeat` opens a route without it
+(schema 1, an interrupted or resumed teach). Both parts depend on settings (matching, sampling, vocabulary size),
+which are stored with them: a repeat configured otherwise makes its own in memory.
 """
 
 from __future__ import annotations
@@ -18,9 +21,10 @@ from typing import Optional
 import numpy as np
 
 from tnr_air.config import Config
-from tnr_air.route.store import RouteMap, write_impostor_levels
+from tnr_air.route.store import RouteMap, write_route_index
 
 log = logging.getLogger(__name__)
+VLAD_SEED = 0  # the vocabulary's k-means seed: the same route gives the same vocabulary
 
 
 def impostor_settings(cfg: Config, extractor: str) -> dict:
@@ -29,38 +33,52 @@ def impostor_settings(cfg: Config, extractor: str) -> dict:
             "hos": dataclasses.asdict(cfg.hos.for_extractor(extractor))}
 
 
-def make_impostor_levels(route: RouteMap, cfg: Config, progress=None) -> np.ndarray:
-    """(N,) the levels of an open route with `cfg`'s settings (one batched comparison per node)."""
+def vlad_settings(cfg: Config) -> dict:
+    return {"words": cfg.vpr.vlad_words, "seed": VLAD_SEED}
+
+
+def _recognizer(route: RouteMap, cfg: Config):
     from tnr_air.vpr.recognizer import PlaceRecognizer
 
-    recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(route.metadata.extractor))
-    return recognizer.impostor_levels(progress)
+    return PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(route.metadata.extractor))
 
 
-def ensure_impostor_levels(path: str | os.PathLike, cfg: Config, progress=None) -> Optional[str]:
-    """Make and store the route's levels if it lacks them (or holds ones made with other settings). Returns what
-    was done, in words, or None when the route was up to date. The route is changed in one transaction only."""
+def ensure_route_index(path: str | os.PathLike, cfg: Config, progress=None) -> Optional[str]:
+    """Make and store whatever part of the route index the route lacks (or holds made with other settings).
+    Returns what was done, in words, or None when the route was up to date. The route changes in one
+    transaction only; the VLAD part is made only when `cfg` uses VLAD."""
     path = Path(path)
     with RouteMap.open(path) as route:
-        settings = impostor_settings(cfg, route.metadata.extractor)
-        if len(route) < 2 or route.impostor_levels(settings) is not None:
+        if len(route) < 2:
+            return None
+        imp_settings = impostor_settings(cfg, route.metadata.extractor)
+        want_vlad = cfg.vpr.global_descriptor == "vlad"
+        need_levels = route.impostor_levels(imp_settings) is None
+        need_vlad = want_vlad and route.vlad(vlad_settings(cfg)) is None
+        if not (need_levels or need_vlad):
             return None
         before = route.version
-        stale = route.info.get("impostor") is not None
-        levels = make_impostor_levels(route, cfg, progress)
-    write_impostor_levels(path, levels, settings)
-    why = "made with other matching settings" if stale else "missing"
-    done = (f"{path}: impostor levels {why}: made for {len(levels)} nodes and stored"
+        recognizer = _recognizer(route, cfg)
+        impostor = (recognizer.impostor_levels(progress), imp_settings) if need_levels else None
+        vlad = (*recognizer.vlad(), vlad_settings(cfg)) if need_vlad else None
+    write_route_index(path, impostor=impostor, vlad=vlad)
+    made = [what for what, done in (("impostor levels", need_levels), ("VLAD vocabulary and vectors", need_vlad))
+            if done]
+    done = (f"{path}: made and stored the {' and the '.join(made)} for {len(recognizer.db)} nodes"
             + (f" (route schema {before} upgraded to 2)" if before < 2 else ""))
     log.info(done)
     return done
 
 
-def levels_for_repeat(route: RouteMap, cfg: Config) -> Optional[np.ndarray]:
-    """The route's stored levels if they fit `cfg`; None (with a warning) when the recogniser must make them."""
+def index_for_repeat(route: RouteMap, cfg: Config) -> tuple[Optional[np.ndarray], Optional[tuple]]:
+    """The route's stored (impostor levels, VLAD) where they fit `cfg`; a None part (with a warning) is made by
+    the recogniser."""
     levels = route.impostor_levels(impostor_settings(cfg, route.metadata.extractor))
-    if levels is None:
-        log.warning("%s: no impostor levels for these settings; making them now for %d nodes (store them with "
-                    "`tnr-air route upgrade %s`)", route.path, len(route), route.path)
-    return levels
-
+    vlad = route.vlad(vlad_settings(cfg)) if cfg.vpr.global_descriptor == "vlad" else None
+    missing = [what for what, part, wanted in (("impostor levels", levels, True),
+                                                ("VLAD vocabulary", vlad, cfg.vpr.global_descriptor == "vlad"))
+               if wanted and part is None]
+    if missing:
+        log.warning("%s: no %s for these settings; making them now for %d nodes (store them with "
+                    "`tnr-air route upgrade %s`)", route.path, " or ".join(missing), len(route), route.path)
+    return levels, vlad

@@ -2,7 +2,9 @@
 
 Stage 1 ranks every node of the map by its global descriptor and keeps the top K; stage 2 re-ranks those K by
 the histogram-of-shifts similarity and gives each its image shift. Passing `candidates` skips stage 1 (the
-particle filter does this while it is confident).
+particle filter does this while it is confident). The global descriptor is VLAD over a vocabulary learned from
+the map (`vpr.global_descriptor: vlad`, tnr_air/vpr/vlad.py; a route stores both) or the pooled grid descriptor
+(`pooled`, which needs no vocabulary).
 
 Stage 2 ranks by `score` = similarity / the node's impostor level: the node's mean HoS similarity to a fixed
 sample of other map images that are not its neighbours. It comes from the map alone: a route stores every
@@ -25,6 +27,7 @@ from tnr_air.features.base import Features
 from tnr_air.vpr.global_descriptor import pooled_descriptor
 from tnr_air.vpr.hos import HistogramOfShifts, PaddedFeatures
 from tnr_air.vpr.index import GlobalIndex
+from tnr_air.vpr.vlad import learn_vocabulary, vlad_descriptor
 
 
 class PlaceDatabase(Protocol):
@@ -67,14 +70,18 @@ class PlaceMatch:
 
 class PlaceRecognizer:
     def __init__(self, database: PlaceDatabase, vpr: VprConfig | None = None, hos: HosConfig | None = None,
-                 device: str = "cpu", impostor_levels: Optional[Sequence[float]] = None):
+                 device: str = "cpu", impostor_levels: Optional[Sequence[float]] = None,
+                 vlad: Optional[tuple[np.ndarray, np.ndarray]] = None):
         """`impostor_levels`: every node's level, made beforehand with the same settings (a route stores them);
-        without them each level is computed the first time its node is compared."""
+        without them each level is computed the first time its node is compared. `vlad`: the vocabulary and
+        every node's VLAD vector, made beforehand (a route stores them); without them they are made from the
+        map's features on the first global search."""
         self.db = database
         self.cfg = vpr or VprConfig()
         self.hos = HistogramOfShifts(hos or HosConfig(), device=device)
         self.device = device
         self._index: Optional[GlobalIndex] = None
+        self._vlad = vlad
         self._impostor: dict[int, float] = {}
         if impostor_levels is not None:
             if len(impostor_levels) != len(database):
@@ -84,8 +91,23 @@ class PlaceRecognizer:
     @property
     def index(self) -> GlobalIndex:
         if self._index is None:  # built on first global search: tracking-only use never pays for it
-            self._index = GlobalIndex(self.db.global_descriptors(), self.cfg.exact_search_max)
+            nodes = self.vlad()[1] if self.cfg.global_descriptor == "vlad" else self.db.global_descriptors()
+            self._index = GlobalIndex(nodes, self.cfg.exact_search_max)
         return self._index
+
+    def vlad(self) -> tuple[np.ndarray, np.ndarray]:
+        """(vocabulary (W, D), every node's VLAD vector (N, W * D)), made from the map's features if not given."""
+        if self._vlad is None:
+            n = len(self.db)
+            vocabulary = learn_vocabulary((self.db.features(i).descriptors for i in range(n)), self.cfg.vlad_words)
+            self._vlad = vocabulary, np.stack([vlad_descriptor(self.db.features(i), vocabulary) for i in range(n)])
+        return self._vlad
+
+    def describe(self, query: Features) -> np.ndarray:
+        """The stage-1 vector of an image."""
+        if self.cfg.global_descriptor == "vlad":
+            return vlad_descriptor(query, self.vlad()[0])
+        return pooled_descriptor(query)
 
     def recognize(self, query: Features, candidates: Sequence[int] | None = None,
                   top_k: int | None = None) -> list[PlaceMatch]:
@@ -95,7 +117,7 @@ class PlaceRecognizer:
             return []
         stage1: dict[int, float] = {}
         if candidates is None:
-            idx, sims = self.index.search(pooled_descriptor(query), top_k or self.cfg.top_k)
+            idx, sims = self.index.search(self.describe(query), top_k or self.cfg.top_k)
             nodes = [int(i) for i in idx]
             stage1 = dict(zip(nodes, map(float, sims)))
         else:
