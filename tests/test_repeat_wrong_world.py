@@ -66,3 +66,22 @@ def test_a_route_repeated_in_another_world_never_tracks_hovers_and_lands(default
     assert actions[-1][1] == "land" and LAND_AFTER_S <= actions[-1][0] <= LAND_AFTER_S + 1.0
     moved = np.linalg.norm(np.array(xy) - np.array(xy[0]), axis=1).max()
     assert moved < 1.0, f"moved {moved:.2f} m"
+
+
+def test_the_cli_repeat_in_the_curved_world_stops_and_says_so(default_route, tmp_path, capsys):
+    """The command a new user ran: `tnr-air repeat --vehicle sim --scenario curved --route default.db`."""
+    from tnr_air.cli import main
+    from tnr_air.flightlog import read_flight_log
+
+    _, path = default_route
+    config = tmp_path / "sim.yaml"
+    config.write_text(f"safety:\n  lost_land_after_s: {LAND_AFTER_S}\n")
+    log = tmp_path / "wrong.mcap"
+    rc = main(["repeat", "--vehicle", "sim", "--scenario", "curved", "--route", str(path), "--config", str(config),
+               "--log", str(log), "--max-seconds", str(3 * LAND_AFTER_S)])
+    out = capsys.readouterr().out
+    assert rc == 1 and "stopped: localisation lost" in out and "completed" not in out
+    steps = read_flight_log(log)["steps"]
+    assert {s["mode"] for s in steps} == {"initialising"}
+    xy = np.array([s["true_pose"][:2] for s in steps])
+    assert np.linalg.norm(xy - xy[0], axis=1).max() < 1.0

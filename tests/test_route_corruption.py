@@ -116,7 +116,7 @@ def test_newer_schema(route_path):
     conn.execute("PRAGMA user_version=99")
     conn.commit()
     conn.close()
-    _expect_error(route_path, "schema version 99 is newer than this tnr-air reads \\(1\\); upgrade")
+    _expect_error(route_path, "schema version 99 is newer than this tnr-air reads \\(2\\); upgrade")
 
 
 def test_missing_file(tmp_path):
@@ -135,7 +135,8 @@ def test_damaged_metadata(route_path):
 
 def test_verify_passes_a_sound_route(route_path):
     report = verify(route_path)
-    assert report.ok and report.nodes_checked == 12 and not report.notes
+    assert report.ok and report.nodes_checked == 12
+    assert all("no route index" in n for n in report.notes)  # the writer alone does not make it: teaching does
 
 
 # --- compatibility with the configured setup ------------------------------------------------------------------

@@ -128,10 +128,11 @@ def test_impostor_level_keeps_a_generic_node_from_outranking_the_true_place():
     ranked = PlaceRecognizer(db, VprConfig(top_k=40), HosConfig()).recognize(query)
     assert ranked[0].node == 20
     assert ranked[0].dx == pytest.approx(12.0, abs=0.5)
-    # a tracking window (given candidates) ranks by the raw similarity and computes no impostor level
+    # a tracking window (given candidates) ranks by the same score
     rec = PlaceRecognizer(db, VprConfig(), HosConfig())
     window = rec.recognize(query, candidates=range(40))
-    assert window[0].node == 5 and window[0].score == window[0].similarity and not rec._impostor
-    # the particle filter's recogniser ranks by raw similarity even after stage 1
-    raw_only = PlaceRecognizer(db, VprConfig(top_k=40), HosConfig(), rank_by_impostor=False)
-    assert raw_only.recognize(query)[0].node == 5 and not raw_only._impostor
+    assert window[0].node == 20 and window[0].score == pytest.approx(window[0].similarity / rec.impostor_level(20))
+    # levels made beforehand (a route stores them) are used as they are, none is computed again
+    given = PlaceRecognizer(db, VprConfig(top_k=40), HosConfig(), impostor_levels=rec.impostor_levels())
+    given.hos = None  # any comparison would fail now
+    assert given.impostor_level(5) == rec.impostor_level(5)

@@ -12,11 +12,13 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
   moved past either end of the route is drawn again uniformly over it (a guess that has left the route).
 - Measurement: the scores are HoS similarities, and each node's impostor level (what unrelated images score
   against it) is known. A score is interpolated linearly between the two places around each particle, a place
-  without a score, or scoring below its level, counting as scoring its level; the particle's weight is
-  multiplied by that score ** score_exponent (computed relative to the frame's best, in (0, 1], for the
-  numbers' sake). So a frame that matches nothing better than unrelated images do changes nothing, a strong
-  match sharpens the cloud, and between neighbouring nodes the likelihood follows the raw similarity, which
-  falls off smoothly with the distance from a node. A frame with no usable score (black frame, no matches)
+  without a score, or scoring below its level, counting as scoring its level. The particle's weight is
+  multiplied by likelihood ** score_exponent (relative to the cloud's best, in (0, 1], for the numbers' sake),
+  where the likelihood is the score divided by the interpolated impostor level while not TRACKING (places far
+  apart compete: generic texture that matches everything a little must not outweigh the true place), and the
+  raw score while TRACKING (the candidate window's neighbours compete: the similarity falls off smoothly away
+  from a node, while the neighbours' levels differ by their texture). Either way a frame that matches nothing
+  better than unrelated images do changes nothing. A frame with no usable score (black frame, no matches)
   carries no information and leaves the weights alone.
 - Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
 - Recovery: while confidence is below reseed_below_confidence, each informative update re-seeds a share of the
@@ -113,7 +115,6 @@ class ParticleFilter:
                 raise ValueError(f"impostor_levels must be {d.size} positive finite values, one per node")
             self._place_level = (np.bincount(self._place_of_node, levels)
                                  / np.bincount(self._place_of_node).astype(float))
-        self._max_level = float(self._place_level.max())
         self._start_m = float(d[0])
         self._end_m = float(d[-1])
         self._last_scores: dict[int, float] = {}
@@ -246,8 +247,15 @@ class ParticleFilter:
                            0.0, 1.0)
         alpha = cfg.agreement_smoothing
         self._agreement = (1.0 - alpha) * self._agreement + alpha * float(np.dot(self._weights, evidence))
-        peak = max(float(best.max()), self._max_level)
-        w = self._weights * (s / peak) ** cfg.score_exponent
+        # While places far apart compete (not tracking), the likelihood is the score over the impostor level:
+        # generic texture that matches everything a little must not outweigh the true place. Within the tracking
+        # window the competitors are neighbours, whose levels differ by their texture, not by where the vehicle
+        # is: there the raw similarity, which falls off smoothly away from a node, is the better likelihood.
+        if self._mode is LocalizationMode.TRACKING:
+            likelihood = s
+        else:
+            likelihood = ratio
+        w = self._weights * (likelihood / likelihood.max()) ** cfg.score_exponent
         total = w.sum()
         if not (total > 0 and math.isfinite(total)):  # cannot happen: every factor is positive; never divide by 0
             w = np.ones_like(w)

@@ -102,14 +102,15 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
                 report.problems.append(str(exc))
             report.nodes_checked += 1
         try:
-            # damaged values raise; a missing part is only a note
-            for what, key, part in (("impostor levels", "impostor", route.impostor_levels()),
-                                    ("VLAD vectors", "vlad", route.vlad())):
+            # damaged values raise; a missing part is only a note (teaching or `route upgrade` makes it)
+            parts = {"impostor levels": ("impostor", route.impostor_levels()), "VLAD": ("vlad", route.vlad())}
+            for what, (key, part) in parts.items():
                 if part is None and key in route.info:
-                    report.problems.append(f"{what}: the settings are stored but not one per node")
-                elif part is None:
-                    report.notes.append(f"no {what} (schema 1 or an interrupted teach): "
-                                        "`tnr-air route upgrade` stores them")
+                    report.problems.append(f"route index: {what} settings are stored but not one value per node")
+            missing = [what for what, (key, part) in parts.items() if part is None and key not in route.info]
+            if missing:
+                report.notes.append(f"no route index ({', '.join(missing)}; schema 1 or an interrupted teach): "
+                                    "`tnr-air route upgrade` stores it")
         except RouteError as exc:
             report.problems.append(str(exc))
         try:
