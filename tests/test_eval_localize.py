@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tnr_air.cli import main
-from tnr_air.demo import PathProgress, PathRef
+from tnr_air.eval.path import PathProgress, PathRef
 
 
 @pytest.fixture(scope="module")

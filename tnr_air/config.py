@@ -279,11 +279,16 @@ class TelloConfig:
     video_ip: str = "0.0.0.0"  # the address on this side where the H.264 stream arrives
     video_port: int = 11111
     video: bool = True
+    # the video stream's lag behind the state packets (measured by `tnr-air vehicle check --fly`); frames are
+    # stamped this much before their arrival, so that the safety layer sees their real age
+    video_latency_s: float = 0.0
+    video_hfov_deg: float = 82.6  # the camera's field of view, for the lag measured in flight (the Tello's 82.6)
     response_timeout_s: float = 7.0
     takeoff_timeout_s: float = 20.0
     retry_count: int = 3
     keepalive_hz: float = 20.0  # rc re-send rate; the Tello lands by itself after 15 s without a command
     command_timeout_s: float = 0.5  # no send_velocity for this long: the keep-alive sends zero (hover)
+    hang_timeout_s: float = 3.0  # no send_velocity for this long (tnr-air's loop hung): the dead-man lands
     link_timeout_s: float = 2.0  # no state packet for this long: link lost, land
     low_battery_pct: float = 15.0  # at or below: land
     takeoff_height_m: float = 1.0  # the Tello's own takeoff height is about 0.8-1 m; climb to reach this
@@ -292,6 +297,11 @@ class TelloConfig:
     rc_per_m_s_right: float = 100.0
     rc_per_m_s_up: float = 100.0
     rc_per_deg_s_yaw: float = 1.0
+
+    @property
+    def video_focal_px(self) -> float:
+        """The focal length in pixels at the 160-pixel width the lag is measured at (from video_hfov_deg)."""
+        return 80.0 / math.tan(math.radians(self.video_hfov_deg) / 2)
 
     def validate(self, key: str) -> None:
         _check(bool(self.host), f"{key}.host", "must not be empty")
@@ -303,6 +313,10 @@ class TelloConfig:
                      "rc_per_deg_s_yaw"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         _check(self.retry_count >= 1, f"{key}.retry_count", "must be at least 1")
+        _check(0 <= self.video_latency_s <= 10, f"{key}.video_latency_s", "must be in [0, 10] s")
+        _check(10 <= self.video_hfov_deg < 180, f"{key}.video_hfov_deg", "must be in [10, 180) degrees")
+        _check(self.hang_timeout_s > self.command_timeout_s, f"{key}.hang_timeout_s",
+               "must exceed command_timeout_s")
         _check(0 <= self.low_battery_pct < 100, f"{key}.low_battery_pct", "must be in [0, 100)")
         _check(0.3 <= self.takeoff_height_m <= 10, f"{key}.takeoff_height_m", "must be in [0.3, 10]")
 
@@ -318,6 +332,14 @@ class MavlinkConfig:
     heartbeat_timeout_s: float = 10.0  # waiting for the autopilot's first heartbeat
     link_timeout_s: float = 3.0  # no heartbeat for this long: link lost, stop commanding
     command_timeout_s: float = 0.5  # no send_velocity for this long: the keep-alive sends zero velocity
+    # no send_velocity for this long (tnr-air's loop hung): the dead-man hands the vehicle back (PX4: setpoints
+    # stop, its offboard-loss failsafe acts; ArduPilot: hand_back_mode)
+    hang_timeout_s: float = 3.0
+    hand_back_mode: str = "LAND"  # ArduPilot: the mode a hand-back switches to (LAND, RTL, SMART_RTL, BRAKE...)
+    # --start-on-switch: an RC channel (1..18) whose switch starts tnr-air when raised above start_channel_high_us
+    # (repeat: as selecting GUIDED/OFFBOARD does; teach --input rc: records while it is high); null: none
+    start_channel: Optional[int] = None
+    start_channel_high_us: int = 1700
     setpoint_hz: float = 20.0  # keep-alive re-send rate of the current setpoint (PX4 needs > 2 Hz)
     telemetry_hz: float = 10.0  # rate requested for position, attitude and battery messages
     arm_timeout_s: float = 30.0  # retry arming this long while the autopilot refuses (e.g. no position yet)
@@ -337,6 +359,13 @@ class MavlinkConfig:
                      "ack_timeout_s", "takeoff_timeout_s"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         _check(self.link_timeout_s >= 1.5, f"{key}.link_timeout_s", "must be at least 1.5 s (heartbeats come at 1 Hz)")
+        _check(self.hang_timeout_s > self.command_timeout_s, f"{key}.hang_timeout_s",
+               "must exceed command_timeout_s")
+        _check(self.start_channel is None or 1 <= self.start_channel <= 18, f"{key}.start_channel",
+               "must be an RC channel 1..18 (or null)")
+        _check(1000 < self.start_channel_high_us < 2000, f"{key}.start_channel_high_us", "must be in (1000, 2000) us")
+        _check(self.hand_back_mode in ("LAND", "RTL", "SMART_RTL", "BRAKE", "LOITER", "POSHOLD", "HOLD"),
+               f"{key}.hand_back_mode", "must be one of LAND, RTL, SMART_RTL, BRAKE, LOITER, POSHOLD, HOLD (Rover)")
         _check(self.setpoint_hz > 2, f"{key}.setpoint_hz", "must exceed 2 Hz (PX4 leaves OFFBOARD below that)")
         _check(0.5 <= self.takeoff_height_m <= 100, f"{key}.takeoff_height_m", "must be in [0.5, 100]")
 
@@ -526,6 +555,7 @@ class ControlConfig:
     yaw_feedforward: bool = True  # fly the taught heading change per metre (turns) on top of the correction
     vertical_feedforward: bool = True  # fly the taught altitude change per metre (climbs)
     profile_window_m: float = 1.0  # the taught profile is averaged over this much route around the estimate
+    min_progress_m_s: float = 0.15  # the taught forward speed is at least this while the route goes on
     turn_slowdown_start_deg_s: float = 10.0  # |yaw rate| where forward speed starts to drop ...
     turn_slowdown_full_deg_s: float = 45.0  # ... and where it reaches turn_speed_factor
     turn_speed_factor: float = 0.4
@@ -540,6 +570,7 @@ class ControlConfig:
         _check(self.vertical_gain_m_s_per_rad >= 0, f"{key}.vertical_gain_m_s_per_rad", "must be >= 0")
         _check(0 <= self.node_shift_weight <= 1, f"{key}.node_shift_weight", "must be in [0, 1]")
         _check(self.profile_window_m > 0, f"{key}.profile_window_m", "must be positive")
+        _check(0 <= self.min_progress_m_s <= 1.0, f"{key}.min_progress_m_s", "must be in [0, 1] m/s")
         _check(self.turn_slowdown_start_deg_s >= 0, f"{key}.turn_slowdown_start_deg_s", "must be >= 0")
         _check(self.turn_slowdown_full_deg_s > self.turn_slowdown_start_deg_s, f"{key}.turn_slowdown_full_deg_s",
                "must exceed turn_slowdown_start_deg_s")

@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +18,13 @@ from typing import Callable, Optional
 import numpy as np
 
 from tnr_air.config import Config, load_config
+from tnr_air.eval.path import PathProgress, PathRef
+from tnr_air.report import demo_report
 from tnr_air.route import RouteMap
-from tnr_air.sim.geometry import Pose
 from tnr_air.sim.pilot import pose_along
 from tnr_air.sim.scenario import Scenario, load_scenario
 from tnr_air.teach import ScriptedPilot, teach
+from tnr_air.values import Pose
 from tnr_air.vehicles.sim import SimVehicle
 
 log = logging.getLogger(__name__)
@@ -39,48 +40,6 @@ class RepeatCase:
 
 CASES = (RepeatCase("normal start"), RepeatCase("0.3 m shifted start", lateral_m=0.3),
          RepeatCase("start in the middle", along_fraction=0.5), RepeatCase("night", lighting="night"))
-
-
-class PathRef:
-    """A polyline in the horizontal plane: distance from it and arc length along it."""
-
-    def __init__(self, xy: np.ndarray):
-        keep = np.concatenate([[True], np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-6])
-        self.xy = np.asarray(xy, float)[keep]
-        seg = np.diff(self.xy, axis=0)
-        self._seg = seg
-        self._len2 = np.maximum((seg ** 2).sum(1), 1e-12)
-        self.s = np.concatenate([[0.0], np.cumsum(np.sqrt(self._len2))])
-
-    def project(self, p, around_m: Optional[float] = None, window_m: float = 5.0) -> tuple[float, float]:
-        """(distance from the path, arc length of the nearest point). With `around_m`, only the part of the path
-        within +-window_m of that arc length is searched: on a route that loops back over itself, the nearest
-        point of the whole path may belong to another lap."""
-        p = np.asarray(p, float)[:2]
-        t = np.clip(((p - self.xy[:-1]) * self._seg).sum(1) / self._len2, 0, 1)
-        closest = self.xy[:-1] + t[:, None] * self._seg
-        d = np.linalg.norm(closest - p, axis=1)
-        if around_m is not None:
-            outside = (self.s[1:] < around_m - window_m) | (self.s[:-1] > around_m + window_m)
-            d = np.where(outside, np.inf, d)
-        i = int(np.argmin(d))
-        return float(d[i]), float(self.s[i] + t[i] * math.sqrt(self._len2[i]))
-
-
-class PathProgress:
-    """The arc length along a path of a vehicle followed step by step: each step is projected onto the part of
-    the path near the previous step's (continuity), so on a looped or self-crossing route the truth follows the
-    vehicle's progress instead of jumping to the nearest point of another lap. The first step, with no history,
-    takes the nearest point of the whole path."""
-
-    def __init__(self, ref: PathRef, window_m: float = 5.0):
-        self.ref = ref
-        self.window_m = window_m
-        self.s: Optional[float] = None
-
-    def update(self, p) -> float:
-        self.s = self.ref.project(p, self.s, self.window_m)[1]
-        return self.s
 
 
 def sim_config(scenario: Scenario, base: Optional[Config] = None) -> Config:
@@ -206,8 +165,6 @@ def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,
         progress(f"  {'completed' if row['completed'] else 'NOT completed'}: mean deviation "
                  f"{row['mean_dev_cm']:.0f} cm, max {row['max_dev_cm']:.0f} cm, {row['loop_hz']:.1f} Hz"
                  f" ({row['reason']})")
-    from tnr_air.report import demo_report
-
     if rows:  # none when the pilot stopped the demo during teach
         demo_report(out_dir, taught_xy, rows)
     return {"teach": teach_info, "rows": rows}

@@ -20,13 +20,17 @@ from tnr_air.config import Config
 from tnr_air.control.controller import Controller
 from tnr_air.control.profile import TaughtProfile
 from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
+from tnr_air.exit_codes import Exit, for_signal
 from tnr_air.features import create_extractor
+from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.localizer import Localizer
 from tnr_air.localize.particle_filter import LocalizationMode
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
-from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
+from tnr_air.signals import signal_number
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -46,18 +50,13 @@ def _with_request(decision: SafetyDecision, request) -> tuple[SafetyDecision, bo
 
 
 def _outcome(vehicle: Vehicle, action: Optional[SafetyAction], took_over: bool) -> str:
-    """What the vehicle did after a console request, in words (from its telemetry)."""
-    try:
-        tel = vehicle.telemetry()
-        alt = f", altitude {round(tel.altitude_m, 1) + 0.0:.1f} m" if tel.altitude_m is not None else ""  # no -0.0
-        state = "on the ground" if not tel.flying else "flying"
-    except Exception as exc:  # the report must not fail the stop
-        alt, state = "", f"telemetry unavailable ({exc})"
+    """What the vehicle did after a console request, in words."""
+    where = vehicle_state(vehicle)
     if took_over:
-        return f"hover sent once, tnr-air stopped commanding; {state}{alt}"
+        return f"hover sent once, tnr-air stopped commanding; {where}"
     if action is SafetyAction.LAND:
-        return f"landed: {state}{alt}"
-    return f"{action.value if action else 'stopped'}: tnr-air stopped commanding; {state}{alt}"
+        return f"landed: {where}"
+    return f"{action.value if action else 'stopped'}: tnr-air stopped commanding; {where}"
 
 
 @dataclass
@@ -106,6 +105,16 @@ class RepeatResult:
     final_distance_m: float
     route_length_m: float
     true_path: list = field(default_factory=list)  # simulator only: (x, y) per step
+    signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
+    pilot: bool = False  # the pilot took over (RC override, or the console's PILOT TAKES OVER)
+
+    @property
+    def exit_code(self) -> int:
+        if self.completed:
+            return Exit.OK
+        if self.signal is not None:
+            return for_signal(self.signal)
+        return Exit.PILOT if self.pilot else Exit.FAILED
 
 
 
@@ -116,14 +125,19 @@ class OdometryAlignment:
     tracks, each step pairs the odometry position with the taught position at the estimated distance; a 2-D
     rigid fit (Kabsch) over those pairs maps odometry into the route frame. Until the pairs span
     `min_span_m` (and while not tracking) there is no position and the geofence is not checked. A vehicle that
-    leaves the route shows up as odometry moving away from where the visual localisation says it is."""
+    leaves the route shows up as odometry moving away from where the visual localisation says it is.
+
+    A pair is taken only after the odometry has moved `min_step_m` since the last one: while the vehicle hovers
+    the estimate may still drift along the route (odometry noise), and a pile of pairs that all put one spot on
+    many places of the route would bend the fit."""
 
     def __init__(self, node_distances_m: np.ndarray, node_poses: np.ndarray, min_span_m: float = 4.0,
-                 window: int = 400):
+                 window: int = 400, min_step_m: float = 0.2):
         self.d = np.asarray(node_distances_m, float)
         self.xy = np.asarray(node_poses, float)[:, :2]
         self.min_span_m = min_span_m
         self.window = window
+        self.min_step_m = min_step_m
         self._odo: list[np.ndarray] = []
         self._route: list[np.ndarray] = []
 
@@ -132,7 +146,7 @@ class OdometryAlignment:
 
     def position(self, tracking: bool, distance_m: float, odo_xy) -> Optional[tuple[float, float]]:
         p = np.asarray(odo_xy, float)[:2]
-        if tracking:
+        if tracking and (not self._odo or np.linalg.norm(p - self._odo[-1]) >= self.min_step_m):
             self._odo.append(p)
             self._route.append(self.route_xy(distance_m))
             del self._odo[:-self.window], self._route[:-self.window]
@@ -154,13 +168,17 @@ class OdometryAlignment:
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
            backend: str = "sim", rng: Optional[np.random.Generator] = None,
-           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None) -> RepeatResult:
+           on_step: Optional[Callable[[StepInfo], None]] = None, requests=None,
+           start_on_switch: bool = False) -> RepeatResult:
     """Repeat `route` on a connected `vehicle`. Stops at the end of the route, on a terminal safety action
     (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`.
 
     `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every step; "land" lands and
     ends the flight, "take_over" sends hover once and stops commanding (no landing); `done(request, outcome)`
-    reports what the vehicle did."""
+    reports what the vehicle did.
+
+    `start_on_switch` (MAVLink): instead of taking off, wait until the pilot, flying by hand, selects
+    GUIDED/OFFBOARD or raises `mavlink.start_channel`; the pilot-override rules apply from then on."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
     localizer = Localizer.for_route(route, cfg, rng)
@@ -170,7 +188,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
     # the geofence needs a position in the taught frame, which dead reckoning from an arbitrary start lacks
     odometry = create_odometry(cfg.odometry)
-    clock, simulated = vehicle_clock(vehicle)
+    loop = FlightClock(vehicle, period_s, max_seconds)
+    clock = loop.clock
     flight_log = FlightLogWriter(log_path) if log_path else None
     if flight_log:
         flight_log.route(route.distances, route.poses()[:, :2])
@@ -180,23 +199,27 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     last_cmd = VelocityCommand.zero()
     last_seq = None
     prev_odo = None
-    steps = 0
-    wall0 = time.monotonic()
     reason, completed = "", False
     match_sim, dx, dy, n_cand = 0.0, None, None, 0
     true_path = []
-    t_start = None
     last_action: Optional[SafetyAction] = None
     acted_on = None  # the console request pending when the flight ended
     took_over = False  # the console's PILOT TAKES OVER (not the RC override) ended it
+    stopped_by = None  # the signal that ended the flight
     try:
-        if takeoff:
+        # on the ground: refused without a camera; the network's first run and the stage-1 index are paid for
+        # before the takeoff, so that the first step in the air is not seconds late
+        localizer.recognizer.recognize(extractor.extract(first_frame(vehicle).image), top_k=1)
+        if start_on_switch:
+            vehicle.await_pilot_start(cfg.mavlink.start_channel, cfg.mavlink.start_channel_high_us)
+        elif takeoff:
             vehicle.takeoff()
-        t_start = clock()
+        t_start = loop.start()
         while True:
             now = clock()
-            if max_seconds is not None and now - t_start > max_seconds:
-                reason = f"time limit {max_seconds:.0f} s"
+            over = loop.time_up(now)
+            if over:
+                reason = over
                 break
             stage_ms = {}
             tel = vehicle.telemetry()
@@ -250,7 +273,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                             match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
                             decision.clamped, n_cand, stage_ms, tel.battery_pct, tel.altitude_m, tel.link_ok,
                             pf.particles, true_pose, frame.image if new_frame else None)
-            steps += 1
+            loop.count_tick()
             if flight_log:
                 jpeg = None
                 if new_frame and frame.seq % flight_log.image_every == 0:
@@ -259,31 +282,32 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 flight_log.step(info.record(), jpeg)
             if on_step is not None:
                 on_step(info)
-            if decision.action in TERMINAL:
-                reason = "; ".join(decision.reasons) or decision.action.value
-                break
+            # reaching the end is success whatever the end action (hover, or a LAND decision)
             if any(r.startswith("end of the route") for r in decision.reasons):
                 completed, reason = True, "end of the route"
                 break
-            if not simulated:
-                time.sleep(max(0.0, period_s - (clock() - now)))
-    except KeyboardInterrupt:
-        reason = "interrupted (Ctrl-C)"
+            if decision.action in TERMINAL:
+                reason = "; ".join(decision.reasons) or decision.action.value
+                break
+            loop.pace(now)
+    except KeyboardInterrupt as exc:
+        reason, stopped_by = interrupted_reason(exc), signal_number(exc)
     finally:
-        try:
-            # the pilot or the autopilot has the vehicle after a hand-back or an override: command nothing
-            if last_action not in (SafetyAction.HAND_BACK, SafetyAction.PILOT):
-                vehicle.hover()
-                if vehicle.telemetry().flying and (reason != "end of the route" or cfg.safety.end_action == "land"):
-                    vehicle.land()
-            elif took_over:
-                vehicle.hover()  # once, so that the vehicle holds still while the pilot takes the sticks
-        except Exception:
-            log.exception("repeat: stopping the vehicle failed")
+        # after a hand-back or an override the autopilot or the pilot has the vehicle: command nothing, except
+        # the one hover of a console take-over, so that the vehicle holds still while the pilot takes the sticks
+        if last_action is SafetyAction.HAND_BACK:
+            try:
+                vehicle.hand_back(reason)
+            except Exception:
+                log.exception("repeat: handing the vehicle back failed")
+        elif last_action is not SafetyAction.PILOT:
+            bring_to_rest(vehicle, land=not completed or cfg.safety.end_action == "land", who="repeat")
+        elif took_over:
+            bring_to_rest(vehicle, land=False, who="repeat")
         if acted_on is not None:
             requests.done(acted_on, _outcome(vehicle, last_action, took_over))
         if flight_log:
             flight_log.close()
-    seconds = (clock() - t_start) if t_start is not None else 0.0
-    return RepeatResult(completed, reason, steps, seconds, steps / max(time.monotonic() - wall0, 1e-9),
-                        float(pf.estimate().distance_m), route_length, true_path)
+    return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
+                        float(pf.estimate().distance_m), route_length, true_path, stopped_by,
+                        last_action is SafetyAction.PILOT)

@@ -88,7 +88,7 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     axes[0].plot(t, col("distance_m"), label="estimate")
     truth = [s.get("true_pose") for s in steps]
     if data["route"] is not None and all(p is not None for p in truth):
-        from tnr_air.demo import PathProgress, PathRef
+        from tnr_air.eval.path import PathProgress, PathRef
 
         progress = PathProgress(PathRef(np.array(data["route"]["xy_m"])))
         axes[0].plot(t, [progress.update(p[:2]) for p in truth], "k-", alpha=0.4, lw=2,

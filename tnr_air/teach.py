@@ -8,19 +8,22 @@ pilot's "land" the loop stops the vehicle, lands it and closes the route, which 
 from __future__ import annotations
 
 import logging
-import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional, Protocol
 
 from tnr_air.config import Config
+from tnr_air.control.safety import clamp_command
+from tnr_air.exit_codes import Exit, for_signal
 from tnr_air.features import create_extractor
+from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
 from tnr_air.odometry import create_odometry
-from tnr_air.odometry.base import Pose
+from tnr_air.odometry.telemetry import flown_command
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
 from tnr_air.route.upgrade import ensure_route_index
-from tnr_air.vehicles.base import Vehicle, VelocityCommand, vehicle_clock
+from tnr_air.signals import signal_number
+from tnr_air.values import VelocityCommand
+from tnr_air.vehicles.base import Vehicle
 from tnr_air.vpr.global_descriptor import pooled_descriptor
 from tnr_air.vpr.hos import HistogramOfShifts
 
@@ -75,31 +78,20 @@ class TeachResult:
     completed: bool
     reason: str = ""
     node_distances_m: list[float] = field(default_factory=list)
+    signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
 
-
-def clamp_command(cmd: VelocityCommand, cfg: Config) -> VelocityCommand:
-    """The platform's limits (safety section) applied to a pilot command; NaN becomes 0."""
-    s = cfg.safety
-
-    def c(v: float, lo: float, hi: float) -> float:
-        return min(max(v, lo), hi) if math.isfinite(v) else 0.0
-
-    yaw = math.radians(s.max_yaw_rate_deg_s)
-    return VelocityCommand(c(cmd.forward_m_s, -s.max_backward_m_s, s.max_forward_m_s),
-                           c(cmd.right_m_s, -s.max_lateral_m_s, s.max_lateral_m_s),
-                           c(cmd.down_m_s, -s.max_vertical_m_s, s.max_vertical_m_s),
-                           c(cmd.yaw_rate_rad_s, -yaw, yaw))
-
+    @property
+    def exit_code(self) -> int:
+        """0 for a finished route of 2 nodes or more; a signal's code when one stopped the flight (the route
+        recorded so far is kept and valid)."""
+        if self.signal is not None:
+            return for_signal(self.signal)
+        return Exit.OK if self.completed and self.nodes >= 2 else Exit.FAILED
 
 
 def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool) -> str:
-    """What the vehicle did after a console request, in words (from its telemetry)."""
-    try:
-        tel = vehicle.telemetry()
-        where = ("on the ground" if not tel.flying else "flying") + \
-            (f", altitude {round(tel.altitude_m, 1) + 0.0:.1f} m" if tel.altitude_m is not None else "")  # no -0.0
-    except Exception as exc:  # the report must not fail the stop
-        where = f"telemetry unavailable ({exc})"
+    """What the vehicle did after a console request, in words."""
+    where = vehicle_state(vehicle)
     if passive:
         return f"recording stopped (the pilot flies with the transmitter); {where}"
     if hand_over:
@@ -116,8 +108,8 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
 
     The vehicle takes off first and lands at the end. `passive=True` (a MAVLink vehicle the pilot flies with
     the RC transmitter) sends nothing to the vehicle at all: no takeoff, no setpoints, no landing; tnr-air
-    only records, with odometry from the vehicle's telemetry. Simulated vehicles (with a `clock()`) run as fast as they can; real
-    ones are paced at `period_s`.
+    only records, with odometry from the vehicle's telemetry. Simulated vehicles (with a `clock()`) run as fast
+    as they can; real ones are paced at `period_s`.
 
     `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every tick; "land" finishes as
     the pilot's own land does, "take_over" sends hover once and ends without landing (the route is kept);
@@ -126,19 +118,20 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     odometry = create_odometry(cfg.odometry)
     policy = CapturePolicy(cfg.route.capture)
     hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor)) if store_node_shifts else None
-    clock, simulated = vehicle_clock(vehicle)
+    loop = FlightClock(vehicle, period_s, max_seconds)
+    clock = loop.clock
     meta = RouteMetadata.from_setup(cfg, extractor, odometry_source=cfg.odometry.source)
     status = TeachStatus()
     completed, reason = False, ""
     node_distances: list[float] = []
     t0 = clock()
-    ticks = 0
-    wall0 = time.monotonic()
     prev_feats = None
     writer = RouteWriter.create(route_path, meta, cfg.route.storage)
     last_est = None
     acted_on = None  # the console request that ended the flight
     hand_over = False  # the pilot took over: hover once, no landing
+    stopped_by = None  # the signal that ended the flight
+    prev_tel = None  # passive teaching: the previous telemetry, for the yaw rate flown
 
     def capture(sample, est, cmd) -> bool:
         """Store the current frame as the next node; False when there is no frame."""
@@ -152,7 +145,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
             r = hos.compare(feats, [prev_feats])[0]
             if r.has_shift:
                 shift = NodeShift(r.dx, r.dy, r.similarity)
-        idx = writer.add_node(distance_m=est.distance_m, time_s=est.stamp_s - t0, pose=Pose(*est.pose.as_tuple()),
+        idx = writer.add_node(distance_m=est.distance_m, time_s=est.stamp_s - t0, pose=est.pose,
                               command=cmd, image=frame.image, features=feats,
                               global_descriptor=pooled_descriptor(feats), shift_from_previous=shift)
         status.last_spacing_m = est.distance_m - (node_distances[-1] if node_distances else 0.0)
@@ -163,14 +156,15 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
         return True
 
     try:
+        extractor.extract(first_frame(vehicle).image)  # refused on the ground without a camera; warms the network
         if takeoff and not passive:
             vehicle.takeoff()
-        t_start = clock()
+        loop.start()
         while True:
             now = clock()
-            if max_seconds is not None and now - t_start > max_seconds:
-                reason = f"time limit {max_seconds:.0f} s"
-                completed = True
+            over = loop.time_up(now)
+            if over:
+                completed, reason = True, over
                 break
             pc = pilot.next_command(now)
             if pc is None or pc.land:
@@ -186,40 +180,36 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
                 vehicle.emergency_stop()
                 reason = "emergency stop"
                 break
-            cmd = clamp_command(pc.velocity, cfg)
+            cmd = clamp_command(pc.velocity, cfg.safety)
             if not passive:
                 vehicle.send_velocity(cmd)
             tel = vehicle.telemetry()
+            if passive:  # the pilot flies with the transmitter: the route's profile is what the vehicle flew
+                cmd, prev_tel = flown_command(tel, prev_tel), tel
             est = last_est = odometry.update(clock(), cmd, tel)
             writer.add_command(est.stamp_s - t0, est.distance_m, cmd)
             sample = CaptureSample(est.distance_m, est.pose.yaw_rad, est.stamp_s)
             if policy.decide(sample).capture and capture(sample, est, cmd):
                 policy.mark_captured(sample)
-            ticks += 1
-            status.nodes, status.distance_m, status.seconds = len(writer), est.distance_m, now - t_start
+            status.nodes, status.distance_m, status.seconds = len(writer), est.distance_m, loop.elapsed_s(now)
             status.battery_pct = tel.battery_pct
             status.altitude_m, status.link_ok, status.command = tel.altitude_m, tel.link_ok, cmd
-            status.loop_hz = ticks / max(time.monotonic() - wall0, 1e-9)
+            loop.count_tick()
+            status.loop_hz = loop.loop_hz
             if on_status is not None:
                 on_status(status)
-            if not simulated:
-                time.sleep(max(0.0, period_s - (clock() - now)))
+            loop.pace(now)
         # the route ends where the flight ended, not at the last spacing-driven node
         if completed and last_est is not None and node_distances and \
                 last_est.distance_m - node_distances[-1] >= 0.25 * cfg.route.capture.min_spacing_m:
             capture(CaptureSample(last_est.distance_m, last_est.pose.yaw_rad, last_est.stamp_s), last_est,
                     VelocityCommand.zero())
-    except KeyboardInterrupt:
-        reason = "interrupted (Ctrl-C)"
+    except KeyboardInterrupt as exc:
+        reason, stopped_by = interrupted_reason(exc), signal_number(exc)
         completed = True  # what was recorded is a valid, shorter route
     finally:
-        try:
-            if not passive:
-                vehicle.hover()  # after a take-over, the one hover before the pilot flies
-                if vehicle.telemetry().flying and not hand_over:
-                    vehicle.land()
-        except Exception:  # landing must not hide the original error nor lose the route
-            log.exception("teach: stopping the vehicle failed")
+        if not passive:  # after a take-over, the one hover before the pilot flies
+            bring_to_rest(vehicle, land=not hand_over, who="teach")
         if acted_on is not None:
             requests.done(acted_on, _outcome(vehicle, hand_over, passive))
         writer.close(complete=completed and len(writer) >= 2)
@@ -230,4 +220,4 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     if len(node_distances) < 2:
         log.warning("teach: only %d node(s) recorded; a route needs at least 2 to be repeated", len(node_distances))
     return TeachResult(Path(route_path), len(node_distances), node_distances[-1] if node_distances else 0.0,
-                       status.seconds, status.loop_hz, completed, reason, node_distances)
+                       status.seconds, status.loop_hz, completed, reason, node_distances, stopped_by)

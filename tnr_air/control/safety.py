@@ -21,7 +21,8 @@ HOVER/STOP > FLY) and every rule that fired is named in `reasons`:
       a clock that is not finite or goes backwards              HOVER; LAND after stale_land_after_s
     localisation lost                                           HOVER; LAND after lost_land_after_s
     geofence: farther than geofence_m from the taught path      HOVER for geofence_hover_s, then LAND (latched)
-    end of the route (distance >= end - end_margin_m)           end_action: HOVER or LAND, latched
+    end of the route (distance >= end - end_margin_m, on fresh
+      inputs only: a stale camera cannot place it there)        end_action: HOVER or LAND, latched
     otherwise                                                   FLY
 
 FLY commands are clamped to max_forward/backward/lateral/vertical speed and max yaw rate; inside the altitude
@@ -42,7 +43,7 @@ import numpy as np
 
 from tnr_air.config import SafetyConfig
 from tnr_air.control.geofence import RouteCorridor
-from tnr_air.vehicles.base import Telemetry, VelocityCommand
+from tnr_air.values import Telemetry, VelocityCommand
 
 
 class SafetyAction(enum.Enum):
@@ -83,6 +84,18 @@ class SafetyDecision:
     def sends_command(self) -> bool:
         """Whether the loop should send `command` to the vehicle this cycle."""
         return self.action in (SafetyAction.FLY, SafetyAction.HOVER, SafetyAction.STOP)
+
+
+def clamp_command(cmd: VelocityCommand, cfg: SafetyConfig) -> VelocityCommand:
+    """The platform's limits applied to a pilot's command (teaching, a baseline); NaN becomes 0."""
+    def c(v: float, lo: float, hi: float) -> float:
+        return min(max(v, lo), hi) if math.isfinite(v) else 0.0
+
+    yaw = cfg.max_yaw_rate_rad_s
+    return VelocityCommand(c(cmd.forward_m_s, -cfg.max_backward_m_s, cfg.max_forward_m_s),
+                           c(cmd.right_m_s, -cfg.max_lateral_m_s, cfg.max_lateral_m_s),
+                           c(cmd.down_m_s, -cfg.max_vertical_m_s, cfg.max_vertical_m_s),
+                           c(cmd.yaw_rate_rad_s, -yaw, yaw))
 
 
 def _finite(value) -> Optional[float]:
@@ -174,7 +187,8 @@ class SafetyLayer:
             self._lost_since_s = None
 
         fired += self._geofence(inputs, now, reasons)
-        fired += self._route_end(inputs, reasons)
+        if not stale:  # the end of the route is where localisation says it is: only on fresh inputs
+            fired += self._route_end(inputs, reasons)
 
         action = max(fired, key=_SEVERITY.__getitem__, default=SafetyAction.FLY)
         if action is not SafetyAction.FLY:

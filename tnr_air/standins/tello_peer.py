@@ -6,6 +6,9 @@
 - After 'streamon', an H.264 (Annex B) stream, encoded with PyAV/libx264, goes in 1460-byte datagrams to the
   client's video port; the camera is rendered from the simulated pose by `frame_source(pose)`.
 - As the real Tello: it lands by itself after `auto_land_s` without any command.
+- What real Tellos' video does in the field: `video=False` answers 'streamon' with 'ok' and sends nothing (a
+  Tello whose video link is down); `video_delay_s` sends each frame that much after it was rendered (the stream
+  lags 0.3-4 s outdoors); `garbled_datagrams` sends that many datagrams of noise at the start of each stream.
 
 State units as the Tello sends them: angles in degrees, vgx/vgy/vgz in dm/s (start-heading NED, z down),
 h and tof in cm, bat in percent, time in seconds of motor run.
@@ -25,9 +28,10 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from tnr_air.sim.geometry import Pose
-from tnr_air.vehicles.peers.flight import PeerUav
-from tnr_air.vehicles.peers.scene import PanoramaScene
+from tnr_air.values import Pose
+from tnr_air.standins.base import StandIn
+from tnr_air.standins.flight import PeerUav
+from tnr_air.standins.scene import PanoramaScene
 
 log = logging.getLogger(__name__)
 
@@ -35,12 +39,13 @@ VIDEO_DATAGRAM_BYTES = 1460
 TAKEOFF_HEIGHT_M = 0.8
 
 
-class TelloPeer:
+class TelloPeer(StandIn):
     def __init__(self, *, host: str = "127.0.0.1", command_port: int = 0, client_state_port: int = 8890,
                  client_video_port: int = 11111, frame_source: Optional[Callable[[Pose], np.ndarray]] = None,
                  video_width: int = 320, video_height: int = 240, video_fps: int = 30, battery_pct: float = 90.0,
                  rc_full_m_s: float = 1.0, rc_full_yaw_deg_s: float = 100.0, climb_m_s: float = 1.0,
-                 auto_land_s: float = 15.0, max_lifetime_s: float = 120.0, uav: Optional[PeerUav] = None):
+                 auto_land_s: float = 15.0, max_lifetime_s: float = 120.0, uav: Optional[PeerUav] = None,
+                 video: bool = True, video_delay_s: float = 0.0, garbled_datagrams: int = 0):
         self.uav = uav or PeerUav("tello")
         self.frame_source = frame_source or PanoramaScene(video_width, video_height)
         self.video_width, self.video_height, self.video_fps = video_width, video_height, video_fps
@@ -52,13 +57,15 @@ class TelloPeer:
         self.max_lifetime_s = max_lifetime_s
         self.client_state_port = client_state_port
         self.client_video_port = client_video_port
+        self.video = video
+        self.video_delay_s = video_delay_s
+        self.garbled_datagrams = garbled_datagrams
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, command_port))
         self._sock.settimeout(0.05)
         self._out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # state and video
         self.address = self._sock.getsockname()
-        self._stop = threading.Event()
         self._silent = threading.Event()  # link loss: nothing goes out
         self._client_ip: Optional[str] = None
         self._sdk_mode = False
@@ -70,22 +77,11 @@ class TelloPeer:
         self.commands: list[str] = []  # every command received, in order (tests look at it)
         self.rc_history: list[tuple[int, int, int, int]] = []
         self.unheard: list[bytes] = []
-        self._threads = [threading.Thread(target=f, name=f"tello-peer-{f.__name__}", daemon=True)
-                         for f in (self._command_loop, self._physics_loop, self._video_loop)]
+        super().__init__("tello-peer", [self._command_loop, self._physics_loop, self._video_loop], max_lifetime_s)
 
     # --- control from the test -----------------------------------------------------------------------------
 
-    def start(self) -> "TelloPeer":
-        self._started_t = time.monotonic()
-        for t in self._threads:
-            t.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        for t in self._threads:
-            if t.is_alive() and t is not threading.current_thread():
-                t.join(timeout=2.0)
+    def _close(self) -> None:
         self._sock.close()
         self._out.close()
 
@@ -104,16 +100,7 @@ class TelloPeer:
     def stream_on(self) -> bool:
         return self._stream_on
 
-    def __enter__(self) -> "TelloPeer":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
     # --- protocol ------------------------------------------------------------------------------------------
-
-    def _alive(self) -> bool:
-        return not self._stop.is_set() and time.monotonic() - self._started_t < self.max_lifetime_s
 
     def _command_loop(self) -> None:
         while self._alive():
@@ -244,10 +231,12 @@ class TelloPeer:
                 f"agx:0.00;agy:0.00;agz:-1000.00;\r\n")
 
     def _physics_loop(self) -> None:
-        dt = 0.02
-        next_state_t = time.monotonic()
+        period = 0.02
+        next_state_t = last_t = time.monotonic()
         while self._alive():
             t0 = time.monotonic()
+            dt = min(0.1, t0 - last_t)  # the time that really passed (a loaded machine runs late), at most 0.1 s
+            last_t = t0
             self.uav.step(dt)
             if self._flying:
                 self._motor_time_s += dt
@@ -262,7 +251,7 @@ class TelloPeer:
                     self._out.sendto(self.state_line().encode("ascii"), (self._client_ip, self.client_state_port))
                 except OSError:
                     pass
-            time.sleep(max(0.0, dt - (time.monotonic() - t0)))
+            time.sleep(max(0.0, period - (time.monotonic() - t0)))
 
     # --- video ---------------------------------------------------------------------------------------------
 
@@ -284,23 +273,31 @@ class TelloPeer:
         codec = None
         pts = 0
         period = 1.0 / self.video_fps
+        backlog: list[tuple[float, bytes]] = []  # (when to send, datagram): the stream's lag
+        noise = np.random.default_rng(7)
         while self._alive():
             t0 = time.monotonic()
-            if not (self._stream_on and self._client_ip) or self._silent.is_set():
+            if not (self._stream_on and self._client_ip and self.video) or self._silent.is_set():
                 codec = None  # a new stream starts with a keyframe
+                backlog.clear()
                 time.sleep(0.05)
                 continue
             if codec is None:
                 codec = self._new_encoder()
+                backlog += [(t0, noise.integers(0, 256, VIDEO_DATAGRAM_BYTES, dtype=np.uint8).tobytes())
+                            for _ in range(self.garbled_datagrams)]
             rgb = self.frame_source(self.uav.pose())
             frame = av.VideoFrame.from_ndarray(rgb, format="rgb24").reformat(format="yuv420p")
             frame.pts = pts
             pts += 1
             for packet in codec.encode(frame):
                 data = bytes(packet)
-                for i in range(0, len(data), VIDEO_DATAGRAM_BYTES):
-                    try:
-                        self._out.sendto(data[i: i + VIDEO_DATAGRAM_BYTES], (self._client_ip, self.client_video_port))
-                    except OSError:
-                        return
+                backlog += [(t0 + self.video_delay_s, data[i: i + VIDEO_DATAGRAM_BYTES])
+                            for i in range(0, len(data), VIDEO_DATAGRAM_BYTES)]
+            now = time.monotonic()
+            while backlog and backlog[0][0] <= now:
+                try:
+                    self._out.sendto(backlog.pop(0)[1], (self._client_ip, self.client_video_port))
+                except OSError:
+                    return
             time.sleep(max(0.0, period - (time.monotonic() - t0)))

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import threading
 
-from tnr_air.sim.geometry import Pose
 from tnr_air.sim.vehicle import Dynamics, VehicleModel, preset, with_overrides
-from tnr_air.vehicles.base import VelocityCommand
+from tnr_air.values import Pose, VelocityCommand
 
 
 class PeerUav:
@@ -30,6 +29,8 @@ class PeerUav:
             self._cmd = VelocityCommand(forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
 
     def step(self, dt_s: float) -> None:
+        if dt_s <= 0:
+            return
         with self._lock:
             model = self._model
             cmd = self._cmd if self.motors_on else VelocityCommand.zero()
