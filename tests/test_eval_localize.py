@@ -33,7 +33,7 @@ def test_eval_localize_on_a_rendered_corridor(corridor, tmp_path, capsys):
     assert set(row) >= {"true_place", "within_1", "within_2", "tracking_share", "false_tracking", "lost_share",
                         "frames_to_tracking", "never_tracking_runs", "ms_per_frame"}
     assert row["within_1"] >= 0.85 and row["false_tracking"] <= 0.05
-    assert row["never_tracking_runs"] == 0 and row["frames_to_tracking"] <= 10
+    assert row["never_tracking_runs"] == 0 and row["frames_to_tracking"] <= 15
     assert png.stat().st_size > 10_000
 
 

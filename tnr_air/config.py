@@ -500,9 +500,10 @@ class LocalizeConfig:
     motion_noise_m: float = 0.03  # ... plus this much (1 sigma) per predict() call
     # scores are HoS similarity / the node's impostor level: 1 is what unrelated images score
     score_exponent: float = 2.0  # likelihood = max(score, 1) ** exponent; an unscored node counts as 1
-    evidence_score_none: float = 1.5  # agreement: a score at or below this is no evidence for the place ...
-    evidence_score_full: float = 3.0  # ... at or above this full evidence (linear between)
-    agreement_smoothing: float = 0.2  # weight of the newest frame in the running agreement (part of confidence)
+    evidence_score_none: float = 1.35  # agreement: a score at or below this is no evidence for the place ...
+    evidence_score_full: float = 2.5  # ... at or above this full evidence (linear between)
+    agreement_smoothing: float = 0.2  # weight of the newest frame in the running agreement (part of confidence) ...
+    agreement_fall_smoothing: float = 0.05  # ... and while the agreement falls
     blind_decay: float = 0.02  # the agreement shrinks by this share per frame without information (black frame)
     min_peak_score: float = 0.0  # a frame whose best score is at or below this carries no information
     resample_ess_fraction: float = 0.5  # resample when the effective sample size drops below this share
@@ -530,6 +531,7 @@ class LocalizeConfig:
                "must exceed evidence_score_none")
         _check(self.min_peak_score >= 0, f"{key}.min_peak_score", "must be >= 0")
         _check(0 < self.agreement_smoothing <= 1, f"{key}.agreement_smoothing", "must be in (0, 1]")
+        _check(0 < self.agreement_fall_smoothing <= 1, f"{key}.agreement_fall_smoothing", "must be in (0, 1]")
         _check(0 <= self.blind_decay < 1, f"{key}.blind_decay", "must be in [0, 1)")
         _check(0 < self.resample_ess_fraction <= 1, f"{key}.resample_ess_fraction", "must be in (0, 1]")
         _check(self.mode_window_m > 0, f"{key}.mode_window_m", "must be positive")

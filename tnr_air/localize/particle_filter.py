@@ -30,8 +30,9 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
 - Estimate: the weighted mean of the particles within +-mode_window_m of the densest spot of the cloud (the
   window holding the most weight), so a second mode does not pull the estimate into the gap between them.
 - Confidence = concentration * agreement. Concentration: the share of weight within +-confidence_window_m of
-  the estimate. Agreement: a running mean (agreement_smoothing) over informative frames of the evidence at the
-  cloud before the update. The evidence of a place is its score divided by its impostor level, mapped from
+  the estimate. Agreement: a running mean over informative frames of the evidence at the cloud before the
+  update, weighing the newest frame by agreement_smoothing while it rises and by agreement_fall_smoothing while
+  it falls (quick to trust a place that stands out, slow to drop on a weak stretch between nodes). The evidence of a place is its score divided by its impostor level, mapped from
   evidence_score_none (no evidence) to evidence_score_full (full evidence) and clipped to [0, 1]: how far the
   place the filter believes in stands out against unrelated images. It is absolute: where the route does not
   exist, no place stands out, and the filter never becomes confident however compact its cloud; a compact cloud
@@ -245,8 +246,10 @@ class ParticleFilter:
         cfg = self.cfg
         evidence = np.clip((ratio - cfg.evidence_score_none) / (cfg.evidence_score_full - cfg.evidence_score_none),
                            0.0, 1.0)
-        alpha = cfg.agreement_smoothing
-        self._agreement = (1.0 - alpha) * self._agreement + alpha * float(np.dot(self._weights, evidence))
+        # quick to rise when a place stands out, slower to fall on a weak stretch (between nodes, at night)
+        seen = float(np.dot(self._weights, evidence))
+        alpha = cfg.agreement_smoothing if seen >= self._agreement else cfg.agreement_fall_smoothing
+        self._agreement = (1.0 - alpha) * self._agreement + alpha * seen
         # While places far apart compete (not tracking), the likelihood is the score over the impostor level:
         # generic texture that matches everything a little must not outweigh the true place. Within the tracking
         # window the competitors are neighbours, whose levels differ by their texture, not by where the vehicle
