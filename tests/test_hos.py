@@ -166,3 +166,24 @@ def test_two_neighbours_vote_for_the_second_best_match_too():
     two = HistogramOfShifts(HosConfig(neighbours=2, min_similarity=0.0)).compare(query, [refs])[0]
     assert two.dx == pytest.approx(25.0, abs=0.5) and two.dy == pytest.approx(-6.0, abs=0.5)
     assert two.peak_votes > 2 * mutual.peak_votes
+
+
+@pytest.mark.parametrize("cpu_has_bf16", [False, True])
+def test_the_default_matching_does_not_depend_on_the_cpu(monkeypatch, cpu_has_bf16):
+    """The default configuration computes in float32 whether or not the CPU has native bfloat16, so it gives the
+    same votes everywhere (torch's CPU probe is the only thing replaced: it says what this CPU cannot show)."""
+    import torch
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: cpu_has_bf16)
+    rng = np.random.default_rng(21)
+    refs = [random_features(rng, n=200) for _ in range(5)]
+    query = shifted(refs[3], 9.0, -4.0, keep=0.8, rng=rng)
+    hos = HistogramOfShifts(HosConfig())
+    assert hos.dtype == torch.float32
+    exact = HistogramOfShifts(HosConfig(precision="float32")).compare(query, refs)
+    assert [(r.similarity, r.dx, r.dy) for r in hos.compare(query, refs)] == [(r.similarity, r.dx, r.dy)
+                                                                             for r in exact]
+    assert int(np.argmax([r.similarity for r in exact])) == 3
+    # "auto" follows the CPU: this is what the default no longer does
+    auto = HistogramOfShifts(HosConfig(precision="auto"))
+    assert auto.dtype == (torch.bfloat16 if cpu_has_bf16 else torch.float32)
