@@ -352,7 +352,10 @@ def test_closed_loop_repeat_follows_the_taught_path_and_hovers_at_its_end():
     dt = 0.1
     lap = TaughtLap(dt)
     rng = np.random.default_rng(0)
-    pf = ParticleFilter(lap.node_d, LocalizeConfig(), np.random.default_rng(1))
+    # what an unrelated image scores against each node (the mean of the distractors' scores below): the scale the
+    # filter's confidence is measured on
+    levels = np.full(lap.node_d.size, 0.1)
+    pf = ParticleFilter(lap.node_d, LocalizeConfig(), np.random.default_rng(1), levels)
     ctrl = Controller(TaughtProfile(lap.command_d, lap.command_t, lap.command_v, lap.node_d), FX, FY,
                       ControlConfig(yaw_gain_per_s=1.0))
     safety = SafetyLayer(SafetyConfig(geofence_m=3.0, max_forward_m_s=1.5), corridor=RouteCorridor(
