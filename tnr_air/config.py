@@ -130,7 +130,9 @@ class HosConfig:
     # None: the extractor's default
     neighbours: Optional[int] = None
     refine_radius_px: float = 8.0
-    precision: Literal["auto", "float32", "bfloat16"] = "auto"  # descriptor matmul; auto = bf16 where native
+    # descriptor matmul. float32 (default) gives the same votes on every CPU; auto takes bfloat16 where the CPU
+    # or GPU has it natively (faster there, a few pairs of 101 differ on grief-seasons); bfloat16 forces it
+    precision: Literal["auto", "float32", "bfloat16"] = "float32"
 
     def for_extractor(self, extractor: str) -> "HosConfig":
         """This config with the unset matching keys filled in with `extractor`'s defaults."""
@@ -157,7 +159,9 @@ class VprConfig:
     """Two-stage place recognition."""
 
     top_k: int = 50
-    global_descriptor: Literal["pooled"] = "pooled"
+    # stage 1: VLAD over a vocabulary learned from the route (stored in it), or the pooled grid descriptor
+    global_descriptor: Literal["vlad", "pooled"] = "vlad"
+    vlad_words: int = 64  # VLAD vocabulary size (the vector has words x descriptor-dimension values)
     exact_search_max: int = 20000  # above this many nodes, stage 1 uses an approximate (HNSW) index
     # stage 2 ranks by HoS similarity divided by the node's mean similarity to this many other map images (more
     # than `impostor_gap` nodes away): a node full of generic texture (foliage) scores high against anything.
@@ -167,6 +171,7 @@ class VprConfig:
 
     def validate(self, key: str) -> None:
         _check(self.top_k >= 1, f"{key}.top_k", "must be at least 1")
+        _check(2 <= self.vlad_words <= 1024, f"{key}.vlad_words", "must be in [2, 1024]")
         _check(self.impostor_samples >= 0, f"{key}.impostor_samples", "must be >= 0")
         _check(self.impostor_gap >= 0, f"{key}.impostor_gap", "must be >= 0")
         _check(self.exact_search_max >= 1, f"{key}.exact_search_max", "must be at least 1")
@@ -494,11 +499,12 @@ class LocalizeConfig:
     particles: int = 1000
     motion_noise_fraction: float = 0.1  # odometry error (1 sigma) as a share of each distance increment ...
     motion_noise_m: float = 0.03  # ... plus this much (1 sigma) per predict() call
-    score_exponent: float = 2.0  # likelihood ~ (normalised score) ** exponent; > 1 sharpens
-    score_floor: float = 0.05  # likelihood of a node without a score (outside the candidates); never 0
-    reference_frames: int = 100  # scores are normalised by max(the frame's best, a reference): the ...
-    reference_quantile: float = 0.75  # ... this quantile of the best scores of the last reference_frames frames
-    agreement_smoothing: float = 0.2  # weight of the newest frame in the running agreement (part of confidence)
+    # scores are HoS similarity / the node's impostor level: 1 is what unrelated images score
+    score_exponent: float = 2.0  # likelihood = max(score, 1) ** exponent; an unscored node counts as 1
+    evidence_score_none: float = 1.35  # agreement: a score at or below this is no evidence for the place ...
+    evidence_score_full: float = 2.5  # ... at or above this full evidence (linear between)
+    agreement_smoothing: float = 0.2  # weight of the newest frame in the running agreement (part of confidence) ...
+    agreement_fall_smoothing: float = 0.05  # ... and while the agreement falls
     blind_decay: float = 0.02  # the agreement shrinks by this share per frame without information (black frame)
     min_peak_score: float = 0.0  # a frame whose best score is at or below this carries no information
     resample_ess_fraction: float = 0.5  # resample when the effective sample size drops below this share
@@ -521,11 +527,12 @@ class LocalizeConfig:
         _check(self.motion_noise_fraction >= 0, f"{key}.motion_noise_fraction", "must be >= 0")
         _check(self.motion_noise_m >= 0, f"{key}.motion_noise_m", "must be >= 0")
         _check(self.score_exponent > 0, f"{key}.score_exponent", "must be positive")
-        _check(0 < self.score_floor < 1, f"{key}.score_floor", "must be in (0, 1)")
+        _check(self.evidence_score_none >= 0, f"{key}.evidence_score_none", "must be >= 0")
+        _check(self.evidence_score_full > self.evidence_score_none, f"{key}.evidence_score_full",
+               "must exceed evidence_score_none")
         _check(self.min_peak_score >= 0, f"{key}.min_peak_score", "must be >= 0")
-        _check(self.reference_frames >= 1, f"{key}.reference_frames", "must be at least 1")
-        _check(0 <= self.reference_quantile <= 1, f"{key}.reference_quantile", "must be in [0, 1]")
         _check(0 < self.agreement_smoothing <= 1, f"{key}.agreement_smoothing", "must be in (0, 1]")
+        _check(0 < self.agreement_fall_smoothing <= 1, f"{key}.agreement_fall_smoothing", "must be in (0, 1]")
         _check(0 <= self.blind_decay < 1, f"{key}.blind_decay", "must be in [0, 1)")
         _check(0 < self.resample_ess_fraction <= 1, f"{key}.resample_ess_fraction", "must be in (0, 1]")
         _check(self.mode_window_m > 0, f"{key}.mode_window_m", "must be positive")

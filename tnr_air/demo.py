@@ -19,7 +19,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from tnr_air.config import Config, load_config
-from tnr_air.eval.path import PathRef
+from tnr_air.eval.path import PathProgress, PathRef
 from tnr_air.report import demo_report
 from tnr_air.route import RouteMap
 from tnr_air.sim.pilot import pose_along
@@ -103,11 +103,13 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
     sc = dataclasses.replace(scenario, lighting=lighting)
     vehicle = SimVehicle(sc, start=Pose(start.x_m, start.y_m, start.z_m, start.yaw_rad), world=world)
     ref = PathRef(taught_xy)
+    progress = PathProgress(ref)
     series = {"t": [], "est_m": [], "true_m": [], "dev_m": [], "mode": [], "xy": []}
 
     def record(info):
         if info.true_pose is not None:
-            dev, s_true = ref.project(info.true_pose[:2])
+            dev = ref.project(info.true_pose[:2])[0]  # from any part of the taught path
+            s_true = progress.update(info.true_pose[:2])
             series["t"].append(info.t_s)
             series["est_m"].append(info.distance_m)
             series["true_m"].append(s_true)

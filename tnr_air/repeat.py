@@ -30,13 +30,13 @@ from tnr_air.features import create_extractor
 from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.lateral import LateralEstimate, LateralEstimator, known_velocity
-from tnr_air.localize.particle_filter import LocalizationMode, ParticleFilter
+from tnr_air.localize.localizer import Localizer
+from tnr_air.localize.particle_filter import LocalizationMode
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
 from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle
-from tnr_air.vpr.recognizer import PlaceRecognizer
 
 log = logging.getLogger(__name__)
 
@@ -211,13 +211,11 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     GUIDED/OFFBOARD or raises `mavlink.start_channel`; the pilot-override rules apply from then on."""
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
-    # the filter weighs particles by the raw similarities, so the impostor ranking would only cost time here
-    recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(cfg.features.extractor),
-                                 rank_by_impostor=False)
-    pf = ParticleFilter(route.distances, cfg.localize, rng)
+    localizer = Localizer.for_route(route, cfg, rng)
+    pf = localizer.pf
     profile = TaughtProfile.from_route(route, cfg.control.profile_window_m)
     controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control, kind=cfg.platform.kind)
-    lateral = LateralEstimator(route, cfg.camera, recognizer.hos, cfg.lateral) \
+    lateral = LateralEstimator(route, cfg.camera, localizer.recognizer.hos, cfg.lateral) \
         if controller.lateral_mode != "off" else None
     lat: Optional[LateralEstimate] = None
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
@@ -246,7 +244,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     try:
         # on the ground: refused without a camera; the network's first run and the stage-1 index are paid for
         # before the takeoff, so that the first step in the air is not seconds late
-        recognizer.recognize(extractor.extract(first_frame(vehicle).image), top_k=1)
+        localizer.recognizer.recognize(extractor.extract(first_frame(vehicle).image), top_k=1)
         if start_on_switch:
             vehicle.await_pilot_start(cfg.mavlink.start_channel, cfg.mavlink.start_channel_high_us)
         elif takeoff:
@@ -262,7 +260,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             tel = vehicle.telemetry()
             odo = odometry.update(now, last_cmd, tel)
             if prev_odo is not None:  # flying back, the vehicle moves towards the start
-                pf.predict((odo.distance_m - prev_odo) * (-1.0 if reverse else 1.0))
+                localizer.predict((odo.distance_m - prev_odo) * (-1.0 if reverse else 1.0))
             prev_odo = odo.distance_m
             frame = vehicle.latest_frame()
             new_frame = frame is not None and frame.seq != last_seq
@@ -271,20 +269,14 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 t0 = time.perf_counter()
                 feats = extractor.extract(frame.image)
                 t1 = time.perf_counter()
-                candidates = pf.candidate_nodes()
-                matches = recognizer.recognize(feats, candidates)
-                t2 = time.perf_counter()
-                est = pf.update({m.node: m.similarity for m in matches if m.similarity > 0})
-                t3 = time.perf_counter()
-                n_cand = len(matches)
-                by_node = {m.node: m for m in matches}
-                m = by_node.get(est.node_index)
-                if m is None:  # the nearest node was not compared (e.g. stage 1 did not rank it)
-                    m = recognizer.recognize(feats, [est.node_index])[0]
-                match_sim, dx, dy = m.similarity, m.dx, m.dy
-                stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": 1e3 * (t2 - t1), "filter": 1e3 * (t3 - t2)}
+                located = localizer.step(feats)
+                est, m = located.estimate, located.match
+                n_cand = len(located.matches)
+                match_sim, dx, dy = (m.similarity, m.dx, m.dy) if m is not None else (0.0, None, None)
+                stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": located.recognize_ms,
+                            "filter": located.filter_ms}
             else:
-                est = pf.estimate()
+                est = localizer.estimate()
             tracking = est.mode is LocalizationMode.TRACKING
             if lateral is not None:
                 t_lateral = time.perf_counter()

@@ -20,6 +20,7 @@ from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_
 from tnr_air.odometry import create_odometry
 from tnr_air.odometry.telemetry import flown_command
 from tnr_air.route import CapturePolicy, CaptureSample, NodeShift, RouteMetadata, RouteWriter
+from tnr_air.route.upgrade import ensure_route_index
 from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle
@@ -212,6 +213,10 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
         if acted_on is not None:
             requests.done(acted_on, _outcome(vehicle, hand_over, passive))
         writer.close(complete=completed and len(writer) >= 2)
+    if completed and len(node_distances) >= 2:
+        # the levels need the whole route (each node against a sample spread along all of it); an interrupted
+        # teach has none until repeat or `tnr-air route upgrade` makes them
+        ensure_route_index(route_path, cfg)
     if len(node_distances) < 2:
         log.warning("teach: only %d node(s) recorded; a route needs at least 2 to be repeated", len(node_distances))
     return TeachResult(Path(route_path), len(node_distances), node_distances[-1] if node_distances else 0.0,

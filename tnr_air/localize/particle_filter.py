@@ -8,31 +8,37 @@ stage 1 over the whole route).
 
 Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
 - Start: particles uniform over the whole route (the vehicle may start anywhere on it).
-- Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; particles stay
-  on the route (clipped to its first and last node).
-- Measurement: a frame's scores are normalised, n = score / max(the frame's best score, reference), where the
-  reference is the reference_quantile of the best scores of the last reference_frames informative frames (what
-  a good match scores lately; a quantile, so that a few outlier frames do not set it), so a frame that matches
-  nothing well does not look like a perfect match. n is
-  interpolated linearly between the two nodes around each particle (a node without a score has n = 0), and the
-  particle's weight is multiplied by score_floor + (1 - score_floor) * n ** score_exponent. The floor keeps
-  every weight positive, so a frame that matches no particle cannot collapse the cloud to all zeros, and a
-  particle outside the compared nodes is down-weighted, not killed. A frame with no usable score (black frame,
-  no matches) carries no information and leaves the weights alone.
+- Motion: x += delta + N(0, sigma), sigma = motion_noise_fraction * |delta| + motion_noise_m; a particle
+  moved past either end of the route is drawn again uniformly over it (a guess that has left the route).
+- Measurement: the scores are HoS similarities, and each node's impostor level (what unrelated images score
+  against it) is known. A score is interpolated linearly between the two places around each particle, a place
+  without a score, or scoring below its level, counting as scoring its level. The particle's weight is
+  multiplied by likelihood ** score_exponent (relative to the cloud's best, in (0, 1], for the numbers' sake),
+  where the likelihood is the score divided by the interpolated impostor level while not TRACKING (places far
+  apart compete: generic texture that matches everything a little must not outweigh the true place), and the
+  raw score while TRACKING (the candidate window's neighbours compete: the similarity falls off smoothly away
+  from a node, while the neighbours' levels differ by their texture). Either way a frame that matches nothing
+  better than unrelated images do changes nothing. A frame with no usable score (black frame, no matches)
+  carries no information and leaves the weights alone.
 - Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
 - Recovery: while confidence is below reseed_below_confidence, each informative update re-seeds a share of the
   particles (reseed_fraction); on becoming LOST a larger share (lost_reseed_fraction). Of the re-seeded
-  particles, reseed_at_scores go to the nodes this frame scored (drawn in proportion to their likelihood,
-  within +-mode_window_m), the rest uniformly over the route. Seeding at the scores makes a global fix as
-  quick on a 100 km route as on a 100 m one, where uniform particles alone would lie 100 m apart.
+  particles, reseed_at_scores go to the nodes this frame scored above the impostor level (drawn in proportion
+  to their likelihood, within +-mode_window_m), the rest uniformly over the route. Seeding at the scores makes
+  a global fix as quick on a 100 km route as on a 100 m one, where uniform particles alone would lie 100 m
+  apart.
 - Estimate: the weighted mean of the particles within +-mode_window_m of the densest spot of the cloud (the
   window holding the most weight), so a second mode does not pull the estimate into the gap between them.
 - Confidence = concentration * agreement. Concentration: the share of weight within +-confidence_window_m of
-  the estimate. Agreement: a running mean (agreement_smoothing) over informative frames of the cloud's mean n
-  before the update, i.e. how well the frames match where the filter thinks it is. A compact cloud in the wrong
-  place (the vehicle was moved, or the route looks different now) thus loses confidence and goes LOST. Frames
-  without information leave the weights alone and shrink the agreement by blind_decay, so confidence cannot
-  rise on them and a long blind stretch ends in LOST.
+  the estimate. Agreement: a running mean over informative frames of the evidence at the cloud before the
+  update, weighing the newest frame by agreement_smoothing while it rises and by agreement_fall_smoothing while
+  it falls (quick to trust a place that stands out, slow to drop on a weak stretch between nodes). The evidence of a place is its score divided by its impostor level, mapped from
+  evidence_score_none (no evidence) to evidence_score_full (full evidence) and clipped to [0, 1]: how far the
+  place the filter believes in stands out against unrelated images. It is absolute: where the route does not
+  exist, no place stands out, and the filter never becomes confident however compact its cloud; a compact cloud
+  in the wrong place (the vehicle was moved) loses confidence and goes LOST. Frames without information leave
+  the weights alone and shrink the agreement by blind_decay, so confidence cannot rise on them and a long blind
+  stretch ends in LOST.
 
 Cost per frame is O(P log P + P log N) (sort of the particles, binary searches on the node distances): it
 never builds an array as long as the route, so tracking costs the same on any route length.
@@ -55,6 +61,7 @@ from tnr_air.config import LocalizeConfig
 # filterpy walks the cumulative sum until it passes each sample position and does not clamp its last value to 1;
 # a sum that rounds to just below 1 would run past the end, so weights are scaled up by this before resampling.
 _RESAMPLE_ROUNDING_MARGIN = 1e-9
+_MAX_SCORE = 1e6  # scores above this count as this (a score of 10 is already certain)
 
 
 class LocalizationMode(enum.Enum):
@@ -74,11 +81,13 @@ class Estimate:
 
 class ParticleFilter:
     """Particle filter along a route. `distances_m` are the nodes' distances along the route (RouteMap.distances:
-    non-decreasing; nodes captured on the spot share a distance). `rng` makes runs reproducible, except for the
-    resampling offset, which filterpy draws from numpy's global generator."""
+    non-decreasing; nodes captured on the spot share a distance). `impostor_levels`: each node's impostor level
+    (what unrelated images score against it); the scores given to `update` are then HoS similarities. Without
+    it the scores are taken as already divided by the levels (a level of 1 everywhere). `rng` makes runs
+    reproducible, except for the resampling offset, which filterpy draws from numpy's global generator."""
 
     def __init__(self, distances_m, cfg: Optional[LocalizeConfig] = None,
-                 rng: Optional[np.random.Generator] = None):
+                 rng: Optional[np.random.Generator] = None, impostor_levels=None):
         self.cfg = cfg if cfg is not None else LocalizeConfig()
         self._rng = rng if rng is not None else np.random.default_rng()
         d = np.asarray(distances_m, dtype=float)
@@ -98,12 +107,28 @@ class ParticleFilter:
         # Nodes captured on the spot share one distance: the filter sees them as one place and takes the best of
         # their scores. Built once, O(N); nothing per frame is O(N).
         self._places_m, self._place_of_node = np.unique(d, return_inverse=True)
+        # each place's impostor level (the mean of its nodes'): what an unrelated image scores there
+        if impostor_levels is None:
+            self._place_level = np.ones(self._places_m.size)
+        else:
+            levels = np.asarray(impostor_levels, dtype=float)
+            if levels.shape != d.shape or not (np.isfinite(levels).all() and (levels > 0).all()):
+                raise ValueError(f"impostor_levels must be {d.size} positive finite values, one per node")
+            self._place_level = (np.bincount(self._place_of_node, levels)
+                                 / np.bincount(self._place_of_node).astype(float))
         self._start_m = float(d[0])
         self._end_m = float(d[-1])
         self._last_scores: dict[int, float] = {}
         self.restart()
 
     # -- public API --------------------------------------------------------------------------------------------
+    @property
+    def node_distances(self) -> np.ndarray:
+        """(N,) the nodes' distances along the route, metres (read-only view)."""
+        view = self._distances.view()
+        view.flags.writeable = False
+        return view
+
     @property
     def route_length_m(self) -> float:
         return self._end_m - self._start_m
@@ -134,8 +159,6 @@ class ParticleFilter:
         self._mode = LocalizationMode.INITIALISING
         self._streak = 0  # consecutive updates meeting the condition of the next mode change
         self._last_scores = {}
-        self._recent_peaks = np.zeros(self.cfg.reference_frames)  # ring buffer of informative frames' best scores
-        self._n_peaks = 0
         self._agreement = 0.0  # running mean of how well frames match the cloud
         self._cached: Optional[Estimate] = None
 
@@ -148,13 +171,21 @@ class ParticleFilter:
         self._positions += delta
         if sigma > 0:
             self._positions += self._rng.normal(0.0, sigma, self._positions.size)
-        np.clip(self._positions, self._start_m, self._end_m, out=self._positions)
+        # a particle moved past either end is a guess that has left the route: it is drawn again uniformly, with
+        # an average particle's weight. Clipping would pile such guesses up on the end node, whose spike then
+        # looks like the densest spot of an uncertain cloud.
+        off = (self._positions < self._start_m) | (self._positions > self._end_m)
+        if off.any():
+            self._positions[off] = self._rng.uniform(self._start_m, self._end_m, int(off.sum()))
+            self._weights[off] = 1.0 / self._weights.size
+            self._weights /= self._weights.sum()
         self._cached = None
 
     def update(self, scores: Mapping[int, float]) -> Estimate:
-        """Weigh the particles by this frame's place-recognition scores {node_index: similarity >= 0}.
+        """Weigh the particles by this frame's place-recognition scores {node_index: HoS similarity >= 0} (divided
+        by the node's impostor level when the filter was built without the levels).
 
-        Nodes left out score the floor. Non-finite scores are ignored and negative ones count as 0; an empty
+        Nodes left out score their impostor level. Non-finite scores are ignored and negative ones count as 0; an empty
         mapping, or one whose best score is at most `min_peak_score`, carries no information (a black frame):
         the weights stay, the mode logic still runs. A node index outside the route is an error."""
         table = self._weigh(scores)
@@ -196,31 +227,47 @@ class ParticleFilter:
 
     # -- measurement -------------------------------------------------------------------------------------------
     def _weigh(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
-        """Multiply the weights by the frame's likelihood. Returns the frame's (places, normalised scores), or
-        None when the frame carries no information."""
+        """Multiply the weights by the frame's likelihood. Returns the frame's (places, scores), or None when the
+        frame carries no information."""
         table = self._place_scores(scores)
         if table is None:
             return None
-        places, normalised = table
+        places, best = table
         x = self._positions
         m = self._places_m
+        level = self._place_level
         j = np.clip(np.searchsorted(m, x, side="right") - 1, 0, m.size - 2)
         t = np.clip((x - m[j]) / (m[j + 1] - m[j]), 0.0, 1.0)
-        n = (1.0 - t) * self._lookup(places, normalised, j) + t * self._lookup(places, normalised, j + 1)
-        alpha = self.cfg.agreement_smoothing
-        self._agreement = (1.0 - alpha) * self._agreement + alpha * float(np.dot(self._weights, n))
-        floor = self.cfg.score_floor
-        w = self._weights * (floor + (1.0 - floor) * n ** self.cfg.score_exponent)
+        # a place without a score, or scoring below its impostor level, counts as scoring its level
+        at_j = np.maximum(self._lookup(places, best, j, level[j]), level[j])
+        at_k = np.maximum(self._lookup(places, best, j + 1, level[j + 1]), level[j + 1])
+        s = (1.0 - t) * at_j + t * at_k
+        ratio = s / ((1.0 - t) * level[j] + t * level[j + 1])  # >= 1: how far this place stands out
+        cfg = self.cfg
+        evidence = np.clip((ratio - cfg.evidence_score_none) / (cfg.evidence_score_full - cfg.evidence_score_none),
+                           0.0, 1.0)
+        # quick to rise when a place stands out, slower to fall on a weak stretch (between nodes, at night)
+        seen = float(np.dot(self._weights, evidence))
+        alpha = cfg.agreement_smoothing if seen >= self._agreement else cfg.agreement_fall_smoothing
+        self._agreement = (1.0 - alpha) * self._agreement + alpha * seen
+        # While places far apart compete (not tracking), the likelihood is the score over the impostor level:
+        # generic texture that matches everything a little must not outweigh the true place. Within the tracking
+        # window the competitors are neighbours, whose levels differ by their texture, not by where the vehicle
+        # is: there the raw similarity, which falls off smoothly away from a node, is the better likelihood.
+        if self._mode is LocalizationMode.TRACKING:
+            likelihood = s
+        else:
+            likelihood = ratio
+        w = self._weights * (likelihood / likelihood.max()) ** cfg.score_exponent
         total = w.sum()
-        if not (total > 0 and math.isfinite(total)):  # cannot happen with a positive floor; never divide by 0
+        if not (total > 0 and math.isfinite(total)):  # cannot happen: every factor is positive; never divide by 0
             w = np.ones_like(w)
             total = w.sum()
         self._weights = w / total
         return table
 
     def _place_scores(self, scores: Mapping[int, float]) -> Optional[tuple[np.ndarray, np.ndarray]]:
-        """(sorted place indices, their normalised scores) for the scored nodes, or None for an uninformative
-        frame."""
+        """(sorted place indices, their scores) for the scored nodes, or None for an uninformative frame."""
         if not scores:
             return None
         n_nodes = self._distances.size
@@ -235,30 +282,22 @@ class ParticleFilter:
                 raise ValueError(f"scores: node {i} is not on the route (nodes 0..{n_nodes - 1})")
             nodes[k] = i
             values[k] = float(value)
-        values = np.where(np.isfinite(values), np.maximum(values, 0.0), 0.0)
+        # a huge score is as good as certain; capped so that its power stays finite
+        values = np.where(np.isfinite(values), np.clip(values, 0.0, _MAX_SCORE), 0.0)
         peak = values.max()
         if peak <= 0 or peak <= self.cfg.min_peak_score:
             return None
-        reference = max(peak, self._reference(peak))
         self._last_scores = {int(i): float(v) for i, v in zip(nodes, values)}
         places, slot = np.unique(self._place_of_node[nodes], return_inverse=True)
         best = np.zeros(places.size)
-        np.maximum.at(best, slot, values / reference)  # nodes sharing a place: the best one counts
+        np.maximum.at(best, slot, values)  # nodes sharing a place: the best one counts
         return places, best
 
-    def _reference(self, peak: float) -> float:
-        """Record this frame's best score; return what a good match scores lately (a high quantile of recent
-        frames' best scores, this one included)."""
-        self._recent_peaks[self._n_peaks % self._recent_peaks.size] = peak
-        self._n_peaks += 1
-        recent = self._recent_peaks[: min(self._n_peaks, self._recent_peaks.size)]
-        return float(np.quantile(recent, self.cfg.reference_quantile))
-
     @staticmethod
-    def _lookup(places: np.ndarray, table: np.ndarray, query: np.ndarray) -> np.ndarray:
-        """The table's value for each queried place, 0 for a place without a score."""
+    def _lookup(places: np.ndarray, table: np.ndarray, query: np.ndarray, default) -> np.ndarray:
+        """The table's value for each queried place, `default` for a place without a score."""
         pos = np.minimum(np.searchsorted(places, query), places.size - 1)
-        return np.where(places[pos] == query, table[pos], 0.0)
+        return np.where(places[pos] == query, table[pos], default)
 
     # -- resampling, recovery, mode ----------------------------------------------------------------------------
     def _resample_if_degenerate(self) -> None:
@@ -281,8 +320,9 @@ class ParticleFilter:
         fresh = self._rng.uniform(self._start_m, self._end_m, k)
         k_scored = int(round(self.cfg.reseed_at_scores * k)) if table is not None else 0
         if k_scored:
-            places, normalised = table
-            p = normalised ** self.cfg.score_exponent
+            places, best = table
+            # only places that beat an impostor, in proportion to their likelihood ratio
+            p = np.maximum(best / self._place_level[places], 1.0) ** self.cfg.score_exponent - 1.0
             if p.sum() > 0:
                 pick = self._rng.choice(places.size, size=k_scored, p=p / p.sum())
                 win = self.cfg.mode_window_m

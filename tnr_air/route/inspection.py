@@ -37,7 +37,9 @@ def summarize(route: RouteMap) -> dict:
         "descriptor_encoding": storage.get("descriptor_encoding", "?"),
         "global_descriptor": m.global_descriptor,
         "created_utc": m.created_utc,
-        "schema_version": m.schema_version,
+        "schema_version": route.version,
+        "impostor_levels": route.impostor_levels() is not None,
+        "vlad": route.vlad() is not None,
         "size_bytes": size,
         "bytes_per_node": size / len(route) if len(route) else None,
     }
@@ -99,6 +101,18 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
             except RouteError as exc:
                 report.problems.append(str(exc))
             report.nodes_checked += 1
+        try:
+            # damaged values raise; a missing part is only a note (teaching or `route upgrade` makes it)
+            parts = {"impostor levels": ("impostor", route.impostor_levels()), "VLAD": ("vlad", route.vlad())}
+            for what, (key, part) in parts.items():
+                if part is None and key in route.info:
+                    report.problems.append(f"route index: {what} settings are stored but not one value per node")
+            missing = [what for what, (key, part) in parts.items() if part is None and key not in route.info]
+            if missing:
+                report.notes.append(f"no route index ({', '.join(missing)}; schema 1 or an interrupted teach): "
+                                    "`tnr-air route upgrade` stores it")
+        except RouteError as exc:
+            report.problems.append(str(exc))
         try:
             c = route.commands()
             if not (np.isfinite(c.time_s).all() and np.isfinite(c.distance_m).all() and np.isfinite(c.velocity).all()):
