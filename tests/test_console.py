@@ -372,6 +372,8 @@ def test_browser_live_repeat_then_land(short_route, browser, tmp_path):
         first = float(_wait(browser, lambda d: _data(d, "distance"), 10, "an estimate"))
         _wait(browser, lambda d: abs(float(_data(d, "distance") or first) - first) > 0.05, 40,
               "the estimate to move")
+        # far enough along that the flight back lasts (it ends within safety.end_margin_m of the start)
+        _wait(browser, lambda d: float(_data(d, "distance") or 0.0) > 2.5, 40, "the vehicle 2.5 m along")
         browser.save_screenshot(str(tmp_path / "console-repeat.png"))
         assert browser.find_element(By.ID, "lateral").text not in ("", "-")  # the offset from the path
         assert not browser.find_element(By.ID, "return").get_attribute("disabled")
