@@ -31,16 +31,20 @@ class LatencyMeasurement:
     frames: int
 
 
+def shrink(image: np.ndarray) -> np.ndarray:
+    """`image` resized to WORK_WIDTH wide (at least 8 rows), as the lag is measured on it."""
+    h, w = image.shape[:2]
+    return cv2.resize(image, (WORK_WIDTH, max(8, int(round(h * WORK_WIDTH / w)))), interpolation=cv2.INTER_AREA)
+
+
 def image_yaw_angles(frames: Sequence[tuple[float, np.ndarray]], fx_px: float) -> tuple[np.ndarray, np.ndarray]:
     """(stamps, yaw angle in rad since the first frame, positive right): the shifts between consecutive frames
     (stamp, RGB image), summed."""
     times, angles = [], []
     prev = None
     for stamp, image in frames:
-        h, w = image.shape[:2]
-        scale = WORK_WIDTH / w
-        grey = cv2.resize(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), (WORK_WIDTH, max(8, int(round(h * scale)))),
-                          interpolation=cv2.INTER_AREA).astype(np.float32)
+        scale = WORK_WIDTH / image.shape[1]
+        grey = cv2.cvtColor(shrink(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
         if prev is None:
             times.append(stamp)
             angles.append(0.0)
@@ -125,8 +129,7 @@ class LatencyTracker:
         self.last: Optional[LatencyMeasurement] = None
 
     def add_frame(self, arrival_s: float, image: np.ndarray) -> None:
-        h, w = image.shape[:2]
-        small = cv2.resize(image, (WORK_WIDTH, max(8, int(round(h * WORK_WIDTH / w)))), interpolation=cv2.INTER_AREA)
+        small = shrink(image)
         with self._lock:
             self._frames.append((arrival_s, small))
             while self._frames and arrival_s - self._frames[0][0] > self.window_s:

@@ -20,12 +20,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Optional
 
-import cv2
 import numpy as np
 
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle, VehicleError, wait_until
-from tnr_air.vehicles.latency import WORK_WIDTH, measure_latency
+from tnr_air.vehicles.latency import WORK_WIDTH, measure_latency, shrink
 
 log = logging.getLogger(__name__)
 
@@ -273,10 +272,7 @@ class FlightRecorder:
             f = self.vehicle.latest_frame()
             if f is not None and f.seq != self._last_seq:
                 self._last_seq = f.seq
-                h, w = f.image.shape[:2]
-                small = cv2.resize(f.image, (WORK_WIDTH, max(8, int(round(h * WORK_WIDTH / w)))),
-                                   interpolation=cv2.INTER_AREA)
-                self.frames.append((f.stamp, small))
+                self.frames.append((f.stamp, shrink(f.image)))
             time.sleep(CONTROL_PERIOD_S)
         return start, values
 
