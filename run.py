@@ -6,7 +6,7 @@
 
 Either sets up the virtual environment first when it is missing or stale (scripts/install.sh: the CPU build of
 torch and everything else; a few minutes), so nothing needs activating. TNR_VENV names another environment
-directory (CI uses .venv-ci).
+directory.
 """
 
 from __future__ import annotations

@@ -4,7 +4,6 @@ page itself in headless Chromium (skipped when /usr/bin/chromium or /usr/bin/chr
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 import logging
 import math
@@ -27,15 +26,8 @@ CHROMEDRIVER = Path("/usr/bin/chromedriver")
 
 # -- a short simulated route ---------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def short_route(tmp_path_factory):
-    from tnr_air.demo import sim_config, teach_route
-    from tnr_air.sim.scenario import load_scenario
-
-    base = load_scenario("default")
-    scenario = dataclasses.replace(base, route=base.route[:3], control_period_s=0.1)
-    cfg = sim_config(scenario)
-    route_path = tmp_path_factory.mktemp("console") / "route.db"
-    teach_route(scenario, cfg, route_path)
+def short_route(short_taught_route):
+    scenario, cfg, route_path, _, _ = short_taught_route
     return scenario, cfg, route_path
 
 

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from tnr_air.config import replace
-from tnr_air.demo import sim_config, teach_route
 from tnr_air.repeat import repeat
 from tnr_air.route import RouteMap
 from tnr_air.sim.scenario import load_scenario
@@ -17,13 +16,9 @@ LAND_AFTER_S = 4.0  # safety.lost_land_after_s for these flights (the default is
 
 
 @pytest.fixture(scope="module")
-def default_route(tmp_path_factory):
+def default_route(short_taught_route):
     """The default scenario's first straight and turn, taught in its own world."""
-    sc = load_scenario("default")
-    sc = dataclasses.replace(sc, route=sc.route[:3], control_period_s=0.1)
-    cfg = sim_config(sc)
-    path = tmp_path_factory.mktemp("teach") / "default.db"
-    teach_route(sc, cfg, path)
+    _, cfg, path, _, _ = short_taught_route
     return cfg, path
 
 

@@ -1,6 +1,5 @@
 """Teach and repeat end to end in the simulator, through the real loops, route file and flight log."""
 
-import dataclasses
 import json
 import os
 import signal
@@ -13,23 +12,19 @@ import pytest
 
 from tnr_air.cli import main
 from tnr_air.config import replace
-from tnr_air.demo import RepeatCase, repeat_case, sim_config, teach_route
+from tnr_air.demo import RepeatCase, repeat_case
 from tnr_air.flightlog import read_flight_log
 from tnr_air.route import RouteError, RouteMap, RouteMetadata
-from tnr_air.sim.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")
-def short_scenario():
-    sc = load_scenario("default")
-    return dataclasses.replace(sc, route=sc.route[:3], control_period_s=0.1)  # 15 m straight, 90 deg turn
+def short_scenario(short_taught_route):
+    return short_taught_route[0]  # 15 m straight, 90 deg turn
 
 
 @pytest.fixture(scope="module")
-def taught(tmp_path_factory, short_scenario):
-    cfg = sim_config(short_scenario)
-    path = tmp_path_factory.mktemp("teach") / "route.db"
-    xy, info = teach_route(short_scenario, cfg, path)
+def taught(short_taught_route):
+    _, cfg, path, xy, info = short_taught_route
     return cfg, path, xy, info
 
 
