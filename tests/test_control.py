@@ -223,6 +223,12 @@ def test_speed_ramps_with_confidence(confidence, factor):
     assert out.command.forward_m_s == pytest.approx(factor * 1.0)
 
 
+def test_a_fix_not_yet_confirmed_is_flown_on_slowly():
+    ctrl = Controller(straight_profile(), FX, FY, ControlConfig(confirm_speed_factor=0.5))
+    assert ctrl.command(40.0, 0.9, 40, 0.0, 0.0, confirming=True).command.forward_m_s == pytest.approx(0.5)
+    assert ctrl.command(40.0, 0.9, 40, 0.0, 0.0).command.forward_m_s == pytest.approx(1.0)
+
+
 # -- no shift -------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("dx, dy", [(None, None), (float("nan"), 0.0), (0.0, float("inf"))])

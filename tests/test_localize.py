@@ -357,3 +357,49 @@ def test_any_scores_keep_the_filter_finite_and_on_the_route(frames):
         assert pf.particles.min() >= d[0] and pf.particles.max() <= d[-1]
         cands = pf.candidate_nodes()
         assert cands is None or 0 < len(cands) <= pf.cfg.candidate_max_nodes
+
+
+def test_a_fix_is_confirmed_only_after_flying_on_it():
+    d = route_distances(200, 21)
+    rng = np.random.default_rng(22)
+    pf = ParticleFilter(d, LocalizeConfig(confirm_distance_m=1.0), np.random.default_rng(23))
+    scores = SceneScores(d, rng)
+    true_m = 40.0
+    while pf.mode is not LocalizationMode.TRACKING:  # hovering at the start: one view, frame after frame
+        est = pf.update(scores(true_m, pf.candidate_nodes()))
+        assert not est.confirmed
+    assert not pf.estimate().confirmed
+    true_m, log = fly(pf, scores, true_m, 3, rng, odometry_scale=1.0)  # 0.75 m flown
+    assert not log[-1][1].confirmed
+    true_m, log = fly(pf, scores, true_m, 40, rng, odometry_scale=1.0)
+    assert all(e.confirmed and e.mode is LocalizationMode.TRACKING for _, e in log[1:])
+
+
+def wrong_place_fix(confirm_distance_m: float) -> tuple[int, float]:
+    """One view that matches node 30 about twice as well as unrelated images do, seen while hovering (a place that
+    looks like the route but is not on it); then the vehicle flies on and the match is gone. Returns the updates
+    from the fix to LOST (capped at 200) and the confidence just after."""
+    d = np.arange(60) * 1.0
+    np.random.seed(25)  # filterpy draws the resampling offset from numpy's global generator
+    cfg = LocalizeConfig(confirm_distance_m=confirm_distance_m)
+    pf = ParticleFilter(d, cfg, np.random.default_rng(24))
+    hover_view = {i: (2.3 if i == 30 else 1.0) for i in range(d.size)}
+    for _ in range(200):
+        if pf.update(hover_view).mode is LocalizationMode.TRACKING:
+            break
+    assert pf.mode is LocalizationMode.TRACKING, "the hovering view should give a (wrong) fix"
+    for k in range(1, 201):
+        pf.predict(0.05)
+        est = pf.update({i: 1.0 for i in pf.candidate_nodes()})  # flying on: nothing matches any more
+        if est.mode is LocalizationMode.LOST:
+            return k, est.confidence
+    return 200, pf.estimate().confidence
+
+
+def test_a_wrong_fix_that_breaks_once_flown_on_is_dropped_at_once():
+    """Without confirmation a fix keeps TRACKING for lost_after_updates frames below lost_confidence; a
+    provisional one is LOST at the first such frame, and its agreement is forgotten."""
+    grace_updates, _ = wrong_place_fix(0.0)
+    quick_updates, confidence_after = wrong_place_fix(1.0)
+    assert quick_updates + LocalizeConfig().lost_after_updates // 2 < grace_updates
+    assert confidence_after == 0.0

@@ -78,15 +78,21 @@ def _cli_repeat_in_the_curved_world(default_route, tmp_path, capsys):
 
 
 def test_the_cli_repeat_in_the_curved_world_goes_nowhere_and_fails(default_route, tmp_path, capsys):
+    """A fix on the hovering view is flown on slowly and breaks: it is never confirmed, and the lost clock that
+    started at take-off lands the vehicle on time."""
     rc, out, steps = _cli_repeat_in_the_curved_world(default_route, tmp_path, capsys)
     assert rc == 1 and "stopped:" in out and "completed" not in out, out
+    assert not any(s["confirmed"] for s in steps)
+    landed = [s["t_s"] for s in steps if s["action"] == "land"]
+    assert landed and LAND_AFTER_S <= landed[0] <= LAND_AFTER_S + 0.5, landed[:1]
     xy = np.array([s["true_pose"][:2] for s in steps])
-    assert np.linalg.norm(xy - xy[0], axis=1).max() < 1.0
+    moved = np.linalg.norm(xy - xy[0], axis=1).max()
+    assert moved < 1.0, f"moved {moved:.2f} m"
 
 
 @pytest.mark.xfail(strict=False, reason="known: at the curved world's repeat start the frame scores 2.0 times the "
                    "matched node's impostor level (a true night start scores 1.5): confidence reaches 0.63 and the "
-                   "filter tracks for a moment before it goes LOST (docs/repeat.md, limits)")
+                   "filter holds an unconfirmed fix, flown on at half speed, until it breaks (docs/repeat.md, limits)")
 def test_the_cli_repeat_in_the_curved_world_never_tracks(default_route, tmp_path, capsys):
     _, out, steps = _cli_repeat_in_the_curved_world(default_route, tmp_path, capsys)
     assert {s["mode"] for s in steps} == {"initialising"}

@@ -170,6 +170,23 @@ def test_found_again_before_the_timeout_flies_on():
     assert s.step(fresh(19.0, localization_lost=True)).action is SafetyAction.LAND
 
 
+def test_a_fix_not_yet_confirmed_flies_but_does_not_stop_the_lost_clock():
+    """Wrong fixes that keep breaking once flown on (TRACKING, LOST, TRACKING...) still end in the landing;
+    a confirmed fix stops the clock."""
+    s = layer()
+    assert s.step(fresh(0.0, localization_lost=True)).action is SafetyAction.HOVER
+    d = s.step(fresh(4.0, localization_unconfirmed=True))
+    assert d.action is SafetyAction.FLY and "localisation not confirmed" in d.reasons
+    assert s.step(fresh(6.0, localization_lost=True)).action is SafetyAction.HOVER
+    assert s.step(fresh(9.0, localization_unconfirmed=True)).action is SafetyAction.FLY
+    assert s.step(fresh(10.0, localization_unconfirmed=True)).action is SafetyAction.LAND
+    confirmed = layer()
+    confirmed.step(fresh(0.0, localization_lost=True))
+    confirmed.step(fresh(4.0, localization_unconfirmed=True))
+    assert confirmed.step(fresh(5.0)).action is SafetyAction.FLY
+    assert confirmed.step(fresh(12.0, localization_lost=True)).action is SafetyAction.HOVER  # a new timer
+
+
 def test_ground_robot_stops_instead_of_hovering_and_landing():
     s = layer(kind="ground")
     assert s.step(fresh(1.0, localization_lost=True)).action is SafetyAction.STOP
@@ -325,8 +342,8 @@ telemetries = st.none() | st.builds(
 positions = st.none() | st.tuples(ANY_FLOAT, ANY_FLOAT) | st.tuples(st.floats(-100, 100), st.floats(-100, 100))
 chaotic_inputs = st.builds(
     SafetyInputs, now_s=ANY_FLOAT | st.floats(0, 1e4), command=commands, telemetry=telemetries,
-    frame_stamp_s=MAYBE_FLOAT, decision_stamp_s=MAYBE_FLOAT, localization_lost=st.booleans(), distance_m=MAYBE_FLOAT,
-    position_xy_m=positions)
+    frame_stamp_s=MAYBE_FLOAT, decision_stamp_s=MAYBE_FLOAT, localization_lost=st.booleans(),
+    localization_unconfirmed=st.booleans(), distance_m=MAYBE_FLOAT, position_xy_m=positions)
 
 
 @st.composite

@@ -519,6 +519,10 @@ class LocalizeConfig:
     lost_confidence: float = 0.25  # TRACKING -> LOST below this confidence ...
     lost_after_updates: int = 20  # ... for this many updates in a row
     lost_reseed_fraction: float = 0.5  # share of the particles re-seeded uniformly on becoming LOST
+    # a fix (TRACKING from INITIALISING or LOST) is only confirmed once the vehicle has flown this far along the
+    # route in TRACKING: until then a confidence below lost_confidence is LOST at once, and the agreement is
+    # forgotten (one view can match a place that is not there; flying on it breaks the match)
+    confirm_distance_m: float = 1.0
     candidate_window_m: float = 3.0  # TRACKING: compare nodes within +-max(this, 2 spread) of the estimate ...
     candidate_max_nodes: int = 21  # ... but at most this many (bounded cost per frame)
 
@@ -544,6 +548,7 @@ class LocalizeConfig:
                "must be in [0, tracking_confidence)")
         _check(self.tracking_after_updates >= 1, f"{key}.tracking_after_updates", "must be at least 1")
         _check(self.lost_after_updates >= 1, f"{key}.lost_after_updates", "must be at least 1")
+        _check(self.confirm_distance_m >= 0, f"{key}.confirm_distance_m", "must be >= 0")
         _check(self.candidate_window_m > 0, f"{key}.candidate_window_m", "must be positive")
         _check(self.candidate_max_nodes >= 3, f"{key}.candidate_max_nodes", "must be at least 3")
 
@@ -618,6 +623,7 @@ class ControlConfig:
     confidence_slow: float = 0.3  # at or below this confidence: low_confidence_speed_factor ...
     confidence_full_speed: float = 0.6  # ... ramping linearly to full speed at this confidence
     low_confidence_speed_factor: float = 0.3  # creep on at low confidence: the next node is what restores it
+    confirm_speed_factor: float = 0.5  # forward speed factor while a fix is not confirmed yet (localize:)
     no_shift_yaw: Literal["feedforward", "zero"] = "feedforward"  # yaw rate when no shift is available
     no_shift_speed_factor: float = 0.5  # forward speed factor when no shift is available
     # the lateral offset from the images (lateral:): strafe (right_m_s), steer (yaw towards the path, for
@@ -643,7 +649,8 @@ class ControlConfig:
                "must exceed turn_slowdown_start_deg_s")
         _check(0 <= self.confidence_slow < self.confidence_full_speed <= 1, f"{key}.confidence_slow",
                "must satisfy 0 <= confidence_slow < confidence_full_speed <= 1")
-        for name in ("turn_speed_factor", "low_confidence_speed_factor", "no_shift_speed_factor"):
+        for name in ("turn_speed_factor", "low_confidence_speed_factor", "no_shift_speed_factor",
+                     "confirm_speed_factor"):
             _check(0 <= getattr(self, name) <= 1, f"{key}.{name}", "must be in [0, 1]")
 
 

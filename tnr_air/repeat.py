@@ -100,6 +100,7 @@ class StepInfo:
     frame: Optional[np.ndarray] = None
     lateral: Optional[LateralEstimate] = None  # the offset from the taught path (right positive) and its std
     reverse: bool = False  # flying the route back to its start
+    confirmed: bool = False  # TRACKING on a fix that has held over localize.confirm_distance_m of flight
 
     def record(self) -> dict:
         c = self.command
@@ -109,7 +110,8 @@ class StepInfo:
                 "yaw_rate_rad_s": c.yaw_rate_rad_s, "action": self.action, "reasons": self.reasons,
                 "clamped": self.clamped, "candidates": self.n_candidates, "stage_ms": self.stage_ms,
                 "battery_pct": self.battery_pct, "altitude_m": self.altitude_m, "link_ok": self.link_ok,
-                "true_pose": self.true_pose, "reverse": self.reverse, **lateral_record(self.lateral)}
+                "true_pose": self.true_pose, "reverse": self.reverse, "confirmed": self.confirmed,
+                **lateral_record(self.lateral)}
 
 
 def lateral_record(lat: Optional[LateralEstimate]) -> dict:
@@ -286,11 +288,14 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             t4 = time.perf_counter()
             position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
                 if cfg.safety.geofence_m else None
-            ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy, lat, reverse)
+            confirming = tracking and not est.confirmed
+            ctrl = controller.command(est.distance_m, est.confidence, est.node_index, dx, dy, lat, reverse,
+                                      confirming)
             decision = safety.step(SafetyInputs(
                 now_s=now, command=ctrl.command, telemetry=tel,
                 frame_stamp_s=frame.stamp if frame is not None else None, decision_stamp_s=now,
-                localization_lost=not tracking, distance_m=est.distance_m if tracking else None,
+                localization_lost=not tracking, localization_unconfirmed=confirming,
+                distance_m=est.distance_m if tracking else None,
                 position_xy_m=position_xy))
             request = requests.pending() if requests is not None else None
             if getattr(request, "value", request) == "return":  # RETURN: not a stop; the flight turns back
@@ -317,7 +322,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             info = StepInfo(now - t_start, est.mode.value, est.distance_m, est.confidence, est.node_index,
                             match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
                             decision.clamped, n_cand, stage_ms, tel.battery_pct, tel.altitude_m, tel.link_ok,
-                            pf.particles, true_pose, frame.image if new_frame else None, lat, reverse)
+                            pf.particles, true_pose, frame.image if new_frame else None, lat, reverse,
+                            est.confirmed)
             loop.count_tick()
             if flight_log:
                 jpeg = None

@@ -204,7 +204,8 @@ def step_state(info) -> dict:
             "battery_pct": _num(info.battery_pct), "altitude_m": _num(info.altitude_m),
             "link_ok": bool(info.link_ok),
             "true_xy_m": [_num(truth[0]), _num(truth[1])] if truth is not None else None,
-            "reverse": bool(getattr(info, "reverse", False)), "lateral": lateral_state(getattr(info, "lateral", None))}
+            "reverse": bool(getattr(info, "reverse", False)), "confirmed": bool(getattr(info, "confirmed", False)),
+            "lateral": lateral_state(getattr(info, "lateral", None))}
 
 
 def lateral_state(lat) -> Optional[dict]:

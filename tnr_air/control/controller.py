@@ -135,11 +135,13 @@ class Controller:
         self.lateral_mode = lateral_mode(self.cfg.lateral_mode, kind)
 
     def command(self, distance_m: float, confidence: float, node_index: Optional[int],
-                dx_px: Optional[float], dy_px: Optional[float], lateral=None, reverse: bool = False) -> ControlOutput:
+                dx_px: Optional[float], dy_px: Optional[float], lateral=None, reverse: bool = False,
+                confirming: bool = False) -> ControlOutput:
         """The command for one frame. `distance_m`, `confidence`, `node_index` come from the localisation
         estimate; (dx_px, dy_px) is the shift of the current image against node `node_index` (None, or
         non-finite, when there is none); `lateral` the fused lateral offset (a LateralEstimate, or None);
-        `reverse`: fly back towards the start of the route."""
+        `reverse`: fly back towards the start of the route; `confirming`: the fix is not confirmed yet (fly on
+        it slowly: a wrong one is broken within a metre)."""
         if not math.isfinite(distance_m):
             raise ValueError(f"distance_m is {distance_m!r}, not a finite distance")
         if not math.isfinite(confidence):
@@ -171,6 +173,8 @@ class Controller:
                        1.0)
         if not has_shift:
             factor *= cfg.no_shift_speed_factor
+        if confirming:
+            factor *= cfg.confirm_speed_factor
         forward = taught_forward * factor * (-1.0 if reverse else 1.0)
 
         yaw_ff = heading_rate_rad_m * forward  # taught heading change per metre at the speed flown now

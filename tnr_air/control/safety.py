@@ -20,6 +20,8 @@ HOVER/STOP > FLY) and every rule that fired is named in `reasons`:
       decision_timeout_s, no command or a non-finite one,
       a clock that is not finite or goes backwards              HOVER; LAND after stale_land_after_s
     localisation lost                                           HOVER; LAND after lost_land_after_s
+    localisation not confirmed (a fix not yet flown on)         FLY, but the lost timer runs on: LAND
+                                                                after lost_land_after_s unless confirmed
     geofence: farther than geofence_m from the taught path      HOVER for geofence_hover_s, then LAND (latched)
     end of the route (distance >= end - end_margin_m, on fresh
       inputs only: a stale camera cannot place it there)        end_action: HOVER or LAND, latched; "return":
@@ -76,6 +78,7 @@ class SafetyInputs:
     frame_stamp_s: Optional[float] = None  # capture time of the newest camera frame
     decision_stamp_s: Optional[float] = None  # when `command` was computed
     localization_lost: bool = False  # the filter is not TRACKING (initialising or lost)
+    localization_unconfirmed: bool = False  # TRACKING on a fix not yet confirmed by flying on it
     distance_m: Optional[float] = None  # the filter's estimate along the route, while tracking
     position_xy_m: Optional[tuple[float, float]] = None  # horizontal position in the taught path's frame
 
@@ -206,6 +209,12 @@ class SafetyLayer:
         if bool(inputs.localization_lost):
             reasons.append("localisation lost")
             fired.append(self._timed("_lost_since_s", now, cfg.lost_land_after_s, "localisation lost", reasons))
+        elif bool(inputs.localization_unconfirmed) and self._lost_since_s is not None:
+            # a fix flown on to confirm it does not stop the clock: a run of wrong fixes still ends in a landing
+            reasons.append("localisation not confirmed")
+            if self._timed("_lost_since_s", now, cfg.lost_land_after_s, "localisation lost", reasons) \
+                    is SafetyAction.LAND:
+                fired.append(SafetyAction.LAND)
         else:
             self._lost_since_s = None
 

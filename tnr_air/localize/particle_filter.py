@@ -39,6 +39,12 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
   in the wrong place (the vehicle was moved) loses confidence and goes LOST. Frames without information leave
   the weights alone and shrink the agreement by blind_decay, so confidence cannot rise on them and a long blind
   stretch ends in LOST.
+- Confirmation: a fix (TRACKING entered from INITIALISING or LOST) is provisional until the particles have moved
+  confirm_distance_m along the route in TRACKING. A hovering vehicle sees one view, frame after frame, and one
+  view can match a place that is not there about as well as a dark view matches its own place; flying on a
+  wrong fix breaks the match within a metre, flying on a true one keeps it. While provisional, a confidence
+  below lost_confidence is LOST at once (no lost_after_updates grace) and the agreement is forgotten, so the
+  next fix has to be earned again from scratch.
 
 Cost per frame is O(P log P + P log N) (sort of the particles, binary searches on the node distances): it
 never builds an array as long as the route, so tracking costs the same on any route length.
@@ -77,6 +83,7 @@ class Estimate:
     mode: LocalizationMode
     node_index: int  # the node nearest distance_m (the one to steer by)
     spread_m: float  # RMS distance of the particles from distance_m
+    confirmed: bool = False  # TRACKING, and the fix has held over confirm_distance_m of flight
 
 
 class ParticleFilter:
@@ -160,6 +167,7 @@ class ParticleFilter:
         self._streak = 0  # consecutive updates meeting the condition of the next mode change
         self._last_scores = {}
         self._agreement = 0.0  # running mean of how well frames match the cloud
+        self._to_confirm_m = 0.0  # TRACKING: distance still to fly before the fix is confirmed
         self._cached: Optional[Estimate] = None
 
     def predict(self, delta_m: float) -> None:
@@ -169,6 +177,8 @@ class ParticleFilter:
             raise ValueError(f"delta_m is {delta_m!r}, not a finite distance")
         sigma = self.cfg.motion_noise_fraction * abs(delta) + self.cfg.motion_noise_m
         self._positions += delta
+        if self._mode is LocalizationMode.TRACKING:
+            self._to_confirm_m = max(0.0, self._to_confirm_m - abs(delta))
         if sigma > 0:
             self._positions += self._rng.normal(0.0, sigma, self._positions.size)
         # a particle moved past either end is a guess that has left the route: it is drawn again uniformly, with
@@ -336,9 +346,12 @@ class ParticleFilter:
         cfg = self.cfg
         if self._mode is LocalizationMode.TRACKING:
             self._streak = self._streak + 1 if confidence < cfg.lost_confidence else 0
-            if self._streak >= cfg.lost_after_updates:
+            provisional = self._to_confirm_m > 0
+            if self._streak >= cfg.lost_after_updates or (provisional and self._streak):
                 self._mode = LocalizationMode.LOST
                 self._streak = 0
+                if provisional:  # the fix did not hold once flown on: earn the next one from scratch
+                    self._agreement = 0.0
                 self._reseed(cfg.lost_reseed_fraction, table)
         else:
             confident = table is not None and confidence >= cfg.tracking_confidence
@@ -346,8 +359,12 @@ class ParticleFilter:
             if self._streak >= cfg.tracking_after_updates:
                 self._mode = LocalizationMode.TRACKING
                 self._streak = 0
+                self._to_confirm_m = cfg.confirm_distance_m
         if self._cached is not None:  # a re-seed above cleared it; else only the mode changed
-            self._cached = dataclasses.replace(self._cached, mode=self._mode)
+            self._cached = dataclasses.replace(self._cached, mode=self._mode, confirmed=self._confirmed())
+
+    def _confirmed(self) -> bool:
+        return self._mode is LocalizationMode.TRACKING and self._to_confirm_m <= 0
 
     # -- estimate ----------------------------------------------------------------------------------------------
     def _compute_estimate(self) -> Estimate:
@@ -369,7 +386,7 @@ class ParticleFilter:
         concentration = min(1.0, max(0.0, float(cum[c_hi] - cum[c_lo])))
         confidence = concentration * min(1.0, max(0.0, self._agreement))
         spread = float(math.sqrt(max(0.0, float(np.dot(ws, (xs - distance) ** 2)))))
-        return Estimate(distance, confidence, self._mode, self._nearest_node(distance), spread)
+        return Estimate(distance, confidence, self._mode, self._nearest_node(distance), spread, self._confirmed())
 
     def _nearest_node(self, distance_m: float) -> int:
         """The node nearest `distance_m`; among nodes sharing that distance, the best-scored one of the last

@@ -133,7 +133,9 @@ function cameraShown(state) {
 function showState(state) {
   if (!state) return;
   if (state.phase && state.phase !== view.phase) setPhase(state.phase);
-  badge("mode", state.mode || "-", state.mode === "tracking" || state.mode === "teaching" ? "ok" : state.mode === "lost" ? "bad" : "warn");
+  const confirming = state.mode === "tracking" && state.confirmed === false;  // a fix not yet flown on
+  badge("mode", confirming ? "tracking (confirming)" : state.mode || "-",
+        (state.mode === "tracking" && !confirming) || state.mode === "teaching" ? "ok" : state.mode === "lost" ? "bad" : "warn");
   badge("confidence", "conf " + fmt(state.confidence, 2));
   badge("distance", fmt(state.distance_m, 1, " m") + (view.route && view.route.distances_m.length && state.mode !== "teaching"
     ? " / " + view.route.distances_m[view.route.distances_m.length - 1].toFixed(1) + " m" : ""));
