@@ -30,6 +30,7 @@ CANDIDATES = {
     "default": {},
     "pooled stage 1": {"vpr": {"global_descriptor": "pooled"}},
     "stage 1 K=25": {"vpr": {"top_k": 25}},
+    "stage 1 K=50": {"vpr": {"top_k": 50}},
     "stage 1 K=75": {"vpr": {"top_k": 75}},
     "raw ranking (no impostor levels)": {"vpr": {"impostor_samples": 0}},
     "mutual matching": {"hos": {"neighbours": 1, "min_similarity": 0.6}},

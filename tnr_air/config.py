@@ -158,7 +158,7 @@ class HosConfig:
 class VprConfig:
     """Two-stage place recognition."""
 
-    top_k: int = 50
+    top_k: int = 60  # grief-seasons: keeps the true place for 97% of queries (95% at 50); docs/vpr.md
     # stage 1: VLAD over a vocabulary learned from the route (stored in it), or the pooled grid descriptor
     global_descriptor: Literal["vlad", "pooled"] = "vlad"
     vlad_words: int = 64  # VLAD vocabulary size (the vector has words x descriptor-dimension values)
@@ -623,7 +623,7 @@ class ControlConfig:
     confidence_slow: float = 0.3  # at or below this confidence: low_confidence_speed_factor ...
     confidence_full_speed: float = 0.6  # ... ramping linearly to full speed at this confidence
     low_confidence_speed_factor: float = 0.3  # creep on at low confidence: the next node is what restores it
-    confirm_speed_factor: float = 0.5  # forward speed factor while a fix is not confirmed yet (localize:)
+    confirm_speed_factor: float = 0.7  # forward speed factor while a fix is not confirmed yet (localize:)
     no_shift_yaw: Literal["feedforward", "zero"] = "feedforward"  # yaw rate when no shift is available
     no_shift_speed_factor: float = 0.5  # forward speed factor when no shift is available
     # the lateral offset from the images (lateral:): strafe (right_m_s), steer (yaw towards the path, for
