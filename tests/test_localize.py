@@ -327,6 +327,27 @@ def test_restart_goes_back_to_a_uniform_cloud():
     assert pf.particles.std() > 20
 
 
+def test_a_run_is_reproducible_from_the_filters_generator_alone():
+    """filterpy draws the resampling offset from numpy's global generator; the filter seeds it from its own and
+    leaves the global state as it was."""
+    d = route_distances(200, 31)
+
+    def run(global_seed=None) -> list[float]:
+        if global_seed is not None:
+            np.random.seed(global_seed)
+        rng = np.random.default_rng(32)
+        pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(33))
+        _, log = fly(pf, SceneScores(d, rng), 10.0, 60, rng)
+        return [e.distance_m for _, e in log]
+
+    assert run(1) == run(2)  # the results do not depend on the global state ...
+    np.random.seed(3)
+    expected = np.random.random()
+    np.random.seed(3)
+    run()
+    assert np.random.random() == expected  # ... and a run leaves it as it was
+
+
 def test_config_rejects_bad_values_naming_the_key():
     with pytest.raises(ConfigError, match="localize.lost_confidence"):
         from_dict(LocalizeConfig, {"tracking_confidence": 0.3, "lost_confidence": 0.5}, "localize")
@@ -380,7 +401,6 @@ def wrong_place_fix(confirm_distance_m: float) -> tuple[int, float]:
     looks like the route but is not on it); then the vehicle flies on and the match is gone. Returns the updates
     from the fix to LOST (capped at 200) and the confidence just after."""
     d = np.arange(60) * 1.0
-    np.random.seed(25)  # filterpy draws the resampling offset from numpy's global generator
     cfg = LocalizeConfig(confirm_distance_m=confirm_distance_m)
     pf = ParticleFilter(d, cfg, np.random.default_rng(24))
     hover_view = {i: (2.3 if i == 30 else 1.0) for i in range(d.size)}

@@ -91,7 +91,7 @@ class ParticleFilter:
     non-decreasing; nodes captured on the spot share a distance). `impostor_levels`: each node's impostor level
     (what unrelated images score against it); the scores given to `update` are then HoS similarities. Without
     it the scores are taken as already divided by the levels (a level of 1 everywhere). `rng` makes runs
-    reproducible, except for the resampling offset, which filterpy draws from numpy's global generator."""
+    reproducible (filterpy's resampling too, seeded from it)."""
 
     def __init__(self, distances_m, cfg: Optional[LocalizeConfig] = None,
                  rng: Optional[np.random.Generator] = None, impostor_levels=None):
@@ -316,7 +316,14 @@ class ParticleFilter:
         if ess >= self.cfg.resample_ess_fraction * n:
             return
         resample = systematic_resample if self.cfg.resampler == "systematic" else stratified_resample
-        index = resample(self._weights * (1.0 + _RESAMPLE_ROUNDING_MARGIN))
+        # filterpy draws its offsets from numpy's global generator: seeded from this filter's own for the call
+        # (and the global state put back), so that a run is reproducible from `rng` alone
+        outside = np.random.get_state()
+        np.random.seed(int(self._rng.integers(2 ** 32)))
+        try:
+            index = resample(self._weights * (1.0 + _RESAMPLE_ROUNDING_MARGIN))
+        finally:
+            np.random.set_state(outside)
         self._positions = self._positions[index]
         self._weights = np.full(n, 1.0 / n)
 
