@@ -92,7 +92,7 @@ def test_the_cli_repeat_in_the_curved_world_goes_nowhere_and_fails(default_route
 
 @pytest.mark.xfail(strict=False, reason="known: at the curved world's repeat start the frame scores 2.0 times the "
                    "matched node's impostor level (a true night start scores 1.5): confidence reaches 0.63 and the "
-                   "filter holds an unconfirmed fix, flown on at half speed, until it breaks (docs/repeat.md, limits)")
+                   "filter holds an unconfirmed fix, flown on slowly, until it breaks (docs/repeat.md, limits)")
 def test_the_cli_repeat_in_the_curved_world_never_tracks(default_route, tmp_path, capsys):
     _, out, steps = _cli_repeat_in_the_curved_world(default_route, tmp_path, capsys)
     assert {s["mode"] for s in steps} == {"initialising"}
