@@ -158,3 +158,38 @@ def test_the_response_fit_reads_a_slow_vehicle_that_was_still_moving_when_the_st
     x = 2.0 + rate * (t - lag) + v0 * lag + np.random.default_rng(0).normal(0, 0.003, t.size)
     measured, fitted_tau, _ = fit_first_order(list(zip(t + 100.0, x)), 100.0)
     assert measured == pytest.approx(rate, abs=0.03) and fitted_tau == pytest.approx(tau, abs=0.25)
+
+
+class _Telemetry:
+    """Yaw readings as a Tello's state stream gives them: the first step's stream stalls for a second (the yaw
+    held, then a jump), the second one flows."""
+
+    def __init__(self):
+        self.holds = 0
+
+    def hold(self, cmd, seconds, sample=None):
+        import numpy as np
+
+        self.holds += 1
+        t = np.arange(0.0, seconds, 0.1)
+        yaw = cmd.yaw_rate_rad_s * t
+        if self.holds == 1:
+            yaw = np.where((t > 0.3) & (t < 1.3), yaw[3], yaw)  # no new state packets for 1 s
+            yaw[t >= 1.3] += 0.5
+        return 100.0, list(zip(t + 100.0, yaw))
+
+
+def test_a_flight_check_step_that_reads_wrong_is_flown_again():
+    """A stalled telemetry stream during one yaw step failed the whole check (31 deg/s read for 20, time
+    constant at the fit's 3 s bound); the step is measured once more, and the note says so."""
+    import math
+
+    from tnr_air.values import VelocityCommand
+    from tnr_air.vehicles.preflight import measured_step
+
+    rec = _Telemetry()
+    rate = math.radians(20.0)
+    step = measured_step(rec, "yaw right", VelocityCommand(yaw_rate_rad_s=rate), rate, None, 2.0, 180 / math.pi,
+                         "deg/s", unwrap=True)
+    assert step.ok and step.measured == pytest.approx(20.0, abs=0.5)
+    assert rec.holds == 3 and "measured twice, the first try read" in step.note  # step, settle, step again

@@ -277,6 +277,25 @@ class FlightRecorder:
         return start, values
 
 
+def measured_step(rec: "FlightRecorder", name: str, cmd: VelocityCommand, commanded: float, sample, step_s: float,
+                  unit_scale: float, unit: str, unwrap: bool = False, settle_s: float = 0.0) -> Step:
+    """Hold `cmd` for `step_s` and fit the response; a step that reads wrong is flown once more (a stall in the
+    telemetry, a gust), and the second reading counts, with the first one in the note."""
+    def once() -> Step:
+        start, samples = rec.hold(cmd, step_s, sample)
+        fit = fit_first_order(_unwrap(samples) if unwrap else samples, start)
+        return _response_step(name, commanded, fit, step_s, unit_scale, unit)
+
+    first = once()
+    if first.ok:
+        return first
+    rec.hold(VelocityCommand.zero(), settle_s)
+    second = once()
+    read = f"{first.measured:.2f}" if first.measured is not None else "nothing"
+    second.note = f"{second.note}; measured twice, the first try read {read}"
+    return second
+
+
 def _response_step(name: str, commanded: float, fit, step_s: float, unit_scale: float, unit: str) -> Step:
     if fit is None:
         return Step(name, False, commanded * unit_scale, None, unit, "no telemetry to measure it")
@@ -303,15 +322,13 @@ def drive_test(vehicle: Vehicle, report: Report, cfg, yaw_rate_deg_s: float, ste
             return None
         return (p[0] - start_xy[0]) * math.cos(heading) + (p[1] - start_xy[1]) * math.sin(heading)
 
-    start, samples = rec.hold(VelocityCommand(forward_m_s=speed_m_s), step_s, along)
-    report.steps.append(_response_step("drive forward", speed_m_s, fit_first_order(samples, start), step_s, 1.0,
-                                       "m/s"))
+    report.steps.append(measured_step(rec, "drive forward", VelocityCommand(forward_m_s=speed_m_s), speed_m_s,
+                                      along, step_s, 1.0, "m/s"))
     yaw = lambda: vehicle.telemetry().yaw_rad  # noqa: E731
     for name, sign in (("turn left", -1.0), ("turn right", 1.0)):
         rate = sign * math.radians(yaw_rate_deg_s)
-        start, samples = rec.hold(VelocityCommand(yaw_rate_rad_s=rate), step_s, yaw)
-        report.steps.append(_response_step(name, rate, fit_first_order(_unwrap(samples), start), step_s,
-                                           180 / math.pi, "deg/s"))
+        report.steps.append(measured_step(rec, name, VelocityCommand(yaw_rate_rad_s=rate), rate, yaw, step_s,
+                                          180 / math.pi, "deg/s", unwrap=True))
 
     def speed() -> Optional[float]:
         v = vehicle.telemetry().velocity_ned_m_s
@@ -343,13 +360,12 @@ def fly_test(vehicle: Vehicle, report: Report, cfg, height_m: float, yaw_rate_de
     altitude = lambda: vehicle.telemetry().altitude_m  # noqa: E731
     for name, sign in (("yaw left", -1.0), ("yaw right", 1.0)):
         rate = sign * math.radians(yaw_rate_deg_s)
-        start, samples = rec.hold(VelocityCommand(yaw_rate_rad_s=rate), step_s, yaw)
-        report.steps.append(_response_step(name, rate, fit_first_order(_unwrap(samples), start), step_s,
-                                           180 / math.pi, "deg/s"))
+        report.steps.append(measured_step(rec, name, VelocityCommand(yaw_rate_rad_s=rate), rate, yaw, step_s,
+                                          180 / math.pi, "deg/s", unwrap=True, settle_s=settle_s))
         rec.hold(VelocityCommand.zero(), settle_s)
     for name, up in (("climb", climb_m_s), ("descend", -climb_m_s)):
-        start, samples = rec.hold(VelocityCommand(down_m_s=-up), step_s, altitude)
-        report.steps.append(_response_step(name, up, fit_first_order(samples, start), step_s, 1.0, "m/s (up)"))
+        report.steps.append(measured_step(rec, name, VelocityCommand(down_m_s=-up), up, altitude, step_s, 1.0,
+                                          "m/s (up)", settle_s=settle_s))
         rec.hold(VelocityCommand.zero(), settle_s)
     report.steps.append(latency_step(vehicle, cfg, rec))
     vehicle.land()
