@@ -160,9 +160,9 @@ def test_the_response_fit_reads_a_slow_vehicle_that_was_still_moving_when_the_st
     assert measured == pytest.approx(rate, abs=0.03) and fitted_tau == pytest.approx(tau, abs=0.25)
 
 
-class _Telemetry:
-    """Yaw readings as a Tello's state stream gives them: the first step's stream stalls for a second (the yaw
-    held, then a jump), the second one flows."""
+class _StallingRecorder:
+    """A flight recorder whose yaw readings come as a Tello's state stream gives them: the first step's stream
+    stalls for a second (the yaw held, then a jump), the second one flows."""
 
     def __init__(self):
         self.holds = 0
@@ -187,7 +187,7 @@ def test_a_flight_check_step_that_reads_wrong_is_flown_again():
     from tnr_air.values import VelocityCommand
     from tnr_air.vehicles.preflight import measured_step
 
-    rec = _Telemetry()
+    rec = _StallingRecorder()
     rate = math.radians(20.0)
     step = measured_step(rec, "yaw right", VelocityCommand(yaw_rate_rad_s=rate), rate, None, 2.0, 180 / math.pi,
                          "deg/s", unwrap=True)
