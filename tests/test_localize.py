@@ -357,6 +357,8 @@ def test_config_rejects_bad_values_naming_the_key():
         from_dict(LocalizeConfig, {"score_floor": 0.05}, "localize")
     with pytest.raises(ConfigError, match="localize.resampler"):
         from_dict(LocalizeConfig, {"resampler": "multinomial"}, "localize")
+    with pytest.raises(ConfigError, match="localize.reacquire_confidence"):
+        from_dict(LocalizeConfig, {"reacquire_confidence": 0.2}, "localize")  # below lost_confidence (0.25)
 
 
 @settings(max_examples=150, deadline=None)
@@ -423,3 +425,94 @@ def test_a_wrong_fix_that_breaks_once_flown_on_is_dropped_at_once():
     quick_updates, confidence_after = wrong_place_fix(1.0)
     assert quick_updates + LocalizeConfig().lost_after_updates // 2 < grace_updates
     assert confidence_after == 0.0
+
+
+def _tracking_filter_with_levels(levels: np.ndarray, at_m: float, seed: int = 30) -> ParticleFilter:
+    """A filter on a 1 m spaced route with the given impostor levels, flown into TRACKING at `at_m` on strong
+    raw scores (the nodes around it at 4x their level, theirs at 2x)."""
+    d = np.arange(levels.size) * 1.0
+    pf = ParticleFilter(d, LocalizeConfig(), np.random.default_rng(seed), impostor_levels=levels)
+    near = {int(math.floor(at_m)), int(math.ceil(at_m))}
+    frame = {i: (4.0 if i in near else 2.0) * levels[i] for i in range(min(near) - 1, max(near) + 2)}
+    for _ in range(20):
+        pf.update(frame)
+        pf.predict(0.0)
+    assert pf.mode is LocalizationMode.TRACKING and abs(pf.estimate().distance_m - at_m) < 0.5
+    return pf
+
+
+def test_a_frame_at_the_impostor_level_changes_no_weight_while_tracking():
+    """Scores at their nodes' impostor levels say nothing about where the vehicle is, however textured the places
+    outside the window are (their levels: 3x the window's): the weights stay as they were."""
+    levels = np.where(np.arange(80) % 10 < 5, 1.0, 3.0)  # 5 m stretches of plain and of generic texture
+    pf = _tracking_filter_with_levels(levels, 44.5)  # the cloud spans a plain place and a textured one
+    pf.predict(0.0)
+    before = pf.weights.copy()
+    est_before = pf.estimate()
+    window = pf.candidate_nodes()
+    pf.update({i: float(levels[i]) for i in window})
+    assert pf.mode is LocalizationMode.TRACKING
+    np.testing.assert_allclose(pf.weights, before, rtol=1e-9)
+    assert pf.estimate().distance_m == pytest.approx(est_before.distance_m, abs=1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="known limit (docs/repeat.md): below reseed_below_confidence the uniform "
+                   "re-seeds widen the TRACKING window, and a similar place inside it takes the fix")
+def test_a_weak_stretch_while_tracking_does_not_jump_to_a_similar_place_behind():
+    """Night between two nodes: the place the vehicle is at scores about its level while a place 5 m back (its
+    view looks alike) scores 1.6x its level. While TRACKING the filter should fly on by odometry, not jump back
+    (bench/closed_loop.py's night flights in wind show it; the kidnap test needs the widening)."""
+    seed = 0
+    levels = np.ones(80)
+    pf = _tracking_filter_with_levels(levels, 40.0, seed)
+    rng = np.random.default_rng(seed)
+    true_m = 40.0
+    for _ in range(60):
+        true_m += 0.05  # creeping on at low confidence
+        pf.predict(0.05 * (1 + rng.normal(0, 0.05)))
+        window = pf.candidate_nodes() or list(range(80))
+        frame = {i: float(rng.uniform(0.8, 1.1)) for i in window}
+        behind = int(round(true_m)) - 5
+        if behind in frame:
+            frame[behind] = 1.6
+        est = pf.update(frame)
+        if est.mode is LocalizationMode.TRACKING:
+            assert abs(est.distance_m - true_m) < 1.5, f"the fix jumped to {est.distance_m:.1f} m (true {true_m:.1f})"
+
+
+def _lose_the_fix_on_a_weak_stretch(pf: ParticleFilter, true_m: float) -> float:
+    """Fly on (0.1 m per frame) over frames where every compared node scores its level, until LOST."""
+    for _ in range(150):
+        true_m += 0.1
+        pf.predict(0.1)
+        window = pf.candidate_nodes() or range(pf.node_distances.size)
+        pf.update({i: 1.0 for i in window})
+        if pf.mode is LocalizationMode.LOST:
+            return true_m
+    raise AssertionError("the weak stretch never ended in LOST")
+
+
+@pytest.mark.parametrize("found_at", ["where it was expected", "elsewhere"])
+def test_a_lost_fix_is_found_again_at_lower_confidence_only_where_odometry_expects_it(found_at):
+    """Night: after a weak stretch the filter is LOST; the frames then match the place the vehicle is at only
+    moderately (1.9 times the level: confidence about 0.45, TRACKING needs 0.6). Where the lost fix has gone by
+    odometry that is the route found again (a provisional fix); 40 m away it is no reason to trust a new place."""
+    levels = np.ones(100)
+    pf = _tracking_filter_with_levels(levels, 30.0, seed=5)
+    true_m = _lose_the_fix_on_a_weak_stretch(pf, 30.0)
+    rng = np.random.default_rng(6)
+    place_m = true_m if found_at == "where it was expected" else true_m + 40.0
+    modes = []
+    for _ in range(40):
+        pf.predict(0.0)  # hovering, as the repeat does while LOST
+        frame = {i: float(rng.uniform(0.8, 1.1)) for i in range(100)}
+        node = int(round(place_m))
+        frame.update({node: 1.9, node - 1: 1.4, node + 1: 1.4})
+        est = pf.update(frame)
+        modes.append(est.mode)
+    assert est.confidence < LocalizeConfig().tracking_confidence  # only the lower threshold can let it in
+    if found_at == "where it was expected":
+        assert est.mode is LocalizationMode.TRACKING and not est.confirmed
+        assert abs(est.distance_m - place_m) < 1.0
+    else:
+        assert LocalizationMode.TRACKING not in modes

@@ -519,6 +519,11 @@ class LocalizeConfig:
     lost_confidence: float = 0.25  # TRACKING -> LOST below this confidence ...
     lost_after_updates: int = 20  # ... for this many updates in a row
     lost_reseed_fraction: float = 0.5  # share of the particles re-seeded uniformly on becoming LOST
+    # LOST -> TRACKING at this lower confidence where the estimate lies within +-reacquire_window_m (plus the
+    # motion noise of the distance flown since) of where the lost fix has gone by odometry: found again where it
+    # was expected (a weak night stretch), not anywhere; the fix is provisional as any other (confirm_distance_m)
+    reacquire_confidence: float = 0.3
+    reacquire_window_m: float = 2.0
     # a fix (TRACKING from INITIALISING or LOST) is only confirmed once the vehicle has flown this far along the
     # route in TRACKING: until then a confidence below lost_confidence is LOST at once, and the agreement is
     # forgotten (one view can match a place that is not there; flying on it breaks the match)
@@ -546,6 +551,9 @@ class LocalizeConfig:
         _check(0 < self.tracking_confidence <= 1, f"{key}.tracking_confidence", "must be in (0, 1]")
         _check(0 <= self.lost_confidence < self.tracking_confidence, f"{key}.lost_confidence",
                "must be in [0, tracking_confidence)")
+        _check(self.lost_confidence < self.reacquire_confidence <= 1, f"{key}.reacquire_confidence",
+               "must be in (lost_confidence, 1] (above tracking_confidence it is tracking_confidence)")
+        _check(self.reacquire_window_m >= 0, f"{key}.reacquire_window_m", "must be >= 0")
         _check(self.tracking_after_updates >= 1, f"{key}.tracking_after_updates", "must be at least 1")
         _check(self.lost_after_updates >= 1, f"{key}.lost_after_updates", "must be at least 1")
         _check(self.confirm_distance_m >= 0, f"{key}.confirm_distance_m", "must be >= 0")

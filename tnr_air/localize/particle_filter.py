@@ -15,16 +15,19 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
   without a score, or scoring below its level, counting as scoring its level. The particle's weight is
   multiplied by likelihood ** score_exponent (relative to the cloud's best, in (0, 1], for the numbers' sake),
   where the likelihood is the score divided by the interpolated impostor level while not TRACKING (places far
-  apart compete: generic texture that matches everything a little must not outweigh the true place), and the
-  raw score while TRACKING (the candidate window's neighbours compete: the similarity falls off smoothly away
-  from a node, while the neighbours' levels differ by their texture). Either way a frame that matches nothing
-  better than unrelated images do changes nothing. A frame with no usable score (black frame, no matches)
-  carries no information and leaves the weights alone.
+  apart compete: generic texture that matches everything a little must not outweigh the true place), and while
+  TRACKING 1 + the score's excess over the level divided by one shared unit, the scored places' mean level (the
+  candidate window's neighbours compete: the similarity falls off smoothly away from a node, while the
+  neighbours' levels differ by their texture). Either way a place at its level has likelihood 1, so a frame
+  that matches nothing better than unrelated images do changes nothing, and particles outside the window
+  (unscored) never gain on a weak frame for their places' high levels. A frame with no usable score (black
+  frame, no matches) carries no information and leaves the weights alone.
 - Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
 - Recovery: while confidence is below reseed_below_confidence, each informative update re-seeds a share of the
   particles (reseed_fraction); on becoming LOST a larger share (lost_reseed_fraction). Of the re-seeded
   particles, reseed_at_scores go to the nodes this frame scored above the impostor level (drawn in proportion
-  to their likelihood, within +-mode_window_m), the rest uniformly over the route. Seeding at the scores makes
+  to their likelihood, within +-mode_window_m), the rest uniformly over the route; while TRACKING all of them
+  uniformly (the frame scored only the window, where the cloud already is). Seeding at the scores makes
   a global fix as quick on a 100 km route as on a 100 m one, where uniform particles alone would lie 100 m
   apart.
 - Estimate: the weighted mean of the particles within +-mode_window_m of the densest spot of the cloud (the
@@ -168,6 +171,8 @@ class ParticleFilter:
         self._last_scores = {}
         self._agreement = 0.0  # running mean of how well frames match the cloud
         self._to_confirm_m = 0.0  # TRACKING: distance still to fly before the fix is confirmed
+        self._lost_at_m: Optional[float] = None  # LOST: where the lost fix was, moved on by odometry since
+        self._lost_flown_m = 0.0  # LOST: distance flown since (the odometry's error grows with it)
         self._cached: Optional[Estimate] = None
 
     def predict(self, delta_m: float) -> None:
@@ -177,8 +182,13 @@ class ParticleFilter:
             raise ValueError(f"delta_m is {delta_m!r}, not a finite distance")
         sigma = self.cfg.motion_noise_fraction * abs(delta) + self.cfg.motion_noise_m
         self._positions += delta
+        if self._lost_at_m is not None:  # the lost fix, carried on by odometry until a new fix is confirmed
+            self._lost_at_m += delta
+            self._lost_flown_m += abs(delta)
         if self._mode is LocalizationMode.TRACKING:
             self._to_confirm_m = max(0.0, self._to_confirm_m - abs(delta))
+            if self._to_confirm_m <= 0:
+                self._lost_at_m = None
         if sigma > 0:
             self._positions += self._rng.normal(0.0, sigma, self._positions.size)
         # a particle moved past either end is a guess that has left the route: it is drawn again uniformly, with
@@ -205,9 +215,11 @@ class ParticleFilter:
             self._agreement *= 1.0 - self.cfg.blind_decay
         self._cached = None
         estimate = self.estimate()
-        self._advance_mode(estimate.confidence, table)
+        self._advance_mode(estimate, table)
         if table is not None and estimate.confidence < self.cfg.reseed_below_confidence:
-            self._reseed(self.cfg.reseed_fraction, table)
+            # while TRACKING only uniformly: the frame's scores are the window's, where the cloud already is
+            self._reseed(self.cfg.reseed_fraction,
+                         None if self._mode is LocalizationMode.TRACKING else table)
         return self.estimate()
 
     def estimate(self) -> Estimate:
@@ -263,9 +275,12 @@ class ParticleFilter:
         # While places far apart compete (not tracking), the likelihood is the score over the impostor level:
         # generic texture that matches everything a little must not outweigh the true place. Within the tracking
         # window the competitors are neighbours, whose levels differ by their texture, not by where the vehicle
-        # is: there the raw similarity, which falls off smoothly away from a node, is the better likelihood.
+        # is: there the score's excess over the level, in one unit for all (the scored places' mean level),
+        # falls off smoothly away from a node. Either way a place at its level, scored or not, has likelihood 1:
+        # a weak stretch (night, between nodes) cannot favour particles outside the window for high levels.
         if self._mode is LocalizationMode.TRACKING:
-            likelihood = s
+            unit = float(level[places].mean())
+            likelihood = 1.0 + (s - ((1.0 - t) * level[j] + t * level[j + 1])) / unit
         else:
             likelihood = ratio
         w = self._weights * (likelihood / likelihood.max()) ** cfg.score_exponent
@@ -349,8 +364,9 @@ class ParticleFilter:
         self._weights /= self._weights.sum()
         self._cached = None
 
-    def _advance_mode(self, confidence: float, table: Optional[tuple[np.ndarray, np.ndarray]]) -> None:
+    def _advance_mode(self, estimate: Estimate, table: Optional[tuple[np.ndarray, np.ndarray]]) -> None:
         cfg = self.cfg
+        confidence = estimate.confidence
         if self._mode is LocalizationMode.TRACKING:
             self._streak = self._streak + 1 if confidence < cfg.lost_confidence else 0
             provisional = self._to_confirm_m > 0
@@ -359,9 +375,11 @@ class ParticleFilter:
                 self._streak = 0
                 if provisional:  # the fix did not hold once flown on: earn the next one from scratch
                     self._agreement = 0.0
+                if self._lost_at_m is None:  # (a provisional fix lost again keeps the first anchor)
+                    self._lost_at_m, self._lost_flown_m = estimate.distance_m, 0.0
                 self._reseed(cfg.lost_reseed_fraction, table)
         else:
-            confident = table is not None and confidence >= cfg.tracking_confidence
+            confident = table is not None and confidence >= self._tracking_threshold(estimate.distance_m)
             self._streak = self._streak + 1 if confident else 0
             if self._streak >= cfg.tracking_after_updates:
                 self._mode = LocalizationMode.TRACKING
@@ -372,6 +390,16 @@ class ParticleFilter:
 
     def _confirmed(self) -> bool:
         return self._mode is LocalizationMode.TRACKING and self._to_confirm_m <= 0
+
+    def _tracking_threshold(self, distance_m: float) -> float:
+        """The confidence that (re)enters TRACKING: lower while LOST where the estimate is where the lost fix has
+        gone by odometry (a weak stretch, not a new place)."""
+        cfg = self.cfg
+        if self._mode is LocalizationMode.LOST and self._lost_at_m is not None:
+            window = cfg.reacquire_window_m + cfg.motion_noise_fraction * self._lost_flown_m
+            if abs(distance_m - self._lost_at_m) <= window:
+                return min(cfg.reacquire_confidence, cfg.tracking_confidence)
+        return cfg.tracking_confidence
 
     # -- estimate ----------------------------------------------------------------------------------------------
     def _compute_estimate(self) -> Estimate:
