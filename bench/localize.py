@@ -1,7 +1,7 @@
 """Particle filter cost per frame against route length (tnr_air.localize).
 
 Routes of 100 to 100,000 nodes (1 m apart); a vehicle flies along at up to 0.25 m per frame with noisy odometry and
-synthetic place-recognition scores peaked at the true node. Each row times predict() + update() + estimate() +
+synthetic place-recognition scores peaked at the true node (4 times the nodes' impostor level there). Each row times predict() + update() + estimate() +
 candidate_nodes(), the filter's whole work per frame (not the making of the scores), in two regimes:
 - tracking: the scores of the candidate_nodes() the filter asks for (at most candidate_max_nodes);
 - global: the top-10 of a stage-1 search over the route (the true neighbourhood and random distractors), as
@@ -26,9 +26,14 @@ from tnr_air.localize import LocalizationMode, ParticleFilter
 MAX_STEP_M = 0.25  # distance flown per frame (less on short routes, so the timed frames stay on the route)
 
 
+IMPOSTOR_LEVEL = 0.3  # every node's impostor level: unrelated images score about this
+
+
 def scores_near(d: np.ndarray, true_m: float, nodes, rng: np.random.Generator) -> dict[int, float]:
+    """HoS-like similarities: about the impostor level away from the vehicle, 4 times it at the true node (a
+    place that stands out, as by day: the filter's absolute confidence then lets it track)."""
     nodes = np.asarray(nodes, int)
-    s = np.exp(-0.5 * (d[nodes] - true_m) ** 2) + rng.uniform(0, 0.3, nodes.size)
+    s = IMPOSTOR_LEVEL * (1.0 + 3.0 * np.exp(-0.5 * (d[nodes] - true_m) ** 2) + rng.uniform(-0.2, 0.2, nodes.size))
     return {int(i): float(v) for i, v in zip(nodes, s)}
 
 
@@ -42,7 +47,7 @@ def run(n_nodes: int, cfg: LocalizeConfig, frames: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     d = np.arange(n_nodes, dtype=float)
     t0 = time.perf_counter()
-    pf = ParticleFilter(d, cfg, np.random.default_rng(seed + 1))
+    pf = ParticleFilter(d, cfg, np.random.default_rng(seed + 1), impostor_levels=np.full(n_nodes, IMPOSTOR_LEVEL))
     build_ms = (time.perf_counter() - t0) * 1e3
     settle = 50
     step_m = min(MAX_STEP_M, 0.9 * float(d[-1]) / (2 * frames + settle))
