@@ -516,3 +516,26 @@ def test_a_lost_fix_is_found_again_at_lower_confidence_only_where_odometry_expec
         assert abs(est.distance_m - place_m) < 1.0
     else:
         assert LocalizationMode.TRACKING not in modes
+
+
+def test_a_fix_that_broke_before_it_was_confirmed_gives_no_lower_threshold():
+    """A hovering vehicle in a place the route does not hold can reach a provisional fix on one view; when it
+    breaks, that place is no expectation to be found again at the lower threshold."""
+    pf = ParticleFilter(np.arange(100) * 1.0, LocalizeConfig(), np.random.default_rng(8))
+    rng = np.random.default_rng(9)
+    for _ in range(15):  # one view scored again and again, standing out at node 30
+        frame = {i: float(rng.uniform(0.8, 1.1)) for i in range(100)}
+        frame.update({30: 4.0, 29: 2.0, 31: 2.0})
+        pf.update(frame)
+    assert pf.mode is LocalizationMode.TRACKING and not pf.estimate().confirmed
+    for _ in range(40):  # it breaks: the view matches nothing any more
+        pf.update({i: 1.0 for i in pf.candidate_nodes() or range(100)})
+        if pf.mode is LocalizationMode.LOST:
+            break
+    assert pf.mode is LocalizationMode.LOST and not pf.estimate().confirmed
+    modes = []
+    for _ in range(40):  # the same place, matched only moderately
+        frame = {i: float(rng.uniform(0.8, 1.1)) for i in range(100)}
+        frame.update({30: 1.9, 29: 1.4, 31: 1.4})
+        modes.append(pf.update(frame).mode)
+    assert LocalizationMode.TRACKING not in modes

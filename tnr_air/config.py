@@ -520,8 +520,8 @@ class LocalizeConfig:
     lost_after_updates: int = 20  # ... for this many updates in a row
     lost_reseed_fraction: float = 0.5  # share of the particles re-seeded uniformly on becoming LOST
     # LOST -> TRACKING at this lower confidence where the estimate lies within +-reacquire_window_m (plus the
-    # motion noise of the distance flown since) of where the lost fix has gone by odometry: found again where it
-    # was expected (a weak night stretch), not anywhere; the fix is provisional as any other (confirm_distance_m)
+    # motion noise of the distance flown since) of where the lost (confirmed) fix has gone by odometry: found
+    # again where it was expected (a weak night stretch), not anywhere; the fix is provisional as any other
     reacquire_confidence: float = 0.3
     reacquire_window_m: float = 2.0
     # a fix (TRACKING from INITIALISING or LOST) is only confirmed once the vehicle has flown this far along the

@@ -375,7 +375,8 @@ class ParticleFilter:
                 self._streak = 0
                 if provisional:  # the fix did not hold once flown on: earn the next one from scratch
                     self._agreement = 0.0
-                if self._lost_at_m is None:  # (a provisional fix lost again keeps the first anchor)
+                if not provisional:  # only a confirmed fix says where the vehicle is; a provisional one lost
+                    # again keeps the anchor it was found by (if any): a fix that broke at once proves nothing
                     self._lost_at_m, self._lost_flown_m = estimate.distance_m, 0.0
                 self._reseed(cfg.lost_reseed_fraction, table)
         else:
