@@ -441,19 +441,23 @@ def _tracking_filter_with_levels(levels: np.ndarray, at_m: float, seed: int = 30
     return pf
 
 
-def test_a_frame_at_the_impostor_level_changes_no_weight_while_tracking():
-    """Scores at their nodes' impostor levels say nothing about where the vehicle is, however textured the places
-    outside the window are (their levels: 3x the window's): the weights stay as they were."""
-    levels = np.where(np.arange(80) % 10 < 5, 1.0, 3.0)  # 5 m stretches of plain and of generic texture
-    pf = _tracking_filter_with_levels(levels, 44.5)  # the cloud spans a plain place and a textured one
-    pf.predict(0.0)
-    before = pf.weights.copy()
-    est_before = pf.estimate()
-    window = pf.candidate_nodes()
-    pf.update({i: float(levels[i]) for i in window})
-    assert pf.mode is LocalizationMode.TRACKING
-    np.testing.assert_allclose(pf.weights, before, rtol=1e-9)
-    assert pf.estimate().distance_m == pytest.approx(est_before.distance_m, abs=1e-9)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_weak_stretch_while_tracking_gives_textured_places_outside_the_window_no_weight(seed):
+    """Night on a plain stretch: the window's places score about their levels. Particles re-seeded outside the
+    window (recovery) stand on textured places whose levels are 3 times higher; scoring nothing, they must not
+    gain on the window for those levels (they did when an unscored place counted as scoring its level), so the
+    fix stays where odometry takes it."""
+    levels = np.where((np.arange(120) >= 30) & (np.arange(120) < 60), 1.0, 3.0)  # plain 30-60 m, textured around
+    pf = _tracking_filter_with_levels(levels, 40.0, seed)
+    rng = np.random.default_rng(seed)
+    true_m = 40.0
+    for _ in range(80):
+        true_m += 0.05
+        pf.predict(0.05)
+        window = pf.candidate_nodes() or range(120)
+        est = pf.update({i: float(levels[i] * rng.uniform(0.9, 1.1)) for i in window})
+        if est.mode is LocalizationMode.TRACKING:
+            assert abs(est.distance_m - true_m) < 1.5, f"the fix jumped to {est.distance_m:.1f} m (true {true_m:.1f})"
 
 
 @pytest.mark.xfail(strict=True, reason="known limit (docs/repeat.md): below reseed_below_confidence the uniform "

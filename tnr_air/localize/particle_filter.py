@@ -16,12 +16,11 @@ Models (parameters in `LocalizeConfig`, documented in docs/repeat.md):
   multiplied by likelihood ** score_exponent (relative to the cloud's best, in (0, 1], for the numbers' sake),
   where the likelihood is the score divided by the interpolated impostor level while not TRACKING (places far
   apart compete: generic texture that matches everything a little must not outweigh the true place), and while
-  TRACKING 1 + the score's excess over the level divided by one shared unit, the scored places' mean level (the
-  candidate window's neighbours compete: the similarity falls off smoothly away from a node, while the
-  neighbours' levels differ by their texture). Either way a place at its level has likelihood 1, so a frame
-  that matches nothing better than unrelated images do changes nothing, and particles outside the window
-  (unscored) never gain on a weak frame for their places' high levels. A frame with no usable score (black
-  frame, no matches) carries no information and leaves the weights alone.
+  TRACKING the score itself (the candidate window's neighbours compete: the similarity falls off smoothly away
+  from a node, while the neighbours' levels differ by their texture), where a place outside the window counts
+  as the window's weakest, never as its own level: particles re-seeded on textured places far away must not
+  gain on a weak frame for their high levels. A frame with no usable score (black frame, no matches) carries no
+  information and leaves the weights alone.
 - Resampling (filterpy) when the effective sample size drops below resample_ess_fraction * particles.
 - Recovery: while confidence is below reseed_below_confidence, each informative update re-seeds a share of the
   particles (reseed_fraction); on becoming LOST a larger share (lost_reseed_fraction). Of the re-seeded
@@ -275,12 +274,14 @@ class ParticleFilter:
         # While places far apart compete (not tracking), the likelihood is the score over the impostor level:
         # generic texture that matches everything a little must not outweigh the true place. Within the tracking
         # window the competitors are neighbours, whose levels differ by their texture, not by where the vehicle
-        # is: there the score's excess over the level, in one unit for all (the scored places' mean level),
-        # falls off smoothly away from a node. Either way a place at its level, scored or not, has likelihood 1:
-        # a weak stretch (night, between nodes) cannot favour particles outside the window for high levels.
+        # is: there the raw similarity, which falls off smoothly away from a node, is the better likelihood. A
+        # place outside the window was not compared: it counts as the window's weakest place, not as its own
+        # level, or on a weak stretch (night) particles on textured places far away gain on every frame.
         if self._mode is LocalizationMode.TRACKING:
-            unit = float(level[places].mean())
-            likelihood = 1.0 + (s - ((1.0 - t) * level[j] + t * level[j + 1])) / unit
+            floored = np.maximum(best, level[places])
+            worst = float(floored.min())
+            likelihood = ((1.0 - t) * self._lookup(places, floored, j, worst)
+                          + t * self._lookup(places, floored, j + 1, worst))
         else:
             likelihood = ratio
         w = self._weights * (likelihood / likelihood.max()) ** cfg.score_exponent
