@@ -1,8 +1,9 @@
 """Particle filter cost per frame against route length (tnr_air.localize).
 
 Routes of 100 to 100,000 nodes (1 m apart); a vehicle flies along at up to 0.25 m per frame with noisy odometry and
-synthetic place-recognition scores peaked at the true node (4 times the nodes' impostor level there). Each row times predict() + update() + estimate() +
-candidate_nodes(), the filter's whole work per frame (not the making of the scores), in two regimes:
+synthetic place-recognition scores peaked at the true node (4 times the nodes' impostor level there). Each row
+times predict() + update() + estimate() + candidate_nodes(), the filter's whole work per frame (not the making of
+the scores), in two regimes:
 - tracking: the scores of the candidate_nodes() the filter asks for (at most candidate_max_nodes);
 - global: the top-10 of a stage-1 search over the route (the true neighbourhood and random distractors), as
   while INITIALISING or LOST.
@@ -24,8 +25,6 @@ from tnr_air.config import LocalizeConfig
 from tnr_air.localize import LocalizationMode, ParticleFilter
 
 MAX_STEP_M = 0.25  # distance flown per frame (less on short routes, so the timed frames stay on the route)
-
-
 IMPOSTOR_LEVEL = 0.3  # every node's impostor level: unrelated images score about this
 
 

@@ -260,8 +260,10 @@ class ParticleFilter:
         j = np.clip(np.searchsorted(m, x, side="right") - 1, 0, m.size - 2)
         t = np.clip((x - m[j]) / (m[j + 1] - m[j]), 0.0, 1.0)
         # a place without a score, or scoring below its impostor level, counts as scoring its level
-        at_j = np.maximum(self._lookup(places, best, j, level[j]), level[j])
-        at_k = np.maximum(self._lookup(places, best, j + 1, level[j + 1]), level[j + 1])
+        raw_j = self._lookup(places, best, j, np.nan)  # NaN: the place was not compared
+        raw_k = self._lookup(places, best, j + 1, np.nan)
+        at_j = np.fmax(raw_j, level[j])  # fmax: a NaN gives the level
+        at_k = np.fmax(raw_k, level[j + 1])
         s = (1.0 - t) * at_j + t * at_k
         ratio = s / ((1.0 - t) * level[j] + t * level[j + 1])  # >= 1: how far this place stands out
         cfg = self.cfg
@@ -278,10 +280,9 @@ class ParticleFilter:
         # place outside the window was not compared: it counts as the window's weakest place, not as its own
         # level, or on a weak stretch (night) particles on textured places far away gain on every frame.
         if self._mode is LocalizationMode.TRACKING:
-            floored = np.maximum(best, level[places])
-            worst = float(floored.min())
-            likelihood = ((1.0 - t) * self._lookup(places, floored, j, worst)
-                          + t * self._lookup(places, floored, j + 1, worst))
+            worst = float(np.maximum(best, level[places]).min())
+            likelihood = ((1.0 - t) * np.where(np.isnan(raw_j), worst, at_j)
+                          + t * np.where(np.isnan(raw_k), worst, at_k))
         else:
             likelihood = ratio
         w = self._weights * (likelihood / likelihood.max()) ** cfg.score_exponent
@@ -374,10 +375,10 @@ class ParticleFilter:
             if self._streak >= cfg.lost_after_updates or (provisional and self._streak):
                 self._mode = LocalizationMode.LOST
                 self._streak = 0
-                if provisional:  # the fix did not hold once flown on: earn the next one from scratch
+                if provisional:  # the fix did not hold once flown on: earn the next one from scratch; it
+                    # keeps the anchor it was found by (if any): a fix that broke at once says nothing new
                     self._agreement = 0.0
-                if not provisional:  # only a confirmed fix says where the vehicle is; a provisional one lost
-                    # again keeps the anchor it was found by (if any): a fix that broke at once proves nothing
+                else:  # a confirmed fix says where the vehicle was: expect it back there, moved by odometry
                     self._lost_at_m, self._lost_flown_m = estimate.distance_m, 0.0
                 self._reseed(cfg.lost_reseed_fraction, table)
         else:
