@@ -12,7 +12,13 @@ the same routes with the same wind and noise seeds. The baselines have no return
 `--calm`: the same flights without wind or response noise (the teach flight's conditions), to check that the
 lateral correction costs nothing where heading-only control is already good.
 
-    python bench/closed_loop.py [--routes default curved] [--methods ...] [--calm] [--json FILE]
+`--repeats K` flies every case K times, with wind, noise and filter seeds i, i + 10, ..., i + 10 (K - 1) for case
+i (one flight: seed i): a closed loop amplifies the smallest difference (another CPU, another thread count), so a
+single flight's max deviation varies by several cm; compare settings over several seeds. `--cases` picks cases by
+name (`night`, `return`, ...; a return flies from where its repeat's normal start ended).
+
+    python bench/closed_loop.py [--routes default curved] [--methods ...] [--cases ...] [--repeats K] [--calm]
+                                [--json FILE]
 """
 
 import argparse
@@ -80,8 +86,16 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--out", type=Path, default=Path("out/closed_loop"))
     ap.add_argument("--calm", action="store_true", help="no wind, no response noise")
+    ap.add_argument("--cases", nargs="+", choices=[c.name for c in CASES], metavar="CASE",
+                    help=f"cases to fly (default all): {', '.join(repr(c.name) for c in CASES)}")
+    ap.add_argument("--repeats", type=int, default=1, help="fly each case with this many seeds (default 1)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    if args.repeats < 1:
+        ap.error("--repeats must be at least 1")
+    wanted = set(args.cases or [c.name for c in CASES])
+    if "return" in wanted:
+        wanted.add("normal start")  # the return starts where the normal start ended
     _common.set_threads(2)
     rows = []
     for name in args.routes:
@@ -93,42 +107,71 @@ def main() -> None:
         taught_xy, info = teach_route(scenario, cfg, route_path)
         print(f"{name}: taught {info['nodes']} nodes, {info['length_m']:.1f} m", flush=True)
         world = scenario.build_world()
-        ended = {}  # method -> where its normal-start flight ended (the return starts there)
+        ended = {}  # (method, repeat) -> where its normal-start flight ended (the return starts there)
         for i, case in enumerate(CASES):
-            windy = scenario if args.calm else disturbed(scenario, i)
-            done = len(rows)
-            for method in args.methods:
-                if method in ("replay", "bearnav"):
-                    if not case.reverse:
-                        rows.append(run_baseline(windy, cfg, route_path, taught_xy, case, method, world))
-                    continue
-                start = None
-                if case.reverse:
-                    if method not in ended:
+            if case.name not in wanted:
+                continue
+            for k in range(args.repeats):
+                seed = i + 10 * k
+                windy = scenario if args.calm else disturbed(scenario, seed)
+                done = len(rows)
+                for method in args.methods:
+                    if method in ("replay", "bearnav"):
+                        if not case.reverse:
+                            rows.append({**run_baseline(windy, cfg, route_path, taught_xy, case, method, world),
+                                         "seed": seed})
                         continue
-                    end = ended[method]
-                    start = Pose(end.x_m, end.y_m, float(scenario.taught_path()[0][-1, 2]), end.yaw_rad)
-                r = repeat_case(windy, method_config(cfg, method), route_path, taught_xy, case, world=world, seed=i,
-                                start=start)
-                if i == 0:
-                    ended[method] = r["final_pose"]
-                for key in ("series", "reason", "final_pose"):
-                    r.pop(key)
-                rows.append({"route": name, **r, "method": method})
-            for r in rows[done:]:
-                conv = f" converged within {r['converge_m']:.1f} m" if r.get("converge_m") is not None else ""
-                print(f"  {case.name:20s} {r['method']:20s} completed={r['completed']} mean {r['mean_dev_cm']:.0f} cm "
-                      f"max {r['max_dev_cm']:.0f} cm final {r['final_error_cm']:.0f} cm{conv}", flush=True)
+                    start = None
+                    if case.reverse:
+                        if (method, k) not in ended:
+                            continue
+                        end = ended[method, k]
+                        start = Pose(end.x_m, end.y_m, float(scenario.taught_path()[0][-1, 2]), end.yaw_rad)
+                    r = repeat_case(windy, method_config(cfg, method), route_path, taught_xy, case, world=world,
+                                    seed=seed, start=start)
+                    if i == 0:
+                        ended[method, k] = r["final_pose"]
+                    for key in ("series", "reason", "final_pose"):
+                        r.pop(key)
+                    rows.append({"route": name, **r, "method": method, "seed": seed})
+                for r in rows[done:]:
+                    conv = f" converged within {r['converge_m']:.1f} m" if r.get("converge_m") is not None else ""
+                    print(f"  {case.name:20s} {r['method']:20s} seed {seed:2d} completed={r['completed']} mean "
+                          f"{r['mean_dev_cm']:.0f} cm max {r['max_dev_cm']:.0f} cm final {r['final_error_cm']:.0f} cm"
+                          f"{conv}", flush=True)
             if args.json:  # after every scenario: a long run cut short keeps what it measured
                 args.json.write_text(json.dumps(rows, indent=2))
     air = "calm air" if args.calm else "light wind, noisy response"
     print(f"\nClosed loop in the simulator ({air}), deviation from the taught path (ground truth); {_common.machine()}")
     print(format_table(rows, [("route", "route", None), ("scenario", "scenario", None), ("method", "method", None),
+                              ("seed", "seed", None),
                               ("completed", "completed", None), ("mean_dev_cm", "mean dev cm", ".0f"),
                               ("max_dev_cm", "max dev cm", ".0f"), ("final_error_cm", "final err cm", ".0f"),
                               ("converge_m", "to 10 cm m", ".1f"), ("loop_hz", "loop Hz", ".1f")]))
+    if args.repeats > 1:
+        print(f"\nOver {args.repeats} seeds per case (mean dev: mean over the completed flights; max dev: median and "
+              "worst over all)")
+        print(format_table(seed_summary(rows), [
+            ("route", "route", None), ("scenario", "scenario", None), ("method", "method", None),
+            ("completed", "completed", None), ("mean_dev_cm", "mean dev cm", ".0f"),
+            ("median_max_dev_cm", "median max cm", ".0f"), ("worst_max_dev_cm", "worst max cm", ".0f")]))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
+
+
+def seed_summary(rows: list[dict]) -> list[dict]:
+    """One row per route, scenario and method over its seeds."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["route"], r["scenario"], r["method"]), []).append(r)
+    out = []
+    for (route, scenario, method), rs in groups.items():
+        done = [r for r in rs if r["completed"]]
+        maxes = [r["max_dev_cm"] for r in rs]
+        out.append({"route": route, "scenario": scenario, "method": method, "completed": f"{len(done)}/{len(rs)}",
+                    "mean_dev_cm": float(np.mean([r["mean_dev_cm"] for r in done])) if done else None,
+                    "median_max_dev_cm": float(np.median(maxes)), "worst_max_dev_cm": float(np.max(maxes))})
+    return out
 
 
 if __name__ == "__main__":

@@ -299,7 +299,7 @@ def test_lateral_offset_correction_signs():
     from tnr_air.localize.lateral import LateralEstimate
 
     right_of_path = LateralEstimate(offset_m=0.2, std_m=0.02, drift_m_s=0.0, usable=True)
-    uav = Controller(straight_profile(), FX, FY, ControlConfig(lateral_gain_per_s=1.0))
+    uav = Controller(straight_profile(), FX, FY, ControlConfig(lateral_gain_per_s=1.0, lateral_deadband_sigma=0.0))
     out = uav.command(10.0, 1.0, 10, 0.0, 0.0, right_of_path)
     assert out.command.right_m_s == pytest.approx(-0.2) and out.right_correction_m_s == out.command.right_m_s
     left_in_wind = LateralEstimate(offset_m=-0.1, std_m=0.02, drift_m_s=-0.05, usable=True)  # pushed left
@@ -322,11 +322,27 @@ def test_strafing_on_the_offset_returns_to_the_path():
     from tnr_air.localize.lateral import LateralEstimate
 
     ctrl = Controller(straight_profile(), FX, FY, ControlConfig())
-    for offset in (0.4, -0.3):
+    for start in (0.4, -0.3):
+        offset = start
         for _ in range(60):  # 6 s at 10 Hz
             cmd = ctrl.command(10.0, 1.0, 10, 0.0, 0.0, LateralEstimate(offset, 0.02, 0.0, True)).command
             offset += cmd.right_m_s * 0.1
-        assert abs(offset) < 0.01
+        # it stops at the edge of the deadband (1 std), on the side it came from: never overshoots
+        assert offset / start > 0 and abs(offset) <= 0.021
+
+
+def test_what_the_estimate_says_within_its_uncertainty_is_not_flown():
+    from tnr_air.localize.lateral import LateralEstimate
+
+    uav = Controller(straight_profile(), FX, FY, ControlConfig(lateral_gain_per_s=1.0, lateral_deadband_sigma=2.0))
+    within = LateralEstimate(offset_m=0.05, std_m=0.03, drift_m_s=0.04, usable=True, drift_std_m_s=0.03)
+    assert uav.command(10.0, 1.0, 10, 0.0, 0.0, within).command.right_m_s == 0.0
+    # beyond it, only the excess is flown: offset 0.2 - 2*0.03 = 0.14, drift -0.1 + 2*0.03 = -0.04
+    beyond = LateralEstimate(offset_m=0.2, std_m=0.03, drift_m_s=-0.1, usable=True, drift_std_m_s=0.03)
+    assert uav.command(10.0, 1.0, 10, 0.0, 0.0, beyond).command.right_m_s == pytest.approx(-(0.14 - 0.04))
+    # a ground robot steers on the shrunk offset too: nothing within the deadband
+    ground = Controller(straight_profile(), FX, FY, ControlConfig(lateral_deadband_sigma=2.0), kind="ground")
+    assert ground.command(10.0, 1.0, 10, 0.0, 0.0, within).command.yaw_rate_rad_s == 0.0
 
 
 def test_reverse_flies_the_taught_turn_backwards():
@@ -346,6 +362,8 @@ def test_config_rejects_bad_values_naming_the_key():
         from_dict(ControlConfig, {"lateral_mode": "sideways"}, "control")
     with pytest.raises(ConfigError, match="control.lateral_drift_compensation"):
         from_dict(ControlConfig, {"lateral_drift_compensation": 2.0}, "control")
+    with pytest.raises(ConfigError, match="control.lateral_deadband_sigma"):
+        from_dict(ControlConfig, {"lateral_deadband_sigma": -1.0}, "control")
     from tnr_air.config import LateralConfig
 
     with pytest.raises(ConfigError, match="lateral.min_points"):

@@ -637,6 +637,9 @@ class ControlConfig:
     # the lateral offset from the images (lateral:): strafe (right_m_s), steer (yaw towards the path, for
     # vehicles that cannot move sideways), off; auto = strafe on a uav, steer on a ground robot
     lateral_mode: Literal["auto", "strafe", "steer", "off"] = "auto"
+    # the offset and drift flown are shrunk towards 0 by this many of their stds: at night, in calm air, offsets
+    # of a few cm within their uncertainty were mostly wrong matches, and flying them doubled the max deviation
+    lateral_deadband_sigma: float = 1.0
     lateral_gain_per_s: float = 2.0  # strafe: right_m_s = -gain * offset - drift
     lateral_drift_compensation: float = 1.0  # strafe: share of the estimated drift (wind) flown against
     lateral_steer_gain_per_s: float = 1.0  # steer: turn towards the path by atan(gain * offset / speed) ...
@@ -647,6 +650,7 @@ class ControlConfig:
         for name in ("lateral_gain_per_s", "lateral_steer_gain_per_s"):
             _check(getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0")
         _check(0 <= self.lateral_drift_compensation <= 1, f"{key}.lateral_drift_compensation", "must be in [0, 1]")
+        _check(self.lateral_deadband_sigma >= 0, f"{key}.lateral_deadband_sigma", "must be >= 0")
         _check(self.lateral_steer_speed_m_s > 0, f"{key}.lateral_steer_speed_m_s", "must be positive")
         _check(self.vertical_gain_m_s_per_rad >= 0, f"{key}.vertical_gain_m_s_per_rad", "must be >= 0")
         _check(0 <= self.node_shift_weight <= 1, f"{key}.node_shift_weight", "must be in [0, 1]")

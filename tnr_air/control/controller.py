@@ -32,10 +32,13 @@ node-to-node shift is taken off: dx' = dx - w * expected_dx (same for dy); w = 0
 Lateral offset. With the offset e of the camera to the right of the taught path (tnr_air/localize/lateral.py;
 e > 0: right of the path) and the drift b the filter attributes to wind, a vehicle that can strafe flies
 
-    right_m_s = -K_l * e - c * b                  [m/s, K_l = lateral_gain_per_s, c = lateral_drift_compensation]
+    right_m_s = -K_l * e' - c * b'                [m/s, K_l = lateral_gain_per_s, c = lateral_drift_compensation]
 
-(right of the path: move left). One that cannot (ground robot, fixed wing) turns towards the path, Stanley style:
-the heading to hold is theta = -atan(K_s * e / max(|v|, v0)) from the path's, i.e. an extra yaw rate K * theta.
+(right of the path: move left), where e' and b' are e and b shrunk towards 0 by k times their standard deviations
+(k = lateral_deadband_sigma): what the estimate says within its own uncertainty is not flown (at night a few wrong
+matches hold it a few cm off, and flying that doubled the calm-air max deviation). One that cannot (ground robot,
+fixed wing) turns towards the path, Stanley style: the heading to hold is theta = -atan(K_s * e' / max(|v|, v0))
+from the path's, i.e. an extra yaw rate K * theta.
 Driving backwards the same heading change moves the vehicle the other way, so the extra yaw rate changes sign.
 Nothing is done with an estimate that is not certain enough (LateralEstimate.usable false).
 
@@ -79,6 +82,11 @@ def lateral_mode(mode: str, kind: str) -> str:
     if mode == "auto":
         return "steer" if kind == "ground" else "strafe"
     return mode
+
+
+def shrink(value: float, by: float) -> float:
+    """`value` moved towards 0 by `by` (and 0 within it): what an estimate says beyond its own uncertainty."""
+    return math.copysign(max(0.0, abs(value) - by), value)
 
 
 def strafe_correction_m_s(offset_m: float, drift_m_s: float, gain_per_s: float, compensation: float) -> float:
@@ -180,12 +188,16 @@ class Controller:
         yaw_ff = heading_rate_rad_m * forward  # taught heading change per metre at the speed flown now
         down_ff = self.profile.down_rate_m_m(distance_m) * forward if cfg.vertical_feedforward else 0.0
         right = lateral_yaw = 0.0
-        if lateral is not None and lateral.usable and self.lateral_mode == "strafe":
-            right = strafe_correction_m_s(lateral.offset_m, lateral.drift_m_s or 0.0, cfg.lateral_gain_per_s,
-                                          cfg.lateral_drift_compensation)
-        elif lateral is not None and lateral.usable and self.lateral_mode == "steer":
-            lateral_yaw = steer_correction_rad_s(lateral.offset_m, forward, cfg.lateral_steer_gain_per_s,
-                                                 cfg.lateral_steer_speed_m_s, cfg.yaw_gain_per_s)
+        if lateral is not None and lateral.usable:
+            # only what the estimate says beyond its own uncertainty is flown
+            k = cfg.lateral_deadband_sigma
+            offset = shrink(lateral.offset_m, k * (lateral.std_m or 0.0))
+            if self.lateral_mode == "strafe":
+                drift = shrink(lateral.drift_m_s or 0.0, k * (lateral.drift_std_m_s or 0.0))
+                right = strafe_correction_m_s(offset, drift, cfg.lateral_gain_per_s, cfg.lateral_drift_compensation)
+            elif self.lateral_mode == "steer":
+                lateral_yaw = steer_correction_rad_s(offset, forward, cfg.lateral_steer_gain_per_s,
+                                                     cfg.lateral_steer_speed_m_s, cfg.yaw_gain_per_s)
         cmd = VelocityCommand(forward_m_s=forward, right_m_s=right, down_m_s=down_ff + down_corr,
                               yaw_rate_rad_s=yaw_ff + yaw_corr + lateral_yaw)
         return ControlOutput(cmd, taught_forward, factor, yaw_ff, yaw_corr, down_ff, down_corr, has_shift, right,

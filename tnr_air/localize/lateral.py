@@ -275,6 +275,7 @@ class LateralEstimate:
     usable: bool  # certain enough to steer by (std <= LateralConfig.max_std_m)
     measurement: Optional[OffsetMeasurement] = None
     status: str = ""  # why there is no measurement this frame, or "measured" / "rejected"
+    drift_std_m_s: Optional[float] = None
 
     @staticmethod
     def none(status: str) -> "LateralEstimate":
@@ -344,10 +345,13 @@ class LateralFilter:
         self.kf = kf
         self._rejected = 0
 
-    def state(self) -> tuple[Optional[float], Optional[float], Optional[float]]:
+    def state(self) -> tuple[Optional[float], Optional[float], Optional[float], Optional[float]]:
+        """(offset, its std, drift, its std); all None before the first measurement."""
         if self.kf is None:
-            return None, None, None
-        return float(self.kf.x[0, 0]), math.sqrt(max(float(self.kf.P[0, 0]), 0.0)), float(self.kf.x[1, 0])
+            return None, None, None, None
+        P = self.kf.P
+        return (float(self.kf.x[0, 0]), math.sqrt(max(float(P[0, 0]), 0.0)), float(self.kf.x[1, 0]),
+                math.sqrt(max(float(P[1, 1]), 0.0)))
 
 
 # --- the whole: what the repeat loop calls ----------------------------------------------------------------------
@@ -504,6 +508,6 @@ class LateralEstimator:
         self._last_s = now_s
 
     def _estimate(self, m: Optional[OffsetMeasurement], status: str) -> LateralEstimate:
-        offset, std, drift = self.filter.state()
+        offset, std, drift, drift_std = self.filter.state()
         usable = std is not None and std <= self.cfg.max_std_m
-        return LateralEstimate(offset, std, drift, usable, m, status)
+        return LateralEstimate(offset, std, drift, usable, m, status, drift_std)
