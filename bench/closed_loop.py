@@ -150,10 +150,10 @@ def main() -> None:
                               ("converge_m", "to 10 cm m", ".1f"), ("loop_hz", "loop Hz", ".1f")]))
     if args.repeats > 1:
         print(f"\nOver {args.repeats} seeds per case (mean dev: mean over the completed flights; max dev: median and "
-              "worst over all)")
+              "worst over the flights that tracked)")
         print(format_table(seed_summary(rows), [
             ("route", "route", None), ("scenario", "scenario", None), ("method", "method", None),
-            ("completed", "completed", None), ("mean_dev_cm", "mean dev cm", ".0f"),
+            ("completed", "completed", None), ("tracked", "tracked", None), ("mean_dev_cm", "mean dev cm", ".0f"),
             ("median_max_dev_cm", "median max cm", ".0f"), ("worst_max_dev_cm", "worst max cm", ".0f")]))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
@@ -167,10 +167,12 @@ def seed_summary(rows: list[dict]) -> list[dict]:
     out = []
     for (route, scenario, method), rs in groups.items():
         done = [r for r in rs if r["completed"]]
-        maxes = [r["max_dev_cm"] for r in rs]
+        maxes = [r["max_dev_cm"] for r in rs if np.isfinite(r["max_dev_cm"])]  # NaN: never tracked, never followed
         out.append({"route": route, "scenario": scenario, "method": method, "completed": f"{len(done)}/{len(rs)}",
+                    "tracked": f"{len(maxes)}/{len(rs)}",
                     "mean_dev_cm": float(np.mean([r["mean_dev_cm"] for r in done])) if done else None,
-                    "median_max_dev_cm": float(np.median(maxes)), "worst_max_dev_cm": float(np.max(maxes))})
+                    "median_max_dev_cm": float(np.median(maxes)) if maxes else None,
+                    "worst_max_dev_cm": float(np.max(maxes)) if maxes else None})
     return out
 
 

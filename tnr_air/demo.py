@@ -142,7 +142,7 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
     along = np.array(series["true_m"][first:]) if first < len(modes) else np.array([np.nan])
     converge_m = float(abs(along[close[0]] - along[0])) if close.size else None
     return {"scenario": case.name, "method": "tnr-air", "completed": completed,
-            "mean_dev_cm": float(np.nanmean(dev) * 100), "max_dev_cm": float(np.nanmax(dev) * 100),
+            "mean_dev_cm": float(np.mean(dev) * 100), "max_dev_cm": float(np.max(dev) * 100),
             "final_error_cm": end_err * 100, "loop_hz": result.steps / max(wall, 1e-9),
             "converge_m": converge_m, "reason": result.reason, "series": series, "final_pose": final}
 
