@@ -275,7 +275,7 @@ class LateralEstimate:
     usable: bool  # certain enough to steer by (std <= LateralConfig.max_std_m)
     measurement: Optional[OffsetMeasurement] = None
     status: str = ""  # why there is no measurement this frame, or "measured" / "rejected"
-    drift_std_m_s: Optional[float] = None
+    drift_std_m_s: Optional[float] = None  # the drift's std (the controller's deadband shrinks the drift by it)
 
     @staticmethod
     def none(status: str) -> "LateralEstimate":
