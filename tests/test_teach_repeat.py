@@ -62,7 +62,7 @@ def test_repeat_follows_the_taught_path(taught, short_scenario, tmp_path, capsys
     assert len(data["images"]) > 5
     first = [s for s in steps if s["lateral_usable"]][:5]  # starting right of the path: seen so, strafing left
     assert first and all(s["lateral_m"] > 0.08 and s["right_m_s"] < -0.05 for s in first), first
-    assert all(s["lateral_std_m"] > 0 for s in steps if s["lateral_m"] is not None)
+    assert all(s["lateral_std_m"] > 0 and s["lateral_drift_std_m_s"] > 0 for s in steps if s["lateral_m"] is not None)
     capsys.readouterr()
     assert main(["report", str(log), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "repeat_report.png").stat().st_size > 10_000

@@ -118,7 +118,8 @@ def lateral_record(lat: Optional[LateralEstimate]) -> dict:
     """The lateral estimate's flight-log fields (None where there is none)."""
     m = lat.measurement if lat is not None else None
     return {"lateral_m": lat.offset_m if lat else None, "lateral_std_m": lat.std_m if lat else None,
-            "lateral_drift_m_s": lat.drift_m_s if lat else None, "lateral_usable": bool(lat and lat.usable),
+            "lateral_drift_m_s": lat.drift_m_s if lat else None,
+            "lateral_drift_std_m_s": lat.drift_std_m_s if lat else None, "lateral_usable": bool(lat and lat.usable),
             "lateral_status": lat.status if lat else "off",
             "lateral_measured_m": m.lateral_m if m else None, "lateral_measured_std_m": m.std_m if m else None,
             "lateral_points": m.points if m else None}
