@@ -2,6 +2,7 @@
 land without flying off. Real simulator worlds (the real renderer, route file, loop and safety layer)."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -82,6 +83,8 @@ def test_the_cli_repeat_in_the_curved_world_goes_nowhere_and_fails(default_route
     started at take-off lands the vehicle on time."""
     rc, out, steps = _cli_repeat_in_the_curved_world(default_route, tmp_path, capsys)
     assert rc == 1 and "stopped:" in out and "completed" not in out, out
+    # no place on the route claimed where the vehicle never was
+    assert re.search(r"position on the [\d.]+ m route not known \((lost|initialising)\)", out), out
     assert not any(s["confirmed"] for s in steps)
     landed = [s["t_s"] for s in steps if s["action"] == "land"]
     assert landed and LAND_AFTER_S <= landed[0] <= LAND_AFTER_S + 0.5, landed[:1]

@@ -132,13 +132,20 @@ class RepeatResult:
     steps: int
     seconds: float
     loop_hz: float
-    final_distance_m: float
+    final_distance_m: float  # the estimate at the end (meaningless unless final_mode is "tracking")
     route_length_m: float
     true_path: list = field(default_factory=list)  # simulator only: (x, y) per step
     reverse: bool = False  # the flight ended flying the route back to its start
     turned_back_at_step: Optional[int] = None  # when it turned back (RETURN, end or lost-link action), if it did
     signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
     pilot: bool = False  # the pilot took over (RC override, or the console's PILOT TAKES OVER)
+    final_mode: str = "tracking"  # the localisation mode at the end (LocalizationMode's value)
+
+    def where(self) -> str:
+        """Where on the route the flight ended, as the stop line says it."""
+        if self.final_mode != "tracking":  # the estimate is the particle cloud's, not a place the vehicle was
+            return f"position on the {self.route_length_m:.1f} m route not known ({self.final_mode})"
+        return f"{self.final_distance_m:.1f} of {self.route_length_m:.1f} m"
 
     @property
     def exit_code(self) -> int:
@@ -367,6 +374,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             requests.done(acted_on, _outcome(vehicle, last_action, took_over))
         if flight_log:
             flight_log.close()
+    final = pf.estimate()
     return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
-                        float(pf.estimate().distance_m), route_length, true_path, reverse, turned_back_at,
-                        stopped_by, last_action is SafetyAction.PILOT)
+                        float(final.distance_m), route_length, true_path, reverse, turned_back_at,
+                        stopped_by, last_action is SafetyAction.PILOT, final.mode.value)

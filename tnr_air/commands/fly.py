@@ -216,7 +216,7 @@ def run_repeat(args) -> int:
             console.close()
     where = "back towards the start, " if result.reverse else ""
     print(f"\n{'completed' if result.completed else 'stopped'}: {result.reason}; {where}"
-          f"{result.final_distance_m:.1f} of {result.route_length_m:.1f} m, {result.loop_hz:.1f} Hz; log {log_path}",
+          f"{result.where()}, {result.loop_hz:.1f} Hz; log {log_path}",
           flush=True)
     return result.exit_code
 
