@@ -156,8 +156,28 @@ def test_the_response_fit_reads_a_slow_vehicle_that_was_still_moving_when_the_st
     t = np.arange(0.0, 3.0, 0.1)
     lag = tau * (1 - np.exp(-t / tau))
     x = 2.0 + rate * (t - lag) + v0 * lag + np.random.default_rng(0).normal(0, 0.003, t.size)
-    measured, fitted_tau, _ = fit_first_order(list(zip(t + 100.0, x)), 100.0)
+    measured, fitted_tau, dead, _ = fit_first_order(list(zip(t + 100.0, x)), 100.0)
     assert measured == pytest.approx(rate, abs=0.03) and fitted_tau == pytest.approx(tau, abs=0.25)
+    assert dead < 0.1
+
+
+@pytest.mark.parametrize("dead_s", [0.0, 0.3, 0.5])
+def test_the_response_fit_reads_the_rate_through_the_links_latency(dead_s):
+    """The check's yaw step over MAVSDK once read -33 and -39 deg/s for a commanded -20 (time constant 3.00 s):
+    the yaw began to turn half a second after the command. A first-order fit without a dead time reads such a
+    delay as a slow vehicle and extrapolates its steady rate far beyond the samples."""
+    import numpy as np
+
+    from tnr_air.vehicles.preflight import fit_first_order
+
+    rng = np.random.default_rng(1)
+    tau, rate = 0.1, np.radians(-20.0)
+    t = np.arange(0.0, 1.2, 0.1) + rng.uniform(0, 0.1)  # 10 Hz telemetry over the test's 1.2 s step
+    late = np.maximum(t - dead_s, 0.0)
+    x = 1.0 + rate * (late - tau * (1 - np.exp(-late / tau))) + rng.normal(0, np.radians(0.1), t.size)
+    measured, fitted_tau, dead, _ = fit_first_order(list(zip(t + 50.0, x)), 50.0)
+    assert np.degrees(measured) == pytest.approx(-20.0, abs=2.0)
+    assert dead == pytest.approx(dead_s, abs=0.1) and fitted_tau < 0.3
 
 
 class _StallingRecorder:

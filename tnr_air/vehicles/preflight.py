@@ -213,27 +213,32 @@ def camera_step(vehicle: Vehicle) -> Step:
 
 # --- the test flight -----------------------------------------------------------------------------------------
 
-def fit_first_order(samples: list[tuple[float, float]], t0: float, max_tau_s: float = 3.0
-                    ) -> Optional[tuple[float, float, float]]:
-    """Fit the response of a first-order lag to a step in the commanded rate at t0,
+def fit_first_order(samples: list[tuple[float, float]], t0: float, max_tau_s: float = 3.0,
+                    max_dead_s: float = 0.5) -> Optional[tuple[float, float, float, float]]:
+    """Fit the response of a first-order lag with a dead time to a step in the commanded rate at t0,
 
-        x(t) = a + r (t' - tau (1 - exp(-t'/tau))) + v0 tau (1 - exp(-t'/tau)),   t' = t - t0,
+        x(t) = a + v0 t + (r - v0) (t' - tau (1 - exp(-t'/tau))),   t' = max(0, t - t0 - d),
 
-    with v0 the rate the vehicle still had at t0 (it may not have come to rest after the step before): the
-    steady-state rate r, the time constant tau and the RMS residual. None with too few samples."""
+    with v0 the rate the vehicle still had at t0 (it may not have come to rest after the step before) and d the
+    time before the step takes effect (the link, the autopilot's setpoint handling, a stall in either): the
+    steady-state rate r, the time constant tau, the dead time d and the RMS residual. Without d, half a second
+    of latency reads as a long time constant and a steady rate far beyond any sample. d is at most half the
+    samples' span. None with too few samples."""
     pts = [(t - t0, v) for t, v in samples if t >= t0]
     if len(pts) < 5 or pts[-1][0] - pts[0][0] <= 0.5:
         return None
     t = np.array([p[0] for p in pts])
     x = np.array([p[1] for p in pts])
     best = None
-    for tau in np.arange(0.0, max_tau_s + 1e-9, 0.02):
-        lag = tau * (1.0 - np.exp(-t / tau)) if tau > 0 else np.zeros_like(t)
-        a = np.stack([t - lag, lag, np.ones_like(t)], axis=1)
-        coef, *_ = np.linalg.lstsq(a, x, rcond=None)
-        rms = float(np.sqrt(np.mean((a @ coef - x) ** 2)))
-        if best is None or rms < best[2] - 1e-12:
-            best = (float(coef[0]), float(tau), rms)
+    for dead in np.arange(0.0, min(max_dead_s, (t[-1] - t[0]) / 2) + 1e-9, 0.02):
+        late = np.maximum(t - dead, 0.0)
+        for tau in np.arange(0.0, max_tau_s + 1e-9, 0.02):
+            ramp = late - tau * (1.0 - np.exp(-late / tau)) if tau > 0 else late
+            a = np.stack([ramp, t - ramp, np.ones_like(t)], axis=1)
+            coef, *_ = np.linalg.lstsq(a, x, rcond=None)
+            rms = float(np.sqrt(np.mean((a @ coef - x) ** 2)))
+            if best is None or rms < best[3] - 1e-12:
+                best = (float(coef[0]), float(tau), float(dead), rms)
     return best
 
 
@@ -299,11 +304,11 @@ def measured_step(rec: "FlightRecorder", name: str, cmd: VelocityCommand, comman
 def _response_step(name: str, commanded: float, fit, step_s: float, unit_scale: float, unit: str) -> Step:
     if fit is None:
         return Step(name, False, commanded * unit_scale, None, unit, "no telemetry to measure it")
-    rate, tau, rms = fit
+    rate, tau, dead, rms = fit
     ok = rate * commanded > 0 and 0.5 <= rate / commanded <= 1.5
     return Step(name, ok, commanded * unit_scale, rate * unit_scale, unit,
                 f"steady rate of a first-order fit over {step_s:.1f} s: time constant {tau:.2f} s, "
-                f"residual {rms * unit_scale:.3f}")
+                f"dead time {dead:.2f} s, residual {rms * unit_scale:.3f}")
 
 
 def drive_test(vehicle: Vehicle, report: Report, cfg, yaw_rate_deg_s: float, step_s: float, speed_m_s: float = 0.5
