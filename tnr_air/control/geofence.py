@@ -40,12 +40,14 @@ class RouteCorridor:
         p = np.array((x_m, y_m), float)
         if not np.isfinite(p).all():
             raise ValueError(f"position ({x_m!r}, {y_m!r}) is not finite")
-        gap = np.maximum(np.maximum(self._box_min - p, p - self._box_max), 0.0)
-        lower = np.hypot(gap[:, 0], gap[:, 1])  # no point of chunk c is nearer than lower[c]
-        best = self._chunk_distance(p, np.array([int(np.argmin(lower))]))
-        rest = np.flatnonzero(lower < best)
-        if rest.size:
-            best = min(best, self._chunk_distance(p, rest))
+        # a position some 1e154 m away overflows the squares: infinitely far is the right answer (outside)
+        with np.errstate(over="ignore", invalid="ignore"):
+            gap = np.maximum(np.maximum(self._box_min - p, p - self._box_max), 0.0)
+            lower = np.hypot(gap[:, 0], gap[:, 1])  # no point of chunk c is nearer than lower[c]
+            best = self._chunk_distance(p, np.array([int(np.argmin(lower))]))
+            rest = np.flatnonzero(lower < best)
+            if rest.size:
+                best = min(best, self._chunk_distance(p, rest))
         return best
 
     def _chunk_distance(self, p: np.ndarray, chunks: np.ndarray) -> float:
