@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import socket
 import struct
 import threading
@@ -285,6 +286,27 @@ def test_vehicle_check_fly_against_ardupilot_and_px4(tmp_path):
             if proc.poll() is None:
                 proc.kill()
             peer.stop()
+
+
+def test_vehicle_check_reads_a_late_yaw_at_its_rate(tmp_path):
+    """A check's yaw step over MAVSDK began to turn half a second after the command and read -39, then -33 deg/s
+    for a commanded -20: a late response was fitted as a slow vehicle and its steady rate extrapolated. A PX4
+    whose setpoints take effect 0.45 s late must pass, with the dead time in the note."""
+    port = free_port()
+    peer = MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", climb_m_s=3.0, land_m_s=3.0,
+                       uav=quick_uav("px4", command_delay_s=0.45)).start()
+    out = tmp_path / "late.json"
+    try:
+        proc = run_cli("vehicle", "check", "--vehicle", "mavlink", "--connect", f"udpin:127.0.0.1:{port}", "--fly",
+                       "--height", "1.2", "--step-s", "1.2", "--json", out, timeout=60)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    finally:
+        peer.stop()
+    steps = {s["name"]: s for s in __import__("json").loads(out.read_text())["steps"]}
+    for name in ("yaw left", "yaw right"):
+        assert steps[name]["measured"] == pytest.approx(steps[name]["commanded"], rel=0.2), steps[name]
+        dead = float(re.search(r"dead time ([\d.]+) s", steps[name]["note"]).group(1))
+        assert 0.3 <= dead <= 0.6, steps[name]["note"]
 
 
 def test_sim_camera_renders_from_the_pose_the_autopilot_reports():

@@ -1,6 +1,7 @@
 """The peers' flight model: the simulator's multirotor (`tnr_air.sim.vehicle.VehicleModel`, each axis a
 first-order lag with the platform's time constants and limits), made thread-safe for the peers' protocol
-threads, with motors that can be off and a ground that stops it.
+threads, with motors that can be off and a ground that stops it. `command_delay_s` makes a setpoint take effect
+that long after it arrived (a busy link or autopilot: a check's yaw step once began half a second late).
 
 Frames: world NED (x north = heading at start, y east, z down), body FRD; yaw positive clockwise from above.
 """
@@ -8,30 +9,42 @@ Frames: world NED (x north = heading at start, y east, z down), body FRD; yaw po
 from __future__ import annotations
 
 import threading
+import time
+from collections import deque
 
 from tnr_air.sim.vehicle import Dynamics, VehicleModel, preset, with_overrides
 from tnr_air.values import Pose, VelocityCommand
 
 
 class PeerUav:
-    def __init__(self, dynamics: Dynamics | str = "px4", **overrides) -> None:
+    def __init__(self, dynamics: Dynamics | str = "px4", command_delay_s: float = 0.0, **overrides) -> None:
         """`dynamics`: a Dynamics or a preset name ("tello", "px4", "ardupilot"); `overrides` replace its
-        fields (e.g. max_vertical_m_s=3.0 for quicker tests)."""
+        fields (e.g. max_vertical_m_s=3.0 for quicker tests). `command_delay_s`: how long after its arrival a
+        setpoint takes effect."""
         dyn = preset(dynamics) if isinstance(dynamics, str) else dynamics
         self.dynamics = with_overrides(dyn, tilt_with_acceleration=True, **overrides)
         self._model = VehicleModel(self.dynamics, Pose())
         self._lock = threading.Lock()
         self._cmd = VelocityCommand.zero()
+        self.command_delay_s = command_delay_s
+        self._pending: deque[tuple[float, VelocityCommand]] = deque()  # (arrived, setpoint), not in effect yet
         self.motors_on = False
 
     def command(self, forward_m_s: float, right_m_s: float, down_m_s: float, yaw_rate_rad_s: float) -> None:
+        cmd = VelocityCommand(forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
         with self._lock:
-            self._cmd = VelocityCommand(forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
+            if self.command_delay_s > 0:
+                self._pending.append((time.monotonic(), cmd))
+            else:
+                self._cmd = cmd
 
     def step(self, dt_s: float) -> None:
         if dt_s <= 0:
             return
         with self._lock:
+            due = time.monotonic() - self.command_delay_s
+            while self._pending and self._pending[0][0] <= due:
+                self._cmd = self._pending.popleft()[1]
             model = self._model
             cmd = self._cmd if self.motors_on else VelocityCommand.zero()
             if not self.motors_on and not model.on_ground:

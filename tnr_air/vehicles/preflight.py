@@ -213,8 +213,8 @@ def camera_step(vehicle: Vehicle) -> Step:
 
 # --- the test flight -----------------------------------------------------------------------------------------
 
-def fit_first_order(samples: list[tuple[float, float]], t0: float, max_tau_s: float = 3.0,
-                    max_dead_s: float = 0.5) -> Optional[tuple[float, float, float, float]]:
+def fit_first_order(samples: list[tuple[float, float]], t0: float, max_tau_s: float = 3.0
+                    ) -> Optional[tuple[float, float, float, float]]:
     """Fit the response of a first-order lag with a dead time to a step in the commanded rate at t0,
 
         x(t) = a + v0 t + (r - v0) (t' - tau (1 - exp(-t'/tau))),   t' = max(0, t - t0 - d),
@@ -223,22 +223,25 @@ def fit_first_order(samples: list[tuple[float, float]], t0: float, max_tau_s: fl
     time before the step takes effect (the link, the autopilot's setpoint handling, a stall in either): the
     steady-state rate r, the time constant tau, the dead time d and the RMS residual. Without d, half a second
     of latency reads as a long time constant and a steady rate far beyond any sample. d is at most half the
-    samples' span. None with too few samples."""
+    samples' span (the other half shows the response). None with too few samples."""
     pts = [(t - t0, v) for t, v in samples if t >= t0]
     if len(pts) < 5 or pts[-1][0] - pts[0][0] <= 0.5:
         return None
     t = np.array([p[0] for p in pts])
     x = np.array([p[1] for p in pts])
+    taus = np.arange(0.0, max_tau_s + 1e-9, 0.02)
     best = None
-    for dead in np.arange(0.0, min(max_dead_s, (t[-1] - t[0]) / 2) + 1e-9, 0.02):
+    for dead in np.arange(0.0, (t[-1] - t[0]) / 2 + 1e-9, 0.02):
         late = np.maximum(t - dead, 0.0)
-        for tau in np.arange(0.0, max_tau_s + 1e-9, 0.02):
-            ramp = late - tau * (1.0 - np.exp(-late / tau)) if tau > 0 else late
-            a = np.stack([ramp, t - ramp, np.ones_like(t)], axis=1)
-            coef, *_ = np.linalg.lstsq(a, x, rcond=None)
-            rms = float(np.sqrt(np.mean((a @ coef - x) ** 2)))
-            if best is None or rms < best[3] - 1e-12:
-                best = (float(coef[0]), float(tau), float(dead), rms)
+        # every time constant at once: (taus, samples) ramps, a least-squares fit per row
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ramp = np.where(taus[:, None] > 0, late - taus[:, None] * (1.0 - np.exp(-late / taus[:, None])), late)
+        a = np.stack([ramp, t - ramp, np.ones_like(ramp)], axis=2)
+        coef = np.linalg.pinv(a) @ x
+        rms = np.sqrt(np.mean((np.einsum("kij,kj->ki", a, coef) - x) ** 2, axis=1))
+        k = int(np.argmin(rms))
+        if best is None or rms[k] < best[3] - 1e-12:
+            best = (float(coef[k, 0]), float(taus[k]), float(dead), float(rms[k]))
     return best
 
 
