@@ -24,7 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Visual teach-and-repeat for drones: teach a route once, fly it again from what the camera sees.",
     )
     parser.add_argument("--version", action="version", version=f"tnr-air {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more logging: -v adds tnr-air's debug messages and other libraries' INFO messages, "
+                             "-vv everything")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         try:
@@ -37,11 +39,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# the loggers of tnr-air's own packages; every other logger belongs to a library
+OWN_LOGGERS = ("tnr_air", "ground", "__main__")
+
+
+def setup_logging(verbosity: int) -> None:
+    """tnr-air's own messages from INFO on; other libraries' only from WARNING on (faiss's loader, for one,
+    reports at INFO the optional builds it did not find, which reads as an error), unless asked: -v shows
+    tnr-air's DEBUG and the libraries' INFO messages, -vv everything."""
+    logging.basicConfig(level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(verbosity, 2)],
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    for name in OWN_LOGGERS:
+        logging.getLogger(name).setLevel(logging.DEBUG if verbosity else logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -34,6 +34,7 @@ from tnr_air.localize.localizer import Localizer
 from tnr_air.localize.particle_filter import LocalizationMode
 from tnr_air.odometry import create_odometry
 from tnr_air.route import RouteMap, RouteMetadata
+from tnr_air.route.inspection import require_repeatable
 from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle
@@ -219,6 +220,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
 
     `start_on_switch` (MAVLink): instead of taking off, wait until the pilot, flying by hand, selects
     GUIDED/OFFBOARD or raises `mavlink.start_channel`; the pilot-override rules apply from then on."""
+    require_repeatable(route)
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
     localizer = Localizer.for_route(route, cfg, rng)

@@ -17,7 +17,9 @@ def _vehicle_args(p) -> None:
     p.add_argument("--connect", help="Tello HOST[:PORT] or a MAVLink connection string (overrides the config)")
     p.add_argument("--camera", help="MAVLink camera: sim, a device index, a file or an RTSP/GStreamer URL")
     p.add_argument("--scenario", default="default", help="sim: scenario name or YAML file (default: default)")
-    p.add_argument("--max-seconds", type=float, help="stop after this long")
+    from tnr_air.commands import positive_seconds
+
+    p.add_argument("--max-seconds", type=positive_seconds, help="stop after this many seconds of flight (above 0)")
     p.add_argument("--start-on-switch", action="store_true",
                    help="MAVLink: the pilot takes off and flies to the start by hand, then hands over from the "
                         "transmitter: repeat starts when the pilot selects GUIDED/OFFBOARD (or raises "
@@ -194,8 +196,11 @@ def run_repeat(args) -> int:
 
         on_step = status_and_console
 
+    from tnr_air.route.inspection import require_repeatable
     from tnr_air.route.upgrade import ensure_route_index
 
+    with RouteMap.open(args.route) as route:  # bad input, before anything connects to the vehicle
+        require_repeatable(route)
     try:
         upgraded = ensure_route_index(args.route, cfg)  # an older route gets them once, before the flight
     except RouteError as exc:  # e.g. a read-only file: the flight makes them in memory (or open says what is wrong)

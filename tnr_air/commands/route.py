@@ -55,7 +55,7 @@ def _fail(exc: Exception) -> int:
 
 
 def _info(args) -> int:
-    from tnr_air.route.inspection import summarize
+    from tnr_air.route.inspection import MIN_REPEAT_NODES, summarize
     from tnr_air.route.store import RouteMap
 
     try:
@@ -73,7 +73,9 @@ def _info(args) -> int:
     per_node = summary["bytes_per_node"]
     lines = [
         ("route", summary["path"]),
-        ("nodes", f"{summary['nodes']}" + ("" if summary["complete"] else "  (teaching was interrupted)")),
+        ("nodes", f"{summary['nodes']}" + ("" if summary["complete"] else "  (teaching was interrupted)")
+         + (f"  (cannot be repeated: a repeat needs at least {MIN_REPEAT_NODES})"
+            if summary["nodes"] < MIN_REPEAT_NODES else "")),
         ("length", metres(summary["length_m"])),
         ("duration", f"{summary['duration_s']:.1f} s"),
         ("spacing min/mean/max", " / ".join(metres(summary[k]) for k in

@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 
 
 def register(subparsers) -> None:
+    from tnr_air.commands import positive_seconds
+
     parser = subparsers.add_parser("vehicle", help="check a vehicle backend, or run a stand-in vehicle",
                                    description="Connect to a vehicle, report it, and optionally fly a test.")
     sub = parser.add_subparsers(dest="vehicle_command", metavar="ACTION", required=True)
@@ -54,7 +56,7 @@ def register(subparsers) -> None:
                    help="ardupilot/px4: the peer's own connection string (default udpout:127.0.0.1:14550, "
                         "as PX4 SITL sends; tcpin:127.0.0.1:5760 serves as ArduPilot SITL does); "
                         "tello: the command port to listen on (default 18889)")
-    p.add_argument("--seconds", type=float, default=600.0, help="stop after this long (default 600)")
+    p.add_argument("--seconds", type=positive_seconds, default=600.0, help="stop after this long (default 600)")
     p.add_argument("--camera", choices=("panorama", "sim"), default="panorama",
                    help="tello: what its camera sees: a textured panorama (default) or the simulator's world")
     p.add_argument("--position-after-s", type=float, default=3.0,

@@ -12,6 +12,25 @@ from tnr_air.route.errors import RouteError
 from tnr_air.route.store import RouteMap
 
 
+MIN_REPEAT_NODES = 2  # a repeat localises between nodes and steers towards the next one
+
+
+def repeat_problem(route: RouteMap) -> str:
+    """Why `route` cannot be repeated ("" when it can): a teach that stopped before its second node."""
+    n = len(route)
+    if n >= MIN_REPEAT_NODES:
+        return ""
+    why = " (its teach stopped before the first node was recorded)" if n == 0 else ""
+    return (f"{route.path}: the route holds {n} node{'' if n == 1 else 's'}{why}; a route needs at least "
+            f"{MIN_REPEAT_NODES} to be repeated: teach it again")
+
+
+def require_repeatable(route: RouteMap) -> None:
+    problem = repeat_problem(route)
+    if problem:
+        raise RouteError(problem)
+
+
 def summarize(route: RouteMap) -> dict:
     """Counts, length, spacing and sizes of an open route, as plain values."""
     d = route.distances
@@ -73,6 +92,9 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
             report.problems.append(str(exc))
         if not route.complete:
             report.notes.append("teaching was interrupted (a crash or an error); the nodes it holds are intact")
+        if repeat_problem(route):
+            report.notes.append(f"cannot be repeated: it holds {len(route)} node(s), a repeat needs at least "
+                                f"{MIN_REPEAT_NODES}")
         m = route.metadata
         previous = -np.inf
         global_dim = None
