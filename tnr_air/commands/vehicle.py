@@ -61,6 +61,9 @@ def register(subparsers) -> None:
                    help="tello: what its camera sees: a textured panorama (default) or the simulator's world")
     p.add_argument("--position-after-s", type=float, default=3.0,
                    help="ardupilot/px4: seconds until a position estimate (arming is refused before)")
+    p.add_argument("--frame", choices=("ackermann", "skid"), default="ackermann",
+                   help="rover: how it steers, as Rover SITL's models: ackermann (a car, Rover's default: turns "
+                        "only while moving, within TURN_RADIUS 0.9 m) or skid (turns on the spot)")
     p.set_defaults(func=_peer)
 
 
@@ -146,11 +149,11 @@ def _peer(args) -> int:
 
         url = args.connect or "udpout:127.0.0.1:14550"
         rover = args.flavour == "rover"
-        peer = MavlinkPeer("ardupilot" if rover else args.flavour, url, rover=rover,
+        peer = MavlinkPeer("ardupilot" if rover else args.flavour, url, rover=rover, rover_frame=args.frame,
                            position_estimate_after_s=args.position_after_s, max_lifetime_s=args.seconds)
         mirror = {"udpout": "udpin", "tcpin": "tcp", "udpin": "udpout", "tcp": "tcpin"}
         scheme, _, rest = url.partition(":")
-        where = f"{args.flavour} on {url}; try: tnr-air vehicle check --vehicle {'rover' if rover else 'mavlink'} " \
+        where = f"{args.flavour}{f' ({args.frame})' if rover else ''} on {url}; try: tnr-air vehicle check --vehicle {'rover' if rover else 'mavlink'} " \
                 f"--connect {mirror.get(scheme, scheme)}:{rest} --fly"
     print(where, flush=True)
     with peer:

@@ -74,13 +74,15 @@ class VehicleConfig:
     battery_minutes: Optional[float] = None
     start_battery_pct: float = 100.0
     camera_height_m: Optional[float] = None
+    steering: Optional[Literal["skid", "ackermann"]] = None  # ground: skid-steer (the preset's) or a car
+    turn_radius_m: Optional[float] = None  # ackermann: the tightest turn (default 0.9 m)
     reports_velocity: bool = True  # telemetry carries the velocity (Tello and MAVLink do)
     reports_position: bool = False  # telemetry carries a position (MAVLink with a position source)
     seed: int = 0  # noise of the velocity response
 
     def validate(self, key: str) -> None:
         for name in ("time_constant_s", "vertical_time_constant_s", "yaw_time_constant_s", "max_speed_m_s",
-                     "max_yaw_rate_deg_s", "battery_minutes", "camera_height_m"):
+                     "max_yaw_rate_deg_s", "battery_minutes", "camera_height_m", "turn_radius_m"):
             v = getattr(self, name)
             if v is not None and v <= 0:
                 raise ConfigError(f"{key}.{name}: must be positive")
@@ -103,7 +105,8 @@ class VehicleConfig:
                               velocity_noise_m_s=self.velocity_noise_m_s,
                               yaw_rate_noise_rad_s=rad(self.yaw_rate_noise_deg_s),
                               tilt_with_acceleration=self.tilt_with_acceleration,
-                              battery_minutes=self.battery_minutes, camera_height_m=self.camera_height_m)
+                              battery_minutes=self.battery_minutes, camera_height_m=self.camera_height_m,
+                              steering=self.steering, turn_radius_m=self.turn_radius_m)
 
 
 FAULT_KINDS = ("drop", "black", "freeze", "none", "link_loss")

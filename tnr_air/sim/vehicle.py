@@ -1,5 +1,13 @@
-"""Simulated vehicle dynamics: a multirotor taking body-frame velocity setpoints, a unicycle ground robot,
-wind gusts and a battery. Stepped with an explicit dt in simulated time; nothing here sleeps.
+"""Simulated vehicle dynamics: a multirotor taking body-frame velocity setpoints, a ground robot (skid-steer or a
+car), wind gusts and a battery. Stepped with an explicit dt in simulated time; nothing here sleeps.
+
+A ground robot steers one of two ways, as ArduPilot Rover's SITL models do (libraries/SITL/SIM_Rover.cpp):
+`steering="skid"` turns on the spot (left and right wheels driven apart, a unicycle); `steering="ackermann"` (a
+car, SITL's default `rover` model) turns only while it moves: its yaw rate is its speed times the curvature of its
+steered wheels, at most 1 / `turn_radius_m` (SITL's turning circle of 1.8 m, Rover's TURN_RADIUS default 0.9 m).
+Rover's rate controller steers for the yaw rate it is asked and reverses the steering when backing up
+(libraries/AR_Motors/AP_MotorsUGV.cpp, output_regular), so an asked yaw rate keeps its sign in either direction
+of travel, and at rest a car does not turn at all.
 
 A velocity-controlled multirotor's own autopilot closes the velocity loop, so each axis follows its setpoint
 as a first-order lag with a per-platform time constant; the lag is integrated exactly within a step, so the
@@ -37,6 +45,8 @@ class Dynamics:
     battery_minutes: float = 13.0  # time from 100 % to 0 % while flying / driving
     idle_drain: float = 0.05  # drain on the ground, relative to flying
     camera_height_m: float = 0.3  # ground robots: the camera's fixed height above the ground
+    steering: Literal["skid", "ackermann"] = "skid"  # ground robots: turns on the spot, or only while moving
+    turn_radius_m: float = 0.9  # ackermann: the tightest turn
 
 
 PRESETS: dict[str, Dynamics] = {
@@ -192,6 +202,8 @@ class VehicleModel:
         v1, disp = np.zeros(3), np.zeros(3)
         for k in range(3):
             v1[k], disp[k] = _lag(v0[k], target[k], taus[k], dt_s)
+        if d.kind == "ground" and d.steering == "ackermann":
+            target[3] = car_yaw_rate(target[3], float(v0[0]), d.turn_radius_m)
         w1, dyaw = _lag(s.yaw_rate_rad_s, target[3], d.yaw_time_constant_s, dt_s)
         yaw_mid = s.yaw_rad + 0.5 * dyaw  # the body displacement is rotated at the mid-step heading
         c, sn = math.cos(yaw_mid), math.sin(yaw_mid)
@@ -221,6 +233,16 @@ class VehicleModel:
         self.state = VehicleState(pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.pitch_rad, pose.roll_rad)
         if self.dyn.kind == "ground":
             self.state.z_m = self.ground_z_m - self.dyn.camera_height_m
+
+
+def car_yaw_rate(asked_rad_s: float, speed_m_s: float, turn_radius_m: float) -> float:
+    """The yaw rate a car makes at `speed_m_s` when asked for `asked_rad_s`: the autopilot steers for the asked
+    rate (steering reversed when backing up); the wheels bend the path at most to the turning radius."""
+    if abs(speed_m_s) < 1e-3:
+        return 0.0
+    limit = 1.0 / turn_radius_m
+    curvature = max(-limit, min(limit, asked_rad_s / speed_m_s))  # the steered wheels' curvature, 1/m
+    return speed_m_s * curvature
 
 
 def with_overrides(base: Dynamics, **changes) -> Dynamics:

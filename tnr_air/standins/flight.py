@@ -59,6 +59,15 @@ class PeerUav:
                 return
             model.step(cmd, dt_s)
 
+    def steer_as(self, steering: str, turn_radius_m: float) -> None:
+        """A ground robot's steering: "skid" (turns on the spot) or "ackermann" (a car; tnr_air/sim/vehicle.py)."""
+        if steering not in ("skid", "ackermann") or not turn_radius_m > 0:
+            raise ValueError(f"steering {steering!r} with turn radius {turn_radius_m!r}: expected skid or "
+                             f"ackermann and a positive radius")
+        with self._lock:
+            self.dynamics = with_overrides(self.dynamics, steering=steering, turn_radius_m=float(turn_radius_m))
+            self._model.dyn = self.dynamics
+
     def pose(self) -> Pose:
         with self._lock:
             return self._model.pose

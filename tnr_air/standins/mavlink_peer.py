@@ -24,7 +24,12 @@ stops the vehicle; NAV_TAKEOFF is refused (MAV_RESULT_FAILED, no text) unless ar
 - `rc_start_s` after boot its RC input comes up and the mode switch's position (`rc_mode`, STABILIZE) applies,
   undoing a GUIDED set before.
 Rover (`rover=True`): GUIDED is refused while armed without a position estimate ("Flight mode change failed"),
-and a takeoff is answered MAV_RESULT_UNSUPPORTED.
+and a takeoff is answered MAV_RESULT_UNSUPPORTED. `rover_frame` is how it steers, as ArduPilot Rover SITL's two
+models (libraries/SITL/SIM_Rover.cpp; the physics in tnr_air/sim/vehicle.py): "ackermann" (the default, as
+Rover's: SERVO1_FUNCTION 26 Steering, SERVO3_FUNCTION 70 Throttle, Rover/Parameters.cpp) turns only while it
+moves, within TURN_RADIUS (0.9 m); "skid" (SERVO1_FUNCTION 73 ThrottleLeft, SERVO3_FUNCTION 74 ThrottleRight,
+which AP_MotorsUGV::have_skid_steering() reads as skid steering) turns on the spot. SERVO1..16_FUNCTION and
+TURN_RADIUS answer PARAM_REQUEST_READ as Rover's do.
 
 PX4: custom_mode = main_mode << 16 | sub_mode << 24 (MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 with sub modes
 READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6; OFFBOARD 6); it streams by default; OFFBOARD is
@@ -70,6 +75,9 @@ ARDUCOPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED
 # ArduPilot Rover's mode numbers (Rover/mode.h); GUIDED takes velocity and yaw-rate setpoints, there is no takeoff
 ARDUROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
                    "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15}
+# Rover's servo output functions per frame (SRV_Channel.h: 26 GroundSteering, 70 Throttle, 73 ThrottleLeft,
+# 74 ThrottleRight), on outputs 1 and 3 as Rover's defaults and SITL's skid-steer parameters put them
+ROVER_SERVO_FUNCTIONS = {"ackermann": ((1, 26), (3, 70)), "skid": ((1, 73), (3, 74))}
 ARDUROVER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "SMART_RTL", "FOLLOW"}
 ARDUCOPTER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "CIRCLE", "DRIFT", "POSHOLD", "BRAKE", "SMART_RTL"}
 PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
@@ -102,20 +110,27 @@ class MavlinkPeer(StandIn):
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
                  message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False,
                  boot_s: float = 0.0, rc_start_s: Optional[float] = None, rc_mode: Optional[str] = None,
-                 prearm_period_s: float = 2.0, takeoff_settle_fraction: float = 0.85):
+                 prearm_period_s: float = 2.0, takeoff_settle_fraction: float = 0.85,
+                 rover_frame: str = "ackermann", turn_radius_m: float = 0.9):
         """`rover=True` (ArduPilot only): an ArduPilot Rover, a ground vehicle with Rover's mode numbers, no
         takeoff and no auto-disarm on the ground. `boot_s`, `rc_start_s`, `rc_mode` (ArduPilot): the boot of an
         autopilot started together with tnr-air (see the module's doc); `takeoff_settle_fraction` (PX4): where
-        its takeoff ends, as a share of the target."""
+        its takeoff ends, as a share of the target; `rover_frame` ("ackermann" or "skid") and `turn_radius_m`:
+        how a Rover steers (a given `uav` is set to steer so)."""
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
         if rover and flavour != "ardupilot":
             raise ValueError("rover=True needs the ardupilot flavour")
+        if rover_frame not in ROVER_SERVO_FUNCTIONS:
+            raise ValueError(f"rover_frame must be one of {', '.join(ROVER_SERVO_FUNCTIONS)}, not {rover_frame!r}")
         self.flavour = flavour
         self.rover = rover
+        self.rover_frame = rover_frame
         # PX4 SIH's vertical response is slow; the stand-in's is too
         self.uav = uav or PeerUav("ground" if rover else flavour,
                                   **({"vertical_time_constant_s": 0.9} if flavour == "px4" else {}))
+        if rover:
+            self.uav.steer_as(rover_frame, turn_radius_m)
         self.boot_s = boot_s if flavour == "ardupilot" else 0.0
         self.rc_start_s = rc_start_s if rc_start_s is not None else (boot_s + 2.0 if boot_s > 0 else None)
         self.rc_mode = rc_mode or ("MANUAL" if rover else "STABILIZE")
@@ -144,6 +159,10 @@ class MavlinkPeer(StandIn):
                              "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "SYSID_MYGCS": 255.0})
         if flavour == "px4":
             self.params["COM_OF_LOSS_T"] = offboard_timeout_s
+        if rover:  # how it steers, in Rover's words: the servo outputs' functions, and its turning radius
+            self.params.update({f"SERVO{n}_FUNCTION": 0.0 for n in range(1, 17)})
+            self.params.update({f"SERVO{n}_FUNCTION": float(f) for n, f in ROVER_SERVO_FUNCTIONS[rover_frame]})
+            self.params["TURN_RADIUS"] = float(turn_radius_m)
         self.mode = ("MANUAL" if rover else "STABILIZE") if flavour == "ardupilot" else "POSCTL"
         self.armed = False
         self._send_lock = threading.Lock()
