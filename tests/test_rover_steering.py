@@ -98,12 +98,12 @@ def test_the_adapter_reads_how_the_rover_steers_and_asks_a_car_only_for_turns_it
     try:
         with mavlink_rover(cfg) as rover:
             assert rover.steering == frame
-            assert rover.min_turn_radius_m == (0.9 if frame == "ackermann" else None)
+            assert rover.min_turn_radius_m == (pytest.approx(0.9) if frame == "ackermann" else None)  # REAL32
             rover.takeoff()
             fly(rover, VelocityCommand(yaw_rate_rad_s=0.5), 0.5)
             assert peer._setpoint[3] == (0.0 if frame == "ackermann" else 0.5)  # no turn on the spot for a car
             fly(rover, VelocityCommand(forward_m_s=0.3, yaw_rate_rad_s=1.0), 0.5)
-            assert peer._setpoint[3] == pytest.approx(0.3 / 0.9 if frame == "ackermann" else 1.0)
+            assert peer._setpoint[3] == pytest.approx(0.3 / 0.9 if frame == "ackermann" else 1.0, rel=1e-5)
     finally:
         peer.stop()
 
@@ -141,3 +141,12 @@ def test_a_car_is_never_asked_for_a_turn_tighter_than_its_radius():
         assert abs(v) > 0.05  # it slows down for the turn, and keeps going
         assert abs(w) == pytest.approx(abs(v) / 0.9)  # at full lock, never tighter
         assert out.turn_limited
+
+
+@pytest.mark.parametrize("command", ["teach", "repeat"])
+def test_teach_and_repeat_without_a_camera_are_a_usage_error(tmp_path, command):
+    proc = run_cli(command, "--vehicle", "rover", "--config", GROUND_YAML, "--route", tmp_path / "r.db",
+                   "--camera", "", timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"{command} steers and records by the camera: --camera ''" in proc.stderr
+    assert not (tmp_path / "r.db").exists()

@@ -31,6 +31,16 @@ def _check(cond: bool, key: str, msg: str) -> None:
 class PlatformConfig:
     name: str = "sim"
     kind: Literal["uav", "ground"] = "uav"
+    # ground robots (ground/adapter.py; docs/vehicles.md): skid turns on the spot (skid-steer, differential drive),
+    # ackermann is a car (turns only while moving, within min_turn_radius_m); auto reads it from the autopilot
+    # (ArduPilot Rover's SERVOn_FUNCTION) and is skid where the robot cannot say
+    steering: Literal["auto", "skid", "ackermann"] = "auto"
+    min_turn_radius_m: Optional[float] = None  # a car's tightest turn; None: the autopilot's (Rover's TURN_RADIUS)
+
+    def validate(self, key: str) -> None:
+        r = self.min_turn_radius_m
+        _check(r is None or (math.isfinite(r) and r > 0), f"{key}.min_turn_radius_m",
+               "must be a positive number of metres (or null: the autopilot's TURN_RADIUS)")
 
 
 @dataclass(frozen=True)

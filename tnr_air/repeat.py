@@ -226,7 +226,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     localizer = Localizer.for_route(route, cfg, rng)
     pf = localizer.pf
     profile = TaughtProfile.from_route(route, cfg.control.profile_window_m)
-    controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control, kind=cfg.platform.kind)
+    controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control, kind=cfg.platform.kind,
+                            min_turn_radius_m=getattr(vehicle, "min_turn_radius_m", None))  # a car's (ground/)
     lateral = LateralEstimator(route, cfg.camera, localizer.recognizer.hos, cfg.lateral) \
         if controller.lateral_mode != "off" else None
     lat: Optional[LateralEstimate] = None

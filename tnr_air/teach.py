@@ -180,7 +180,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
                 vehicle.emergency_stop()
                 reason = "emergency stop"
                 break
-            cmd = clamp_command(pc.velocity, cfg.safety)
+            cmd = vehicle.feasible(clamp_command(pc.velocity, cfg.safety))  # as driven: a car does not turn at rest
             if not passive:
                 vehicle.send_velocity(cmd)
             tel = vehicle.telemetry()

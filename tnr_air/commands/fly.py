@@ -55,11 +55,15 @@ def register(sub) -> None:
     r.set_defaults(func=run_repeat)
 
 
-def _setup(args, start="teach"):
+def _setup(args, start="teach", command="teach"):
     from tnr_air.commands.vehicle import open_vehicle
-    from tnr_air.config import load_config
+    from tnr_air.config import ConfigError, load_config
 
     cfg = load_config(args.config)
+    camera = args.camera if args.camera is not None else cfg.mavlink.camera
+    if args.vehicle in ("mavlink", "mavsdk", "rover") and not camera:
+        raise ConfigError(f"{command} steers and records by the camera: --camera '' (or mavlink.camera: '') gives "
+                          f"it none; name one (a device index, a file, an RTSP/GStreamer URL, or sim)")
     scenario = None
     if args.vehicle == "sim":
         from tnr_air.demo import sim_config
@@ -169,7 +173,7 @@ def run_repeat(args) -> int:
     from tnr_air.repeat import repeat
     from tnr_air.route import RouteError, RouteMap
 
-    cfg, _scenario, vehicle = _setup(args, start=args.start)
+    cfg, _scenario, vehicle = _setup(args, start=args.start, command="repeat")
     log_path = args.log or args.route.with_suffix(f".repeat-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
 
     def status(i):

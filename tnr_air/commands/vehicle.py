@@ -81,7 +81,9 @@ def open_vehicle(kind: str, cfg, connect: Optional[str] = None, camera: Optional
         from ground.adapter import mavlink_rover
 
         mav = cfg.mavlink
-        mav = replace(mav, **({"connect": connect} if connect else {}), **({"camera": camera} if camera else {}))
+        # an empty camera is no camera, not "not given"
+        mav = replace(mav, **({"connect": connect} if connect else {}), **({"camera": camera} if camera is not None
+                                                                        else {}))
         return mavlink_rover(replace(cfg, mavlink=mav, platform=replace(cfg.platform, kind="ground")))
     return create_vehicle(kind, cfg, connect, camera, scenario=scenario, start=start)
 

@@ -42,6 +42,12 @@ from the path's, i.e. an extra yaw rate K * theta.
 Driving backwards the same heading change moves the vehicle the other way, so the extra yaw rate changes sign.
 Nothing is done with an estimate that is not certain enough (LateralEstimate.usable false).
 
+A car (a ground robot with Ackermann steering, min_turn_radius_m R) turns only while it moves: its yaw rate is at
+most |v| / R at forward speed v, whichever way it drives (its autopilot reverses the steering when backing up, so a
+yaw rate keeps its sign). The whole yaw rate (feed-forward, heading and lateral correction) is limited to that; a
+turn sharper than the radius is driven at full lock, slowed down in the turn as any sharp turn is, never stopped
+(the repeat always makes progress, see below), and `turn_limited` says so.
+
 Reverse (fly the route back to its start): the forward speed is the taught speed at this distance, negated; the
 feed-forward turn and climb per metre times that negative speed fly the taught turns and climbs backwards. The
 camera still faces the taught way, so the image shift and the lateral offset mean what they mean forwards.
@@ -102,6 +108,15 @@ def steer_correction_rad_s(offset_m: float, forward_m_s: float, steer_gain_per_s
     return yaw_gain_per_s * theta * (1.0 if forward_m_s >= 0 else -1.0)
 
 
+def limit_turn_to_radius(yaw_rate_rad_s: float, forward_m_s: float, min_turn_radius_m: Optional[float]) -> float:
+    """The yaw rate a car can make at `forward_m_s`: at most |v| / R, with its sign (forwards or backwards); a
+    robot without a turning radius (None: skid-steer, differential drive) turns on the spot, unlimited here."""
+    if min_turn_radius_m is None:
+        return yaw_rate_rad_s
+    limit = abs(forward_m_s) / min_turn_radius_m
+    return max(-limit, min(limit, yaw_rate_rad_s))
+
+
 def ramp(value: float, at_low: float, at_high: float, low_factor: float, high_factor: float) -> float:
     """Linear from low_factor at `at_low` to high_factor at `at_high`, constant outside."""
     if value <= at_low:
@@ -125,14 +140,16 @@ class ControlOutput:
     has_shift: bool
     right_correction_m_s: float = 0.0  # strafe towards the path
     lateral_yaw_rad_s: float = 0.0  # steer towards the path (included in the command's yaw rate)
+    turn_limited: bool = False  # a car: the yaw rate asked for was more than its turning radius allows
 
 
 class Controller:
     """Shift -> velocity command. `fx_px`, `fy_px`: focal lengths in pixels of the images the shifts were measured
-    in (CameraConfig.focal_x / focal_y for full-resolution keypoints)."""
+    in (CameraConfig.focal_x / focal_y for full-resolution keypoints). `min_turn_radius_m`: a car's tightest turn
+    (None: it turns on the spot)."""
 
     def __init__(self, profile: TaughtProfile, fx_px: float, fy_px: float, cfg: Optional[ControlConfig] = None,
-                 kind: str = "uav"):
+                 kind: str = "uav", min_turn_radius_m: Optional[float] = None):
         for name, f in (("fx_px", fx_px), ("fy_px", fy_px)):
             if not (math.isfinite(f) and f > 0):
                 raise ValueError(f"{name} is {f!r}, must be a positive focal length in pixels")
@@ -141,6 +158,9 @@ class Controller:
         self.fy_px = float(fy_px)
         self.cfg = cfg if cfg is not None else ControlConfig()
         self.lateral_mode = lateral_mode(self.cfg.lateral_mode, kind)
+        if min_turn_radius_m is not None and not (math.isfinite(min_turn_radius_m) and min_turn_radius_m > 0):
+            raise ValueError(f"min_turn_radius_m is {min_turn_radius_m!r}, must be a positive number of metres")
+        self.min_turn_radius_m = min_turn_radius_m
 
     def command(self, distance_m: float, confidence: float, node_index: Optional[int],
                 dx_px: Optional[float], dy_px: Optional[float], lateral=None, reverse: bool = False,
@@ -198,7 +218,8 @@ class Controller:
             elif self.lateral_mode == "steer":
                 lateral_yaw = steer_correction_rad_s(offset, forward, cfg.lateral_steer_gain_per_s,
                                                      cfg.lateral_steer_speed_m_s, cfg.yaw_gain_per_s)
-        cmd = VelocityCommand(forward_m_s=forward, right_m_s=right, down_m_s=down_ff + down_corr,
-                              yaw_rate_rad_s=yaw_ff + yaw_corr + lateral_yaw)
+        yaw = yaw_ff + yaw_corr + lateral_yaw
+        turn = limit_turn_to_radius(yaw, forward, self.min_turn_radius_m)
+        cmd = VelocityCommand(forward_m_s=forward, right_m_s=right, down_m_s=down_ff + down_corr, yaw_rate_rad_s=turn)
         return ControlOutput(cmd, taught_forward, factor, yaw_ff, yaw_corr, down_ff, down_corr, has_shift, right,
-                             lateral_yaw)
+                             lateral_yaw, turn_limited=abs(turn - yaw) > 1e-9)

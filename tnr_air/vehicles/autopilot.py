@@ -81,6 +81,7 @@ class AutopilotVehicle(Vehicle):
         self.cfg = cfg
         self._frame_source = frame_source
         self._camera = None
+        self.video_error = ""  # why there is no camera ('' while there is one, or none was asked for)
         self._lock = threading.Lock()
         self._state = AutopilotState()
         self._link_ok = False
@@ -299,9 +300,16 @@ class AutopilotVehicle(Vehicle):
     # --- camera ---------------------------------------------------------------------------------------------
 
     def _start_camera(self) -> None:
+        """Open the camera; one that fails leaves the rest of the vehicle working and says why in `video_error`
+        (the preflight check's camera step; teach and repeat refuse to start without frames)."""
         from tnr_air.vehicles.camera import start_camera
 
-        self._camera = start_camera(self.cfg.camera, self._frame_source, lambda: self.telemetry().pose())
+        self.video_error = ""
+        try:
+            self._camera = start_camera(self.cfg.camera, self._frame_source, lambda: self.telemetry().pose())
+        except VehicleError as exc:
+            self._camera, self.video_error = None, str(exc)
+            log.error("%s", exc)
 
     def _close_camera(self) -> None:
         if self._camera is not None:

@@ -45,6 +45,10 @@ class Vehicle(abc.ABC):
     def send_velocity(self, cmd: VelocityCommand) -> None:
         """Send one body-frame velocity setpoint; call it at the loop rate."""
 
+    def feasible(self, cmd: VelocityCommand) -> VelocityCommand:
+        """`cmd` as this vehicle will move on it (what a teach records): a ground robot drops what it cannot do."""
+        return cmd
+
     @abc.abstractmethod
     def latest_frame(self) -> Optional[Frame]:
         """The newest camera frame, or None when none has arrived yet."""

@@ -314,10 +314,18 @@ def _response_step(name: str, commanded: float, fit, step_s: float, unit_scale: 
                 f"dead time {dead:.2f} s, residual {rms * unit_scale:.3f}")
 
 
+def steering_step(vehicle: Vehicle) -> Step:
+    """How a ground robot steers (ground/adapter.py): skid-steer, or a car and its turning radius."""
+    problem = getattr(vehicle, "steering_problem", "")
+    return Step("steering", not problem, None, getattr(vehicle, "min_turn_radius_m", None), "m",
+                problem or getattr(vehicle, "steering_note", "skid"))
+
+
 def drive_test(vehicle: Vehicle, report: Report, cfg, yaw_rate_deg_s: float, step_s: float, speed_m_s: float = 0.5
                ) -> None:
     """A ground robot's test: take command (a Rover's GUIDED), drive forward, turn both ways, stop. No takeoff,
-    no altitude."""
+    no altitude. A skid-steer robot turns on the spot; a car only while it moves, at most |v| / R: it turns
+    while driving forward at `speed_m_s`, asked for the test's rate or, where the radius allows less, for that."""
     vehicle.takeoff()
     report.steps.append(Step("take command", True, note=f"mode {vehicle.telemetry().mode or '-'}"))
     rec = FlightRecorder(vehicle)
@@ -333,10 +341,21 @@ def drive_test(vehicle: Vehicle, report: Report, cfg, yaw_rate_deg_s: float, ste
     report.steps.append(measured_step(rec, "drive forward", VelocityCommand(forward_m_s=speed_m_s), speed_m_s,
                                       along, step_s, 1.0, "m/s"))
     yaw = lambda: vehicle.telemetry().yaw_rad  # noqa: E731
+    radius = getattr(vehicle, "min_turn_radius_m", None)
+    forward = speed_m_s if radius else 0.0
+    asked = math.radians(yaw_rate_deg_s)
+    turn = min(asked, forward / radius) if radius else asked
+    how = "on the spot"
+    if radius:
+        how = (f"while driving {forward:.2f} m/s: a car turns at most |v|/R = {math.degrees(forward / radius):.1f} "
+               f"deg/s (turning radius {radius:.2f} m)")
+        if turn < asked:
+            how += f"; the {yaw_rate_deg_s:.0f} deg/s asked for is more"
     for name, sign in (("turn left", -1.0), ("turn right", 1.0)):
-        rate = sign * math.radians(yaw_rate_deg_s)
-        report.steps.append(measured_step(rec, name, VelocityCommand(yaw_rate_rad_s=rate), rate, yaw, step_s,
-                                          180 / math.pi, "deg/s", unwrap=True))
+        step = measured_step(rec, name, VelocityCommand(forward_m_s=forward, yaw_rate_rad_s=sign * turn),
+                             sign * turn, yaw, step_s, 180 / math.pi, "deg/s", unwrap=True)
+        step.note = f"{how}; {step.note}"
+        report.steps.append(step)
 
     def speed() -> Optional[float]:
         v = vehicle.telemetry().velocity_ned_m_s
@@ -420,6 +439,8 @@ def run_check(vehicle: Vehicle, report: Report, cfg, fly: bool, **fly_args) -> N
             report.steps += tello_steps(vehicle, cfg)
         else:
             report.steps.append(_battery_step(vehicle, cfg.safety.low_battery_pct))
+        if vehicle.kind == "ground":
+            report.steps.append(steering_step(vehicle))
         report.steps.append(camera_step(vehicle))
         if fly:
             fly_test(vehicle, report, cfg, **fly_args)
