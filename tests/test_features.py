@@ -1,5 +1,8 @@
 """Every extractor on real photos (scikit-image's samples): known shifts, odd images, clear errors."""
 
+import dataclasses
+import sys
+
 import cv2
 import numpy as np
 import pytest
@@ -113,7 +116,7 @@ def test_xfeat_post_processing_matches_kornia(size):
     import torch
 
     ext = create_extractor(FeaturesConfig(extractor="xfeat", keep_aspect=False, working_width=size[0],
-                                          working_height=size[1], max_keypoints=1024))
+                                          working_height=size[1], max_keypoints=1024, runtime="torch"))
     img = cv2.resize(skimage.data.coffee(), size)
     x = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255.0
     with torch.inference_mode():
@@ -123,6 +126,48 @@ def test_xfeat_post_processing_matches_kornia(size):
     assert torch.equal(kp, ref["keypoints"])
     assert torch.allclose(desc, ref["descriptors"], atol=1e-6)
     assert torch.allclose(scores, ref["scores"], atol=1e-6)
+
+
+def _sorted(f):
+    order = np.lexsort(f.keypoints.T)
+    return f.keypoints[order], f.descriptors[order], f.scores[order]
+
+
+@pytest.mark.parametrize("size", [(352, 288), (640, 480)])
+def test_xfeat_in_onnx_runtime_gives_what_torch_gives(size, tmp_path, monkeypatch):
+    """The network exported to ONNX and run by ONNX Runtime: the same keypoints, descriptors and scores as torch
+    (float rounding only; equal scores may come out in another order)."""
+    monkeypatch.setenv("TNR_AIR_CACHE", str(tmp_path))
+    cfg = FeaturesConfig(extractor="xfeat", keep_aspect=False, working_width=size[0], working_height=size[1])
+    ort_ext = create_extractor(cfg)
+    torch_ext = create_extractor(dataclasses.replace(cfg, runtime="torch"))
+    assert ort_ext.runtime.startswith("onnxruntime") and torch_ext.runtime == "torch"
+    assert list(tmp_path.glob("xfeat-*.onnx")), "the exported graph is cached"
+    for img in (skimage.data.coffee(), skimage.data.astronaut()):
+        a, b = _sorted(ort_ext.extract(img)), _sorted(torch_ext.extract(img))
+        assert len(a[0]) == len(b[0]) > 500
+        assert np.array_equal(a[0], b[0])
+        assert np.abs(a[1] - b[1]).max() < 1e-4 and np.abs(a[2] - b[2]).max() < 1e-4
+
+
+def test_xfeat_falls_back_to_torch_without_onnx_runtime(tmp_path, monkeypatch):
+    monkeypatch.setenv("TNR_AIR_CACHE", str(tmp_path))
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # as if not installed: importing it fails
+    ext = create_extractor(FeaturesConfig(extractor="xfeat", working_width=320, working_height=256,
+                                          keep_aspect=False))
+    assert ext.runtime == "torch" and len(ext.extract(skimage.data.coffee())) > 500
+    with pytest.raises(FeatureError, match="onnxruntime.*not installed"):
+        create_extractor(FeaturesConfig(extractor="xfeat", runtime="onnxruntime"))
+
+
+def test_a_damaged_cached_graph_is_exported_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("TNR_AIR_CACHE", str(tmp_path))
+    create_extractor(FeaturesConfig(extractor="xfeat"))
+    (cached,) = tmp_path.glob("xfeat-*.onnx")
+    cached.write_bytes(cached.read_bytes()[:1000])  # cut short, as by a full disk
+    ext = create_extractor(FeaturesConfig(extractor="xfeat", runtime="onnxruntime"))
+    assert len(ext.extract(skimage.data.coffee())) > 500
+    assert cached.stat().st_size > 100_000
 
 
 @pytest.mark.parametrize("camera, working", [((1024, 384), (512, 192)), ((480, 360), (352, 256)),

@@ -97,7 +97,9 @@ class FeaturesConfig:
     multiscale: bool = False  # d2net: scales 0.5, 1, 2
     detection_threshold: float = 0.0  # xfeat/aliked; 0 keeps the max_keypoints strongest
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    threads: int = 2
+    threads: int = 2  # CPU threads of the network's inference
+    # xfeat on a CPU: ONNX Runtime where installed (auto), else torch; docs/repeat.md has the measurements
+    runtime: Literal["auto", "onnxruntime", "torch"] = "auto"
 
     def validate(self, key: str) -> None:
         _check(self.max_keypoints >= 8, f"{key}.max_keypoints", "must be at least 8")
