@@ -26,7 +26,8 @@ pytest.importorskip("av")
 
 from tnr_air.standins.tello_peer import TelloPeer  # noqa: E402
 from tnr_air.vehicles.base import wait_until  # noqa: E402
-from vehicle_helpers import cli_env, free_port, mavlink_pair, quick_uav, start_cli, tello_config_yaml  # noqa: E402
+from vehicle_helpers import (cli_env, free_port, mavlink_pair, quick_uav, run_cli, start_cli,  # noqa: E402
+                             tello_config_yaml)
 
 HANG_TIMEOUT_S = 3.0  # the default, as a user gets it
 BACKENDS = [("tello", None), ("mavlink", "ardupilot"), ("mavlink", "px4"), ("mavsdk", "px4")]
@@ -229,6 +230,48 @@ def test_a_stop_signal_lands_a_repeat_and_closes_its_flight_log(sigterm_teach, t
         if proc.poll() is None:
             proc.kill()
         tello.peer.stop()
+
+
+def test_a_killed_repeat_leaves_a_flight_log_that_reports_up_to_the_kill(sigterm_teach, tmp_path):
+    """SIGKILL mid-repeat, as a crash or a power loss ends it: `tnr-air report` on its log exits 0, covers the
+    flight to within a second or two of the kill, and says that the log was cut off."""
+    from tnr_air.flightlog import FlightLogError, read_flight_log
+
+    tello = TelloCli(tmp_path, "killed")
+    log = tmp_path / "killed.mcap"
+    proc = start_cli("repeat", "--vehicle", "tello", "--config", tello.config, "--route", sigterm_teach["route"],
+                     "--log", log)
+
+    def last_t():  # what a reader finds on the disk now, while the repeat writes on
+        try:
+            steps = read_flight_log(log)["steps"]
+        except (FileNotFoundError, FlightLogError):
+            return None
+        return steps[-1]["t_s"] if steps else None
+
+    try:
+        assert wait_until(lambda: last_t() is not None, 60.0, poll_s=0.1), "no step of the repeat reached the disk"
+        first_seen = time.monotonic()  # the loop's clock started at or before this: its first step is flushed at once
+        assert wait_until(lambda: (last_t() or 0.0) >= 3.0, 30.0, poll_s=0.2)
+        time.sleep(0.6)  # not a wait for anything: the kill falls between two of the writer's flushes
+        assert proc.poll() is None, "the repeat ended before it could be killed"
+        proc.kill()
+        killed_at = time.monotonic()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        tello.peer.stop()
+    flown_s = killed_at - first_seen  # at least this much of the flight had been flown when it was killed
+    report = run_cli("report", log, "--out", tmp_path / "report")
+    assert report.returncode == 0, report.stdout + report.stderr
+    assert "cut off at t=" in report.stdout and "killed or lost power" in report.stdout, report.stdout
+    assert (tmp_path / "report" / "killed_report.png").is_file()
+    data = read_flight_log(log)
+    assert data["ended"].startswith("cut off at t=")
+    assert data["steps"][-1]["t_s"] >= flown_s - 2.0, (data["steps"][-1]["t_s"], flown_s)
+    times = [s["t_s"] for s in data["steps"]]
+    assert times == sorted(times) and data["route"] is not None and data["images"]
 
 
 def test_a_lagging_video_is_stale_and_the_repeat_lands(sigterm_teach, tmp_path):

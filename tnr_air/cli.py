@@ -64,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from tnr_air.eval.datasets import DatasetError
     from tnr_air.exit_codes import Exit, for_signal
     from tnr_air.features import FeatureError
+    from tnr_air.flightlog import FlightLogError
     from tnr_air.route import RouteError
     from tnr_air.signals import signal_number, stop_on_signals
     from tnr_air.vehicles.base import VehicleError
@@ -74,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     except VehicleError as exc:
         print(f"tnr-air: vehicle error: {exc}", file=sys.stderr)
         return Exit.VEHICLE
-    except (ConfigError, FeatureError, DatasetError, RouteError, FileNotFoundError, FileExistsError) as exc:
+    except (ConfigError, FeatureError, DatasetError, RouteError, FlightLogError, FileNotFoundError,
+            FileExistsError) as exc:
         print(f"tnr-air: error: {exc}", file=sys.stderr)
         return Exit.USAGE
     except KeyboardInterrupt as exc:

@@ -69,12 +69,13 @@ def demo_report(out_dir: Path, taught_xy: np.ndarray, rows: list[dict]) -> list[
     return out
 
 
-def log_report(log_path: Path, out_dir: Path) -> list[Path]:
-    """Distance estimate and confidence over time, shifts, commands (and ground truth when logged)."""
+def log_report(log_path: Path, out_dir: Path, data: dict | None = None) -> list[Path]:
+    """Distance estimate and confidence over time, shifts, commands (and ground truth when logged); `data`: the
+    log as read_flight_log gave it, when the caller has read it already."""
     from tnr_air.flightlog import read_flight_log
 
     plt = pyplot()
-    data = read_flight_log(log_path)
+    data = read_flight_log(log_path) if data is None else data
     steps = data["steps"]
     if not steps:
         raise ValueError(f"{log_path}: the flight log has no steps")
@@ -122,7 +123,8 @@ def log_report(log_path: Path, out_dir: Path) -> list[Path]:
     axes[4].legend(fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.suptitle(f"Flight log {log_path.name}")
+    # a log that ended early says so where the pictures are looked at, not only on the terminal
+    fig.suptitle(f"Flight log {log_path.name}" + (f"\n{data['ended']}" if data.get("ended") else ""))
     return [save(fig, out_dir / f"{log_path.stem}_report.png")]
 
 

@@ -79,6 +79,8 @@ def run(args) -> int:
         print(f"tnr-air console: error: {exc}")
         return 2
     print(f"replaying {args.log} at {server.url}  (Ctrl-C to stop)", flush=True)
+    if server.replay.ended:
+        print(f"{args.log}: {server.replay.ended}", flush=True)
     try:
         while True:
             time.sleep(1.0)

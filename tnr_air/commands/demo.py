@@ -68,7 +68,10 @@ def run_report(args) -> int:
     from tnr_air.flightlog import read_flight_log
     from tnr_air.report import lateral_summary, log_report
 
-    for p in log_report(args.log, args.out or args.log.parent):
+    data = read_flight_log(args.log)
+    if data["ended"]:  # a crash's log: what it holds is the flight up to there
+        print(f"{args.log}: {data['ended']}")
+    for p in log_report(args.log, args.out or args.log.parent, data):
         print(f"wrote {p}")
-    print(lateral_summary(read_flight_log(args.log)["steps"]))
+    print(lateral_summary(data["steps"]))
     return 0

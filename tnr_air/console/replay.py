@@ -59,7 +59,8 @@ class LogReplay:
             route = {"distances_m": route.get("distances_m", []), "xy_m": route.get("xy_m", []),
                      "nodes": len(route.get("xy_m", [])), "name": self.log_path.name}
         self._route = route
-        self.json_text = json.dumps({"name": self.log_path.name, "route": route,
+        self.ended = data["ended"]  # why the log ends early (cut off by a crash, damaged), or None
+        self.json_text = json.dumps({"name": self.log_path.name, "route": route, "ended": self.ended,
                                      "steps": [record_state(r) for r in data["steps"]],
                                      "image_times_s": [t for t, _ in data["images"]],
                                      "taught_images": self._route_path is not None}, separators=(",", ":"))

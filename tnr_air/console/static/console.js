@@ -273,6 +273,10 @@ async function startReplay() {
   replay.log = await r.json();
   view.route = replay.log.route;
   $("phase").textContent = "replay " + replay.log.name;
+  if (replay.log.ended) {  // a log cut off by a crash, or damaged: the replay ends where the log does
+    $("banner").textContent = "flight log " + replay.log.ended;
+    $("banner").className = "banner over";
+  }
   const slider = $("slider");
   slider.max = replay.log.steps.length - 1;
   slider.addEventListener("input", () => showReplayStep(+slider.value));
