@@ -42,36 +42,46 @@ def test_adapter_strips_what_a_differential_drive_cannot_do(ground_scenario):
         assert np.linalg.norm(robot.true_pose.position - before) < 0.02  # no reverse unless allowed
 
 
-def test_ground_robot_teaches_and_repeats(ground_scenario, tmp_path):
-    cfg = sim_config(ground_scenario)
+@pytest.mark.parametrize("steering", ["skid", "ackermann"])
+def test_ground_robot_teaches_and_repeats(ground_scenario, tmp_path, steering):
+    """A skid-steer robot and a car (turning radius 0.9 m: it turns only while moving) teach the route, repeat it
+    from half-way and 0.3 m to the side, and drive it back to the start backwards."""
+    radius = 0.9 if steering == "ackermann" else None
+    scenario = dataclasses.replace(ground_scenario, vehicle=dataclasses.replace(
+        ground_scenario.vehicle, steering=steering, turn_radius_m=radius))
+    cfg = sim_config(scenario)
     assert cfg.platform.kind == "ground"
+    robot_of = lambda start, **kw: DiffDriveVehicle(SimVehicle(scenario, start=start), steering=steering,  # noqa
+                                                    min_turn_radius_m=radius, **kw)
     route_path = tmp_path / "rover.db"
-    robot = DiffDriveVehicle(SimVehicle(ground_scenario, start="teach"))
-    with robot:
-        result = teach(robot, cfg, route_path, ScriptedPilot(ground_scenario.pilot()))
+    with robot_of("teach") as robot:
+        result = teach(robot, cfg, route_path, ScriptedPilot(scenario.pilot()))
     assert result.nodes >= 6
-    path, _ = ground_scenario.taught_path()
+    path, _ = scenario.taught_path()
     ref = PathRef(path[:, :2])
-    start = ground_scenario.repeat_start_pose()  # half-way along, 0.3 m to the side
-    robot = DiffDriveVehicle(SimVehicle(ground_scenario, start=start))
-    devs = []
-    with RouteMap.open(route_path) as route, robot:
-        out = repeat(robot, cfg, route, rng=np.random.default_rng(0), max_seconds=60,
-                     on_step=lambda i: devs.append(ref.project(i.true_pose[:2])[0]) if i.mode == "tracking" else None)
+    devs, commands = [], []
+
+    def step(i):
+        commands.append(i.command)
+        if i.mode == "tracking":
+            devs.append(ref.project(i.true_pose[:2])[0])
+
+    with RouteMap.open(route_path) as route, robot_of(scenario.repeat_start_pose()) as robot:  # half-way, 0.3 m off
+        out = repeat(robot, cfg, route, rng=np.random.default_rng(0), max_seconds=60, on_step=step)
     assert out.completed, out.reason
     assert np.mean(devs) < 0.25
     # and back to the start, driving backwards with the camera facing the taught way
-    end = robot.true_pose
-    robot = DiffDriveVehicle(SimVehicle(ground_scenario, start=end), allow_reverse=True)
     back = []
-    with RouteMap.open(route_path) as route, robot:
+    with RouteMap.open(route_path) as route, robot_of(robot.true_pose, allow_reverse=True) as robot:
         out = repeat(robot, cfg, route, rng=np.random.default_rng(1), max_seconds=90, reverse=True,
-                     on_step=lambda i: back.append((ref.project(i.true_pose[:2])[0], i.command.forward_m_s))
-                     if i.mode == "tracking" else None)
+                     on_step=lambda i: (commands.append(i.command), back.append(
+                         (ref.project(i.true_pose[:2])[0], i.command.forward_m_s)) if i.mode == "tracking" else None))
         home = np.linalg.norm(robot.true_pose.position[:2] - path[0, :2])
     assert out.completed and out.reverse, out.reason
     assert home < 1.0 and np.mean([d for d, _ in back]) < 0.25
     assert np.mean([v < 0 for _, v in back]) > 0.8  # backwards
+    if radius:  # a car is never asked for a turn tighter than its radius, forwards or backwards
+        assert all(abs(c.yaw_rate_rad_s) <= abs(c.forward_m_s) / radius + 1e-9 for c in commands)
 
 
 def test_ros2_backend_says_what_it_needs():
@@ -119,3 +129,25 @@ def test_ardupilot_rover_over_mavlink_drives_in_guided():
             assert peer.armed  # no copter-style auto-disarm on the ground
     finally:
         peer.stop()
+
+
+def test_a_car_taught_to_turn_on_the_spot_records_the_turn_it_made(ground_scenario, tmp_path):
+    """A pilot who turns a car at rest turns nothing: the route records what the car drove, not what was asked."""
+    from tnr_air.sim.pilot import Segment
+
+    scenario = dataclasses.replace(
+        ground_scenario, route=(Segment("straight", speed_m_s=1.0, distance_m=3.0),
+                                Segment("turn", speed_m_s=0.0, yaw_rate_deg_s=30.0, angle_deg=45.0),
+                                Segment("turn", speed_m_s=0.5, yaw_rate_deg_s=60.0, duration_s=1.0)),
+        vehicle=dataclasses.replace(ground_scenario.vehicle, steering="ackermann", turn_radius_m=0.9))
+    robot = DiffDriveVehicle(SimVehicle(scenario, start="teach"), steering="ackermann", min_turn_radius_m=0.9)
+    with robot:
+        yaw0 = robot.true_pose.yaw_rad
+        teach(robot, sim_config(scenario), tmp_path / "car.db", ScriptedPilot(scenario.pilot()))
+        turned = robot.true_pose.yaw_rad - yaw0
+    with RouteMap.open(tmp_path / "car.db") as route:
+        v = route.commands().velocity
+    forward, yaw = v[:, 0], v[:, 3]
+    assert np.all(yaw[forward == 0] == 0)  # no turn at rest
+    assert np.all(np.abs(yaw) <= np.abs(forward) / 0.9 + 1e-9)  # 60 deg/s at 0.5 m/s is more than its radius
+    assert 0.2 < turned < 0.7  # the car turned only in the moving turn: ~0.5 m/s / 0.9 m for a second
