@@ -1,7 +1,9 @@
-# A differential-drive ground robot (ArduPilot Rover over MAVLink) with wheel odometry.
+# A ground robot (ArduPilot Rover over MAVLink) with wheel odometry: skid-steer or a car (docs/vehicles.md).
 platform:
   name: rover
   kind: ground
+  steering: auto          # auto: from the Rover's servo functions (73/74 ThrottleLeft/Right: skid; else a car); skid | ackermann
+  min_turn_radius_m: null # a car's tightest turn (m); null: the Rover's TURN_RADIUS
 camera:
   width: 640
   height: 480
@@ -9,7 +11,7 @@ camera:
 odometry:
   source: telemetry
 control:
-  lateral_mode: steer     # a ground robot cannot strafe: it turns towards the path (Stanley)
+  lateral_mode: steer     # a ground robot cannot strafe: it turns towards the path (Stanley; a car within its radius)
 safety:
   max_forward_m_s: 1.0
   max_lateral_m_s: 0.0
@@ -21,5 +23,5 @@ safety:
   return_end_action: hover
 mavlink:
   connect: udpin:0.0.0.0:14550
-  camera: "0"
+  camera: "0"             # "" for none (vehicle check only: teach and repeat need a camera)
   hand_back_mode: HOLD    # a Rover has no LAND: a hand-back (the dead-man, low battery) stops it in HOLD
