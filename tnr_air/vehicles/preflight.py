@@ -328,6 +328,7 @@ def drive_test(vehicle: Vehicle, report: Report, cfg, yaw_rate_deg_s: float, ste
     while driving forward at `speed_m_s`, asked for the test's rate or, where the radius allows less, for that."""
     vehicle.takeoff()
     report.steps.append(Step("take command", True, note=f"mode {vehicle.telemetry().mode or '-'}"))
+    speed_m_s = min(speed_m_s, getattr(vehicle, "max_speed_m_s", speed_m_s))  # what the adapter lets it drive
     rec = FlightRecorder(vehicle)
     heading = vehicle.telemetry().yaw_rad or 0.0
     start_xy = vehicle.telemetry().position_ned_m
