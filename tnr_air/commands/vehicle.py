@@ -155,7 +155,8 @@ def _peer(args) -> int:
                            position_estimate_after_s=args.position_after_s, max_lifetime_s=args.seconds)
         mirror = {"udpout": "udpin", "tcpin": "tcp", "udpin": "udpout", "tcp": "tcpin"}
         scheme, _, rest = url.partition(":")
-        where = f"{args.flavour}{f' ({args.frame})' if rover else ''} on {url}; try: tnr-air vehicle check --vehicle {'rover' if rover else 'mavlink'} " \
+        name = f"rover ({args.frame})" if rover else args.flavour
+        where = f"{name} on {url}; try: tnr-air vehicle check --vehicle {'rover' if rover else 'mavlink'} " \
                 f"--connect {mirror.get(scheme, scheme)}:{rest} --fly"
     print(where, flush=True)
     with peer:
