@@ -23,5 +23,6 @@ mavlink:
   connect: tcp:127.0.0.1:5760
   camera: rtsp://192.168.1.10:8554/video
   takeoff_height_m: 3.0
+  boot_timeout_s: 120.0   # started with the vehicle: wait this long for its position estimate before flying
   # start_channel: 7     # --start-on-switch: channel 7 up starts tnr-air (or the pilot selects GUIDED)
   hand_back_mode: LAND   # what the dead-man and a low battery switch to

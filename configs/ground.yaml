@@ -24,4 +24,5 @@ safety:
 mavlink:
   connect: udpin:0.0.0.0:14550
   camera: "0"             # "" for none (vehicle check only: teach and repeat need a camera)
+  boot_timeout_s: 120.0   # started with the vehicle: wait this long for its position estimate before driving
   hand_back_mode: HOLD    # a Rover has no LAND: a hand-back (the dead-man, low battery) stops it in HOLD

@@ -25,4 +25,5 @@ mavlink:
   connect: udpin:0.0.0.0:14540
   camera: "0"
   takeoff_height_m: 3.0
+  boot_timeout_s: 120.0   # started with the vehicle: wait this long for its position estimate before flying
   # start_channel: 7     # --start-on-switch: channel 7 up starts tnr-air (or the pilot selects OFFBOARD)

@@ -108,6 +108,9 @@ class DiffDriveVehicle(Vehicle):
     def arm(self) -> None:
         self.inner.arm()
 
+    def wait_ready(self) -> None:
+        self.inner.wait_ready()
+
     def takeoff(self, height_m: float | None = None) -> None:
         """Arm and take command (a rover's GUIDED mode); there is nothing to climb."""
         if self.steering_problem:

@@ -5,6 +5,7 @@ takeoff height and refusing to arm after a landing, a Tello without video or wit
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 import pytest
@@ -45,13 +46,21 @@ def test_ardupilot_started_together_with_tnr_air_passes_the_flight_check(tmp_pat
 
 
 def test_guided_undone_by_the_rc_switch_at_boot_is_set_again_before_the_takeoff():
-    """GUIDED is accepted at once, the RC mode switch's STABILIZE applies seconds later, arming succeeds in
-    STABILIZE: the backend says so and sets GUIDED again, and the takeoff goes ahead."""
-    peer, cfg = mavlink_pair("ardupilot", dict(boot_s=1.0, rc_start_s=2.5, position_estimate_after_s=5.0),
+    """The takeoff waits for the position estimate, then sets GUIDED; the RC mode switch's STABILIZE applies
+    right then (its RC input comes up): the backend sets GUIDED again, and the takeoff goes ahead."""
+    peer, cfg = mavlink_pair("ardupilot", dict(boot_s=1.0, rc_start_s=60.0, position_estimate_after_s=3.0),
                              arm_timeout_s=30.0)
+
+    def rc_comes_up_when_guided_is_set():
+        if wait_until(lambda: peer.mode == "GUIDED", 20.0, poll_s=0.002):
+            peer.rc_start_s = 0.0
+
+    helper = threading.Thread(target=rc_comes_up_when_guided_is_set, daemon=True)
+    helper.start()
     try:
         with MavlinkVehicle(cfg) as v:
             v.takeoff()
+            helper.join()
             assert v.telemetry().flying and v.telemetry().mode == "GUIDED"
             first = peer.mode_history.index("GUIDED")
             assert peer.mode_history[first:first + 3] == ["GUIDED", "STABILIZE", "GUIDED"]

@@ -172,9 +172,23 @@ def _keys(proc: subprocess.Popen, key: str, stop: threading.Event) -> None:
         time.sleep(0.1)
 
 
+def _nodes_written(route: Path) -> int:
+    """The nodes a running teach has committed so far (its route file is SQLite in WAL mode: readable meanwhile)."""
+    import sqlite3
+
+    if not route.exists():
+        return 0
+    try:
+        with sqlite3.connect(f"file:{route}?mode=ro", uri=True, timeout=1.0) as db:
+            return int(db.execute("SELECT COUNT(*) FROM nodes").fetchone()[0])
+    except sqlite3.Error:  # created but not yet set up
+        return 0
+
+
 @pytest.fixture(scope="module")
 def sigterm_teach(tmp_path_factory):
-    """`tnr-air teach --vehicle tello --input keyboard`, flown forward, then SIGTERM."""
+    """`tnr-air teach --vehicle tello --input keyboard`, flown forward until it has recorded what the tests need
+    (4 nodes over more than 5 m), then SIGTERM."""
     tmp = tmp_path_factory.mktemp("sigterm_teach")
     tello = TelloCli(tmp, "teach")
     route = tmp / "route.db"
@@ -185,7 +199,8 @@ def sigterm_teach(tmp_path_factory):
     stop = threading.Event()
     threading.Thread(target=_keys, args=(proc, "w", stop), daemon=True).start()
     try:
-        assert wait_until(lambda: tello.peer.uav.pose().x_m > 6.0, 60.0), "the keyboard teach did not fly"
+        assert wait_until(lambda: _nodes_written(route) >= 4 and tello.peer.uav.pose().x_m > 6.0, 120.0, poll_s=0.2), \
+            f"the keyboard teach recorded {_nodes_written(route)} nodes, at x {tello.peer.uav.pose().x_m:.1f} m"
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=60)
         stop.set()
@@ -202,7 +217,8 @@ def test_sigterm_lands_a_teach_and_keeps_the_route(sigterm_teach):
 
     proc, peer = sigterm_teach["proc"], sigterm_teach["peer"]
     assert proc.returncode == 143, sigterm_teach["out"]
-    assert "interrupted (SIGTERM)" in sigterm_teach["out"]
+    # the stop line says why it stopped and where the vehicle is
+    assert "(interrupted (SIGTERM)); landed: on the ground, altitude 0.0 m" in sigterm_teach["out"]
     assert not peer.flying and "land" in peer.commands  # it landed before it exited
     with RouteMap.open(sigterm_teach["route"]) as route:  # closed cleanly: complete and readable
         assert len(route) >= 4 and route.distances[-1] > 5.0

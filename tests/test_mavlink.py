@@ -101,6 +101,8 @@ def test_arm_refusal_fails_with_the_autopilots_words(flavour, words):
     peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=60.0), arm_timeout_s=1.0)
     try:
         with MavlinkVehicle(cfg) as v:
+            if flavour == "ardupilot":
+                v.set_mode("GUIDED")  # accepted disarmed; ArduCopter wants the estimate to arm in GUIDED
             with pytest.raises(VehicleError) as err:
                 v.arm()
             assert words in str(err.value) and "MAV_RESULT_" in str(err.value)
@@ -110,15 +112,10 @@ def test_arm_refusal_fails_with_the_autopilots_words(flavour, words):
 
 
 @pytest.mark.parametrize("flavour", FLAVOURS)
-def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour):
+def test_takeoff_waits_for_the_position_estimate_then_body_frame_velocity(flavour):
     peer, cfg = pair(flavour, peer_kw=dict(position_estimate_after_s=60.0))
-
-    def estimate_after_first_refusal():  # the EKF converges right after the first refused attempt
-        if wait_until(lambda: any(c == M.MAV_CMD_COMPONENT_ARM_DISARM and r != M.MAV_RESULT_ACCEPTED
-                                  for c, r in peer.acks), 5.0):
-            peer.position_estimate_after_s = 0.0
-
-    helper = threading.Thread(target=estimate_after_first_refusal, daemon=True)
+    # the estimate comes once the backend is waiting for it (tnr_air.vehicles.autopilot.wait_ready)
+    helper = threading.Timer(1.5, lambda: setattr(peer, "position_estimate_after_s", 0.0))
     helper.start()
     try:
         with MavlinkVehicle(cfg) as v:
@@ -128,8 +125,7 @@ def test_arm_refused_until_position_then_takeoff_and_body_frame_velocity(flavour
             assert t.flying and t.armed and t.altitude_m == pytest.approx(1.2, abs=0.3)
             assert t.mode == ("GUIDED" if flavour == "ardupilot" else "OFFBOARD")
             arm_results = [r for c, r in peer.acks if c == M.MAV_CMD_COMPONENT_ARM_DISARM]
-            assert arm_results[0] != M.MAV_RESULT_ACCEPTED and arm_results[-1] == M.MAV_RESULT_ACCEPTED
-            assert any("position" in s.lower() for s in peer.statustexts)
+            assert arm_results == [M.MAV_RESULT_ACCEPTED]  # not tried (nor refused) before the estimate
 
             yaw0 = peer.uav.pose().yaw_rad
             fly(v, VelocityCommand(yaw_rate_rad_s=math.radians(45)), 0.8)
@@ -332,16 +328,20 @@ def test_sim_camera_renders_from_the_pose_the_autopilot_reports():
 def test_vehicle_check_exits_non_zero_with_the_refusal_in_its_json(tmp_path):
     port = free_port()
     config = tmp_path / "px4.yaml"
-    config.write_text("mavlink:\n  arm_timeout_s: 1.0\n  heartbeat_timeout_s: 3.0\n")
+    config.write_text("mavlink:\n  arm_timeout_s: 1.0\n  boot_timeout_s: 1.0\n  heartbeat_timeout_s: 3.0\n")
     out = tmp_path / "check.json"
-    with MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", position_estimate_after_s=60.0):
+    with MavlinkPeer("px4", f"udpout:127.0.0.1:{port}", position_estimate_after_s=60.0) as peer:
         proc = run_cli("vehicle", "check", "--vehicle", "mavlink", "--config", config, "--connect",
                        f"udpin:127.0.0.1:{port}", "--fly", "--json", out, timeout=60)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     report = __import__("json").loads(out.read_text())
     assert not report["ok"] and report["steps"][0] == {**report["steps"][0], "name": "link", "ok": True}
-    failed = report["steps"][-1]
-    assert not failed["ok"] and "Arming denied: no valid position estimate" in failed["note"]
+    steps = {s["name"]: s for s in report["steps"]}
+    assert not steps["position estimate"]["ok"]
+    assert "no position estimate from the autopilot within 1 s" in steps["position estimate"]["note"]
+    assert report["steps"][-1] == {**report["steps"][-1], "name": "flight", "ok": False,
+                                   "note": "not flown: no position estimate"}
+    assert not any(c == M.MAV_CMD_COMPONENT_ARM_DISARM for c, _ in peer.acks)  # nothing was tried
     assert "FAIL" in proc.stdout
 
 

@@ -355,7 +355,10 @@ class MavlinkConfig:
     start_channel_high_us: int = 1700
     setpoint_hz: float = 20.0  # keep-alive re-send rate of the current setpoint (PX4 needs > 2 Hz)
     telemetry_hz: float = 10.0  # rate requested for position, attitude and battery messages
-    arm_timeout_s: float = 30.0  # retry arming this long while the autopilot refuses (e.g. no position yet)
+    # a companion started with its vehicle: wait this long (from connecting) for the autopilot's position estimate
+    # before anything flies (ArduCopter SITL took 40.6 s; a GPS cold start outdoors may take longer)
+    boot_timeout_s: float = 120.0
+    arm_timeout_s: float = 30.0  # retry arming this long while the autopilot refuses (after the estimate)
     ack_timeout_s: float = 3.0
     takeoff_height_m: float = 2.0
     takeoff_timeout_s: float = 30.0
@@ -368,7 +371,7 @@ class MavlinkConfig:
         _check(self.baud > 0, f"{key}.baud", "must be positive")
         _check(1 <= self.source_system <= 255, f"{key}.source_system", "must be in 1..255")
         _check(1 <= self.source_component <= 255, f"{key}.source_component", "must be in 1..255")
-        for name in ("heartbeat_timeout_s", "command_timeout_s", "telemetry_hz", "arm_timeout_s",
+        for name in ("heartbeat_timeout_s", "command_timeout_s", "telemetry_hz", "boot_timeout_s", "arm_timeout_s",
                      "ack_timeout_s", "takeoff_timeout_s"):
             _check(getattr(self, name) > 0, f"{key}.{name}", "must be positive")
         _check(self.link_timeout_s >= 1.5, f"{key}.link_timeout_s", "must be at least 1.5 s (heartbeats come at 1 Hz)")

@@ -67,7 +67,10 @@ class FlightClock:
 
 
 def first_frame(vehicle: Vehicle, timeout_s: float = CAMERA_WAIT_S) -> Frame:
-    """The camera's first frame, before anything flies: a flight without pictures is refused on the ground."""
+    """The camera's first frame, before anything flies: a flight without pictures is refused on the ground. The
+    vehicle is waited for first (an autopilot booting with tnr-air: `Vehicle.wait_ready`), and the camera's
+    `timeout_s` counts from then: a camera rendered from the vehicle's pose has nothing to show before."""
+    vehicle.wait_ready()
     if not wait_until(lambda: vehicle.latest_frame() is not None, timeout_s, poll_s=0.05):
         why = getattr(vehicle, "video_error", "") or "no frame arrived"
         raise VehicleError(f"{vehicle.name}: no camera frame within {timeout_s:.0f} s ({why}): not taking off")

@@ -79,6 +79,7 @@ class TeachResult:
     reason: str = ""
     node_distances_m: list[float] = field(default_factory=list)
     signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
+    vehicle: str = ""  # what the vehicle did at the end and where it is, in words ("landed: on the ground, ...")
 
     @property
     def exit_code(self) -> int:
@@ -89,14 +90,16 @@ class TeachResult:
         return Exit.OK if self.completed and self.nodes >= 2 else Exit.FAILED
 
 
-def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool) -> str:
-    """What the vehicle did after a console request, in words."""
+def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool, took_off: bool = True) -> str:
+    """What the vehicle did at the end of the teach (a console request, a signal, the pilot's land), in words."""
     where = vehicle_state(vehicle)
+    if not took_off and not passive:
+        return f"nothing flown: {where}"
     if passive:
         return f"recording stopped (the pilot flies with the transmitter); {where}"
     if hand_over:
         return f"hover sent once, tnr-air stopped commanding; {where}"
-    return f"landed: {where}"
+    return f"{'not landed' if where.startswith('flying') else 'landed'}: {where}"
 
 
 def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, period_s: float = 0.05,
@@ -132,6 +135,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     hand_over = False  # the pilot took over: hover once, no landing
     stopped_by = None  # the signal that ended the flight
     prev_tel = None  # passive teaching: the previous telemetry, for the yaw rate flown
+    took_off = not takeoff  # a flight that starts in the air (takeoff=False) has flown
 
     def capture(sample, est, cmd) -> bool:
         """Store the current frame as the next node; False when there is no frame."""
@@ -158,6 +162,7 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     try:
         extractor.extract(first_frame(vehicle).image)  # refused on the ground without a camera; warms the network
         if takeoff and not passive:
+            took_off = True  # from the first command on: a takeoff cut short may have left the ground
             vehicle.takeoff()
         loop.start()
         while True:
@@ -210,8 +215,9 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     finally:
         if not passive:  # after a take-over, the one hover before the pilot flies
             bring_to_rest(vehicle, land=not hand_over, who="teach")
+        ended_as = _outcome(vehicle, hand_over, passive, took_off)
         if acted_on is not None:
-            requests.done(acted_on, _outcome(vehicle, hand_over, passive))
+            requests.done(acted_on, ended_as)
         writer.close(complete=completed and len(writer) >= 2)
     if completed and len(node_distances) >= 2:
         # the levels need the whole route (each node against a sample spread along all of it); an interrupted
@@ -220,4 +226,4 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
     if len(node_distances) < 2:
         log.warning("teach: only %d node(s) recorded; a route needs at least 2 to be repeated", len(node_distances))
     return TeachResult(Path(route_path), len(node_distances), node_distances[-1] if node_distances else 0.0,
-                       status.seconds, status.loop_hz, completed, reason, node_distances, stopped_by)
+                       status.seconds, status.loop_hz, completed, reason, node_distances, stopped_by, ended_as)

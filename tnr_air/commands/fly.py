@@ -163,7 +163,7 @@ def run_teach(args) -> int:
         if console is not None:
             console.close()
     print(f"\nroute {result.route}: {result.nodes} nodes, {result.length_m:.1f} m, {result.seconds:.0f} s "
-          f"({result.reason})", flush=True)
+          f"({result.reason}); {result.vehicle}", flush=True)
     return result.exit_code
 
 

@@ -64,6 +64,10 @@ def register(subparsers) -> None:
     p.add_argument("--frame", choices=("ackermann", "skid"), default="ackermann",
                    help="rover: how it steers, as Rover SITL's models: ackermann (a car, Rover's default: turns "
                         "only while moving, within TURN_RADIUS 0.9 m) or skid (turns on the spot)")
+    p.add_argument("--boot", action="store_true",
+                   help="ardupilot/rover: boot as ArduCopter SITL started at the same moment as tnr-air, with its "
+                        "measured timings: initialised after 0.5 s, 'EKF3 IMU0 origin set' at 19 s, the position "
+                        "estimate (LOCAL_POSITION_NED; GUIDED refused armed before) at 40.6 s")
     p.set_defaults(func=_peer)
 
 
@@ -147,12 +151,19 @@ def _peer(args) -> int:
         where = f"Tello SDK on 127.0.0.1:{port}; try: tnr-air vehicle check --vehicle tello " \
                 f"--connect 127.0.0.1:{port} --fly"
     else:
-        from tnr_air.standins.mavlink_peer import MavlinkPeer
+        from tnr_air.standins.mavlink_peer import ARDUCOPTER_SITL_BOOT, MavlinkPeer
 
+        if args.boot and args.flavour == "px4":
+            print("tnr-air: error: --boot: the measured boot is ArduPilot's (ardupilot, rover)", file=sys.stderr)
+            return 2
+        if args.position_after_s < 0:
+            print("tnr-air: error: --position-after-s must be 0 or more", file=sys.stderr)
+            return 2
         url = args.connect or "udpout:127.0.0.1:14550"
         rover = args.flavour == "rover"
+        timing = ARDUCOPTER_SITL_BOOT if args.boot else {"position_estimate_after_s": args.position_after_s}
         peer = MavlinkPeer("ardupilot" if rover else args.flavour, url, rover=rover, rover_frame=args.frame,
-                           position_estimate_after_s=args.position_after_s, max_lifetime_s=args.seconds)
+                           max_lifetime_s=args.seconds, **timing)
         mirror = {"udpout": "udpin", "tcpin": "tcp", "udpin": "udpout", "tcp": "tcpin"}
         scheme, _, rest = url.partition(":")
         name = f"rover ({args.frame})" if rover else args.flavour

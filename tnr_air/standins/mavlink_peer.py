@@ -16,13 +16,22 @@ LAND 9, POSHOLD 16, BRAKE 17); it sends nothing but HEARTBEAT (and replies) unti
 REQUEST_DATA_STREAM or SET_MESSAGE_INTERVAL; mode changes are unchecked while disarmed (the arming checks
 catch it, as in ArduCopter); setpoints act only in GUIDED; a velocity setpoint older than GUID_TIMEOUT (3 s)
 stops the vehicle; NAV_TAKEOFF is refused (MAV_RESULT_FAILED, no text) unless armed in GUIDED. Started with
-`boot_s` > 0 it boots as ArduCopter SITL started together with the companion:
-- stream requests during the boot are acknowledged, then forgotten when the initialisation ends;
+`boot_s` > 0 it boots as ArduCopter SITL started together with the companion (`ARDUCOPTER_SITL_BOOT`: the
+timings measured on ArduCopter SITL started at the same moment as tnr-air, which `tnr-air vehicle peer ardupilot
+--boot` uses; tests shorten them):
+- stream requests during the boot are acknowledged, then forgotten when the initialisation ends; ATTITUDE and
+  GLOBAL_POSITION_INT stream from then on (the latter at latitude/longitude 0 until the EKF has an origin),
+  LOCAL_POSITION_NED only once the position estimate is ready (`position_estimate_after_s`, 40.6 s);
+- STATUSTEXT "EKF3 IMU0 origin set" at `ekf_origin_s` (19 s) and "EKF3 IMU0 is using GPS" 0.1 s before the
+  position estimate;
 - arming is refused, "Arm: System not initialised" during the boot, then with the pre-arm checks' words
-  ("PreArm: Gyros inconsistent", "PreArm: EKF attitude is bad", "PreArm: Need Position Estimate", which it also
-  repeats every `prearm_period_s`) until the position estimate is ready (`position_estimate_after_s`);
+  ("PreArm: Gyros inconsistent", then "PreArm: EKF attitude is bad" until the EKF origin, then, in the modes that
+  need a position only, "PreArm: Need Position Estimate"; it repeats the current one every `prearm_period_s`)
+  until the position estimate is ready: as ArduCopter, it arms in STABILIZE once the attitude is good;
 - `rc_start_s` after boot its RC input comes up and the mode switch's position (`rc_mode`, STABILIZE) applies,
-  undoing a GUIDED set before.
+  undoing a GUIDED set before. Armed without a position estimate, GUIDED (and every mode that needs a position)
+  is refused: MAV_RESULT_FAILED and "Mode change to GUIDED failed: requires position"; disarmed, any mode is
+  accepted (ArduCopter leaves it to the arming checks).
 Rover (`rover=True`): GUIDED is refused while armed without a position estimate ("Flight mode change failed"),
 and a takeoff is answered MAV_RESULT_UNSUPPORTED. `rover_frame` is how it steers, as ArduPilot Rover SITL's two
 models (libraries/SITL/SIM_Rover.cpp; the physics in tnr_air/sim/vehicle.py): "ackermann" (the default, as
@@ -80,6 +89,11 @@ ARDUROVER_MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5
 ROVER_SERVO_FUNCTIONS = {"ackermann": ((1, 26), (3, 70)), "skid": ((1, 73), (3, 74))}
 ARDUROVER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "SMART_RTL", "FOLLOW"}
 ARDUCOPTER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "CIRCLE", "DRIFT", "POSHOLD", "BRAKE", "SMART_RTL"}
+# ArduCopter SITL started at the same moment as tnr-air, measured: its initialisation, the EKF's origin (STATUSTEXT
+# "EKF3 IMU0 origin set"), its position estimate ("EKF3 IMU0 is using GPS" at 40.5 s, the first LOCAL_POSITION_NED
+# at 40.6 s)
+ARDUCOPTER_SITL_BOOT = {"boot_s": 0.5, "ekf_origin_s": 19.0, "position_estimate_after_s": 40.6}
+EKF_GPS_LEAD_S = 0.1  # "EKF3 IMU0 is using GPS" comes this long before the first local position
 PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
 PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
 
@@ -111,12 +125,13 @@ class MavlinkPeer(StandIn):
                  message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False,
                  boot_s: float = 0.0, rc_start_s: Optional[float] = None, rc_mode: Optional[str] = None,
                  prearm_period_s: float = 2.0, takeoff_settle_fraction: float = 0.85,
-                 rover_frame: str = "ackermann", turn_radius_m: float = 0.9):
+                 rover_frame: str = "ackermann", turn_radius_m: float = 0.9, ekf_origin_s: Optional[float] = None):
         """`rover=True` (ArduPilot only): an ArduPilot Rover, a ground vehicle with Rover's mode numbers, no
         takeoff and no auto-disarm on the ground. `boot_s`, `rc_start_s`, `rc_mode` (ArduPilot): the boot of an
-        autopilot started together with tnr-air (see the module's doc); `takeoff_settle_fraction` (PX4): where
-        its takeoff ends, as a share of the target; `rover_frame` ("ackermann" or "skid") and `turn_radius_m`:
-        how a Rover steers (a given `uav` is set to steer so)."""
+        autopilot started together with tnr-air (see the module's doc), `ekf_origin_s` the EKF origin's time
+        (default: two thirds of the way from the boot's end to the position estimate); `takeoff_settle_fraction`
+        (PX4): where its takeoff ends, as a share of the target; `rover_frame` ("ackermann" or "skid") and
+        `turn_radius_m`: how a Rover steers (a given `uav` is set to steer so)."""
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
         if rover and flavour != "ardupilot":
@@ -139,6 +154,8 @@ class MavlinkPeer(StandIn):
         self._booted = self.boot_s <= 0
         self._rc_started = self.rc_start_s is None or flavour != "ardupilot"
         self._next_prearm_t = 0.0
+        self.ekf_origin_s = ekf_origin_s
+        self._ekf_said: set[str] = set()  # the EKF's boot texts already sent
         self._mode_before_land = ""
         self._hold_alt_m: Optional[float] = None  # the altitude a holding mode keeps
         self.rc_channels = [1500] * 18  # PWM (us); the pilot's switches are test hooks
@@ -298,9 +315,14 @@ class MavlinkPeer(StandIn):
             if self.position_ok:  # no local position without an estimate, as both autopilots
                 self._send("local_position_ned_send", self._time_boot_ms(), p.x_m, p.y_m, p.z_m, vn, ve, vd)
         elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            if self.position_ok:
-                lat = HOME_LAT_E7 + int(p.x_m / 111_320 * 1e7)
-                lon = HOME_LON_E7 + int(p.y_m / (111_320 * math.cos(math.radians(HOME_LAT_E7 / 1e7))) * 1e7)
+            # ArduPilot sends it whatever its estimator's state (latitude and longitude 0 before the EKF has an
+            # origin); PX4 only with a global position
+            booting_ardupilot = self.flavour == "ardupilot" and self.boot_s > 0
+            if self.position_ok or booting_ardupilot:
+                known = self.position_ok or self._ekf_origin_set()
+                lat = HOME_LAT_E7 + int(p.x_m / 111_320 * 1e7) if known else 0
+                lon = HOME_LON_E7 + int(p.y_m / (111_320 * math.cos(math.radians(HOME_LAT_E7 / 1e7))) * 1e7) \
+                    if known else 0
                 self._send("global_position_int_send", self._time_boot_ms(), lat, lon,
                            int((HOME_AMSL_M + p.altitude_m) * 1000), int(p.altitude_m * 1000),
                            int(vn * 100), int(ve * 100), int(vd * 100),
@@ -376,6 +398,12 @@ class MavlinkPeer(StandIn):
             self._intervals_s.clear()  # the stream rates asked for during the initialisation are gone
             self._statustext(M.MAV_SEVERITY_INFO, "ArduCopter V4.7.0 initialised" if not self.rover
                              else "ArduRover V4.7.0 initialised")
+        if self.flavour == "ardupilot" and self.boot_s > 0:
+            for text, at_s in (("EKF3 IMU0 origin set", self._ekf_origin_at_s()),
+                               ("EKF3 IMU0 is using GPS", self.position_estimate_after_s - EKF_GPS_LEAD_S)):
+                if text not in self._ekf_said and since >= at_s:
+                    self._ekf_said.add(text)
+                    self._statustext(M.MAV_SEVERITY_INFO, text)
         if not self._rc_started and since >= self.rc_start_s:
             self._rc_started = True
             if self.mode != self.rc_mode:
@@ -385,21 +413,28 @@ class MavlinkPeer(StandIn):
             self._next_prearm_t = now + self.prearm_period_s
             self._statustext(M.MAV_SEVERITY_CRITICAL, self._prearm_failure())
 
+    def _ekf_origin_at_s(self) -> float:
+        if self.ekf_origin_s is not None:
+            return self.ekf_origin_s
+        return self.boot_s + 2 / 3 * max(self.position_estimate_after_s - self.boot_s, 0.0)
+
+    def _ekf_origin_set(self) -> bool:
+        return time.monotonic() - self._boot_t >= self._ekf_origin_at_s()
+
     def _prearm_failure(self) -> Optional[str]:
-        """What ArduPilot's pre-arm checks say now (None once they pass)."""
+        """What ArduPilot's pre-arm checks say now (None once they pass). As ArduCopter's, the position estimate
+        is checked only in a mode that needs one: it arms in STABILIZE without it."""
         if not self._booted:
             return "Arm: System not initialised"
         if self.position_ok or self.rover:
             return None
-        if self.boot_s <= 0:  # booted long ago: only the position estimate is missing
+        if self.boot_s > 0 and not self._ekf_origin_set():  # the EKF is still aligning
+            since_boot = time.monotonic() - self._boot_t - self.boot_s
+            half = (self._ekf_origin_at_s() - self.boot_s) / 2
+            return "PreArm: Gyros inconsistent" if since_boot < half else "PreArm: EKF attitude is bad"
+        if self.mode in ARDUCOPTER_NEEDS_POSITION:
             return "PreArm: Need Position Estimate"
-        ready_t = max(self.position_estimate_after_s - self.boot_s, 1e-9)
-        progress = (time.monotonic() - self._boot_t - self.boot_s) / ready_t
-        if progress < 1 / 3:
-            return "PreArm: Gyros inconsistent"
-        if progress < 2 / 3:
-            return "PreArm: EKF attitude is bad"
-        return "PreArm: Need Position Estimate"
+        return None
 
     def _physics(self, dt: float, now: float) -> None:
         self._boot_events(now)

@@ -23,6 +23,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
+from tnr_air.progress import WaitLine
 from tnr_air.values import Frame, Telemetry, VelocityCommand
 from tnr_air.vehicles.base import Vehicle, VehicleError, wait_until
 from tnr_air.vehicles.keepalive import KeepAlive
@@ -233,10 +234,12 @@ class AutopilotVehicle(Vehicle):
 
     # --- refusals in the autopilot's words --------------------------------------------------------------------
 
-    def statustexts_since(self, t: float) -> list[str]:
-        """The autopilot's warnings and errors since monotonic time `t`, oldest first, each once."""
+    def statustexts_since(self, t: float, any_severity: bool = False) -> list[str]:
+        """The autopilot's warnings and errors (with `any_severity`, all its texts) since monotonic time `t`,
+        oldest first, each once."""
         with self._lock:
-            texts = [text for (st, sev, text) in self._state.statustexts if st >= t and sev <= SEVERITY_WARNING]
+            texts = [text for (st, sev, text) in self._state.statustexts
+                     if st >= t and (any_severity or sev <= SEVERITY_WARNING)]
         return list(dict.fromkeys(texts))
 
     def _refusal(self, what: str, result: str, attempt_t: float, hint: str = "") -> VehicleError:
@@ -252,6 +255,36 @@ class AutopilotVehicle(Vehicle):
     def position_estimate_ok(self) -> bool:
         """Both autopilots publish a local position only while their estimator has one."""
         return self._state.position_t > 0 and time.monotonic() - self._state.position_t < 2.0
+
+    def wait_ready(self) -> None:
+        """A companion started with its vehicle: wait, commanding nothing (no mode change, no arming), until the
+        autopilot has a position estimate, for at most `boot_timeout_s` from the call; say meanwhile what it waits
+        for. Both autopilots refuse GUIDED/OFFBOARD (ArduCopter: armed, "requires position") and arming in them
+        without one, and the rendered camera has no pose. After the limit: VehicleError, nothing flown."""
+        if self.position_estimate_ok():
+            return
+        self._require_link()
+        limit = self.cfg.boot_timeout_s
+        start = time.monotonic()
+        line = WaitLine(log)
+        try:
+            while not self.position_estimate_ok():
+                waited = time.monotonic() - start
+                if waited >= limit:
+                    said = self.statustexts_since(start, any_severity=True)[-3:]
+                    line.end(f"{self.flavour}: no position estimate within {limit:.0f} s", logging.ERROR)
+                    raise VehicleError(f"{self.flavour}: no position estimate from the autopilot within {limit:.0f} "
+                                       f"s (mavlink.boot_timeout_s); not flying"
+                                       + (f" (it said: {'; '.join(said)})" if said else " (it said nothing)"))
+                self._require_link()
+                line.update(f"waiting for the autopilot's position estimate (EKF): {waited:.0f} s "
+                            f"(at most {limit:.0f} s)")
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            line.end(f"{self.flavour}: stopped while waiting for the position estimate; nothing was flown",
+                     logging.WARNING)
+            raise
+        line.end(f"{self.flavour}: position estimate after {time.monotonic() - start:.1f} s")
 
     def message_rates(self, window_s: float = 5.0) -> dict[str, float]:
         """Measured arrival rate (Hz) of each message over the last `window_s`."""

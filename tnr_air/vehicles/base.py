@@ -35,6 +35,10 @@ class Vehicle(abc.ABC):
     def arm(self) -> None:
         """Arm the motors where the vehicle needs it (no-op otherwise)."""
 
+    def wait_ready(self) -> None:
+        """Before anything flies: wait, commanding nothing, until the vehicle can fly (an autopilot started
+        together with tnr-air: its position estimate), or raise VehicleError. Ready at once by default."""
+
     @abc.abstractmethod
     def takeoff(self, height_m: float | None = None) -> None: ...
 

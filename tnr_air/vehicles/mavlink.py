@@ -474,6 +474,7 @@ class MavlinkVehicle(AutopilotVehicle):
         if self.telemetry().flying:
             self.engage()
             return
+        self.wait_ready()  # an autopilot booting with tnr-air: no GUIDED, no arming before its position estimate
         if self.flavour == "ardupilot":
             self._ardupilot_takeoff(target)
         else:

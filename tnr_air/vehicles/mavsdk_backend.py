@@ -391,6 +391,7 @@ class MavsdkVehicle(AutopilotVehicle):
         if self.telemetry().flying:
             self.engage()
             return
+        self.wait_ready()  # a PX4 booting with tnr-air: no arming before its position estimate
         attempt_t = time.monotonic()
         try:
             self._action.set_takeoff_altitude(target_m)  # MIS_TAKEOFF_ALT

@@ -133,12 +133,7 @@ def autopilot_steps(vehicle, cfg, fly: bool) -> tuple[list[Step], list[str]]:
     note = ", ".join(f"{n} {r:.1f} Hz" for n, r in streams.items()) or "nothing but heartbeats"
     steps.append(Step("streams", arrived and attitude >= 0.5 * wanted, wanted, attitude, "Hz",
                       f"{note} (measured over 2 s, {time.monotonic() - t0:.0f} s after connecting)"))
-    # with a flight ahead, give an autopilot that just booted the time to converge, as the arming will
-    wait_s = cfg.mavlink.arm_timeout_s if fly else 0.0
-    t0 = time.monotonic()
-    ok = wait_until(vehicle.position_estimate_ok, wait_s)
-    steps.append(Step("position estimate", ok, note=(f"after {time.monotonic() - t0:.1f} s" if ok else
-                                                     f"none (waited {wait_s:.0f} s)")))
+    steps.append(_position_step(vehicle, cfg, fly))
     steps.append(_battery_step(vehicle, cfg.safety.low_battery_pct))
     mode = vehicle.telemetry().mode
     steps.append(Step("mode", bool(mode), note=f"{mode or 'unknown'} (tnr-air commands in {vehicle.command_mode})"))
@@ -148,6 +143,23 @@ def autopilot_steps(vehicle, cfg, fly: bool) -> tuple[list[Step], list[str]]:
     warnings += warn
     steps.append(Step("failsafe", bool(known), note=text))
     return steps, warnings
+
+
+def _position_step(vehicle, cfg, fly: bool) -> Step:
+    """With a flight ahead, an autopilot that booted with tnr-air is waited for as the flight would wait
+    (`wait_ready`, up to mavlink.boot_timeout_s): an estimate that comes late but within it passes."""
+    t0 = time.monotonic()
+    if not fly:
+        ok = vehicle.position_estimate_ok()
+        return Step("position estimate", ok, note="" if ok else
+                    f"none yet (an autopilot still booting: --fly waits up to {cfg.mavlink.boot_timeout_s:.0f} s, "
+                    f"mavlink.boot_timeout_s)")
+    try:
+        vehicle.wait_ready()
+    except VehicleError as exc:
+        return Step("position estimate", False, note=str(exc))
+    waited = time.monotonic() - t0
+    return Step("position estimate", True, note=f"after {waited:.1f} s" if waited >= 0.5 else "")
 
 
 PX4_OBL_ACTIONS = {0: "Position mode", 1: "Altitude mode", 2: "Manual", 3: "Return", 4: "Land", 5: "Hold",
@@ -443,7 +455,10 @@ def run_check(vehicle: Vehicle, report: Report, cfg, fly: bool, **fly_args) -> N
         if vehicle.kind == "ground":
             report.steps.append(steering_step(vehicle))
         report.steps.append(camera_step(vehicle))
-        if fly:
+        unready = next((s for s in report.steps if s.name == "position estimate" and not s.ok), None)
+        if fly and unready is not None:  # nothing flies before the autopilot can hold a position
+            report.steps.append(Step("flight", False, note="not flown: no position estimate"))
+        elif fly:
             fly_test(vehicle, report, cfg, **fly_args)
     except VehicleError as exc:
         report.steps.append(Step("flight", False, note=str(exc)))
