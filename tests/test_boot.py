@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import threading
 import time
@@ -24,7 +23,7 @@ pytest.importorskip("pymavlink")
 from tnr_air.standins.mavlink_peer import ARDUCOPTER_SITL_BOOT, MavlinkPeer  # noqa: E402
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import M, MavlinkVehicle  # noqa: E402
-from vehicle_helpers import REPO, free_port, mavlink_pair, quick_uav, start_cli  # noqa: E402
+from vehicle_helpers import REPO, free_port, hold_key, mavlink_pair, quick_uav, start_cli  # noqa: E402
 
 SCALE = 0.1  # the real boot, ten times faster
 BOOT = {k: v * SCALE for k, v in ARDUCOPTER_SITL_BOOT.items()}
@@ -185,13 +184,10 @@ def _booting_peer(port: int, **kw) -> MavlinkPeer:
 
 
 def _listening(port: int) -> bool:
-    """Whether a process has bound 127.0.0.1:`port` (tnr-air's udpin: it is connecting)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-    return False
+    """Whether a process has bound UDP port `port` (tnr-air's udpin: it is connecting), from the kernel's table:
+    binding the port to find out would race with tnr-air's own bind."""
+    with open("/proc/net/udp") as table:
+        return any(line.split()[1].endswith(f":{port:04X}") for line in list(table)[1:])
 
 
 class BootedTogether:
@@ -231,16 +227,6 @@ class BootedTogether:
             self.peer.stop()
 
 
-def _hold_key(proc, key: str, stop: threading.Event) -> None:
-    while not stop.is_set() and proc.poll() is None:
-        try:
-            proc.stdin.write(key)
-            proc.stdin.flush()
-        except (BrokenPipeError, ValueError):
-            return
-        time.sleep(0.1)
-
-
 def test_a_keyboard_teach_started_with_arducopter_waits_then_records_a_route(tmp_path):
     """Before: "no camera frame within 5 s (no frame arrived): not taking off" and a route with 0 nodes."""
     from tnr_air.route import RouteMap
@@ -252,7 +238,7 @@ def test_a_keyboard_teach_started_with_arducopter_waits_then_records_a_route(tmp
     try:
         assert run.said(WAITING, 20.0), run.out
         assert wait_until(run.peer.uav.is_airborne, 60.0), run.out
-        threading.Thread(target=_hold_key, args=(run.proc, "w", stop), daemon=True).start()  # forward, in the air
+        threading.Thread(target=hold_key, args=(run.proc, "w", stop), daemon=True).start()  # forward, in the air
         code = run.finish()
     finally:
         stop.set()

@@ -26,7 +26,7 @@ pytest.importorskip("av")
 
 from tnr_air.standins.tello_peer import TelloPeer  # noqa: E402
 from tnr_air.vehicles.base import wait_until  # noqa: E402
-from vehicle_helpers import (cli_env, free_port, mavlink_pair, quick_uav, run_cli, start_cli,  # noqa: E402
+from vehicle_helpers import (cli_env, free_port, hold_key, mavlink_pair, quick_uav, run_cli, start_cli,  # noqa: E402
                              tello_config_yaml)
 
 HANG_TIMEOUT_S = 3.0  # the default, as a user gets it
@@ -161,17 +161,6 @@ class TelloCli:
         self.config.write_text(tello_config_yaml(self.peer, self.state, self.video))
 
 
-def _keys(proc: subprocess.Popen, key: str, stop: threading.Event) -> None:
-    """A pilot holding a key on the keyboard (the terminal auto-repeats it)."""
-    while not stop.is_set() and proc.poll() is None:
-        try:
-            proc.stdin.write(key)
-            proc.stdin.flush()
-        except (BrokenPipeError, ValueError):
-            return
-        time.sleep(0.1)
-
-
 def _nodes_written(route: Path) -> int:
     """The nodes a running teach has committed so far (its route file is SQLite in WAL mode: readable meanwhile)."""
     import sqlite3
@@ -197,7 +186,7 @@ def sigterm_teach(tmp_path_factory):
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=cli_env())
     stop = threading.Event()
-    threading.Thread(target=_keys, args=(proc, "w", stop), daemon=True).start()
+    threading.Thread(target=hold_key, args=(proc, "w", stop), daemon=True).start()
     try:
         assert wait_until(lambda: _nodes_written(route) >= 4 and tello.peer.uav.pose().x_m > 6.0, 120.0, poll_s=0.2), \
             f"the keyboard teach recorded {_nodes_written(route)} nodes, at x {tello.peer.uav.pose().x_m:.1f} m"

@@ -7,6 +7,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -108,3 +109,15 @@ def start_cli(*args, **kw) -> subprocess.Popen:
     """`tnr-air ARGS` as a real process, running on (stdout and stderr in one pipe, text)."""
     return subprocess.Popen([sys.executable, "-m", "tnr_air.cli", *map(str, args)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, cwd=REPO, env=cli_env(), **kw)
+
+
+def hold_key(proc: subprocess.Popen, key: str, stop: threading.Event) -> None:
+    """A pilot holding a key on the keyboard of `tnr-air teach --input keyboard` (the terminal auto-repeats it),
+    until `stop` or the process ends."""
+    while not stop.is_set() and proc.poll() is None:
+        try:
+            proc.stdin.write(key)
+            proc.stdin.flush()
+        except (BrokenPipeError, ValueError):
+            return
+        time.sleep(0.1)

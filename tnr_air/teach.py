@@ -99,6 +99,8 @@ def _outcome(vehicle: Vehicle, hand_over: bool, passive: bool, took_off: bool = 
         return f"recording stopped (the pilot flies with the transmitter); {where}"
     if hand_over:
         return f"hover sent once, tnr-air stopped commanding; {where}"
+    if vehicle.kind == "ground":
+        return f"stopped: {where}"
     return f"{'not landed' if where.startswith('flying') else 'landed'}: {where}"
 
 
