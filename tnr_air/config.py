@@ -355,8 +355,8 @@ class MavlinkConfig:
     start_channel_high_us: int = 1700
     setpoint_hz: float = 20.0  # keep-alive re-send rate of the current setpoint (PX4 needs > 2 Hz)
     telemetry_hz: float = 10.0  # rate requested for position, attitude and battery messages
-    # a companion started with its vehicle: wait this long (from connecting) for the autopilot's position estimate
-    # before anything flies (ArduCopter SITL took 40.6 s; a GPS cold start outdoors may take longer)
+    # a companion started with its vehicle: before anything flies, wait this long (from the end of connecting) for
+    # the autopilot's position estimate (ArduCopter SITL took 40.6 s; a GPS cold start outdoors may take longer)
     boot_timeout_s: float = 120.0
     arm_timeout_s: float = 30.0  # retry arming this long while the autopilot refuses (after the estimate)
     ack_timeout_s: float = 3.0
