@@ -215,7 +215,13 @@ def test_sigterm_lands_a_teach_and_keeps_the_route(sigterm_teach):
 
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_a_stop_signal_lands_a_repeat_and_closes_its_flight_log(sigterm_teach, tmp_path, sig, code):
-    from tnr_air.flightlog import read_flight_log
+    from tnr_air.flightlog import FlightLogError, read_flight_log
+
+    def steps_on_disk() -> int:  # what a reader finds of the log while the repeat writes on
+        try:
+            return len(read_flight_log(log)["steps"])
+        except (FileNotFoundError, FlightLogError):
+            return 0
 
     tello = TelloCli(tmp_path, "repeat")
     log = tmp_path / "repeat.mcap"
@@ -223,7 +229,7 @@ def test_a_stop_signal_lands_a_repeat_and_closes_its_flight_log(sigterm_teach, t
                      "--log", log)
     try:
         assert wait_until(lambda: tello.peer.flying and tello.peer.uav.altitude_m > 0.8, 60.0)
-        time.sleep(2.0)
+        assert wait_until(lambda: steps_on_disk() > 5, 60.0, poll_s=0.2), "the repeat logged no steps"
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=60)
         assert proc.returncode == code, out
