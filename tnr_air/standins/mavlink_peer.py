@@ -91,8 +91,9 @@ ARDUROVER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "SMART_RTL", "FOL
 ARDUCOPTER_NEEDS_POSITION = {"AUTO", "GUIDED", "LOITER", "RTL", "CIRCLE", "DRIFT", "POSHOLD", "BRAKE", "SMART_RTL"}
 # ArduCopter SITL started at the same moment as tnr-air, measured: its initialisation, the EKF's origin (STATUSTEXT
 # "EKF3 IMU0 origin set"), its position estimate ("EKF3 IMU0 is using GPS" at 40.5 s, the first LOCAL_POSITION_NED
-# at 40.6 s)
-ARDUCOPTER_SITL_BOOT = {"boot_s": 0.5, "ekf_origin_s": 19.0, "position_estimate_after_s": 40.6}
+# at 40.6 s); a failing pre-arm check is repeated every 30 s (AP_Arming's PREARM_DISPLAY_PERIOD)
+ARDUCOPTER_SITL_BOOT = {"boot_s": 0.5, "ekf_origin_s": 19.0, "position_estimate_after_s": 40.6,
+                        "prearm_period_s": 30.0}
 EKF_GPS_LEAD_S = 0.1  # "EKF3 IMU0 is using GPS" comes this long before the first local position
 PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
 PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
