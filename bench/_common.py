@@ -43,3 +43,30 @@ def time_ms(fn, repeats: int = 20, warmup: int = 3) -> float:
         samples.append((time.perf_counter() - t0) * 1000)
     samples.sort()
     return samples[len(samples) // 2]
+
+
+class BusyLoad:
+    """`n` processes that keep a core busy each, for a reproducible "with load beside it": started on entry,
+    ended by their ids on exit, and ending by themselves after `max_s` should this process die first."""
+
+    def __init__(self, n: int, max_s: float = 1800.0):
+        self.n, self.max_s = n, max_s
+        self.procs: list = []
+
+    def __enter__(self) -> "BusyLoad":
+        import subprocess
+
+        spin = f"import time\nend = time.monotonic() + {self.max_s}\nwhile time.monotonic() < end:\n    pass\n"
+        self.procs = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(self.n)]
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait()
+
+
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages, as `uptime` prints them."""
+    return ", ".join(f"{x:.2f}" for x in os.getloadavg())

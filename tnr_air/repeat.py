@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -102,6 +104,11 @@ class StepInfo:
     lateral: Optional[LateralEstimate] = None  # the offset from the taught path (right positive) and its std
     reverse: bool = False  # flying the route back to its start
     confirmed: bool = False  # TRACKING on a fix that has held over localize.confirm_distance_m of flight
+    frame_age_s: Optional[float] = None  # how old the frame this step steered by was when it acted
+    lateral_frame_age_s: Optional[float] = None  # how old the frame of the lateral fit it used was
+    lateral_every: int = 1  # the lateral offset is fitted on one frame in this many (more on a slow computer)
+    global_search: bool = False  # this frame ran stage 1 over the whole route (not yet TRACKING)
+    beside_ms: dict = field(default_factory=dict)  # work beside the loop's own (the lateral fit in its thread)
 
     def record(self) -> dict:
         c = self.command
@@ -112,6 +119,9 @@ class StepInfo:
                 "clamped": self.clamped, "candidates": self.n_candidates, "stage_ms": self.stage_ms,
                 "battery_pct": self.battery_pct, "altitude_m": self.altitude_m, "link_ok": self.link_ok,
                 "true_pose": self.true_pose, "reverse": self.reverse, "confirmed": self.confirmed,
+                "frame_age_s": self.frame_age_s, "lateral_frame_age_s": self.lateral_frame_age_s,
+                "lateral_every": self.lateral_every,
+                "global_search": self.global_search, "beside_ms": self.beside_ms,
                 **lateral_record(self.lateral)}
 
 
@@ -156,6 +166,96 @@ class RepeatResult:
             return for_signal(self.signal)
         return Exit.PILOT if self.pilot else Exit.FAILED
 
+
+
+class LateralFit:
+    """The lateral fit beside the loop. Each step's `LateralEstimator.step` runs in one worker thread while the
+    loop extracts and recognises the next frame, and the next step steers by it: one frame late, always in the
+    order the steps came (the same estimates as fitted in the loop itself, one step later). A fit whose frame is
+    older than `max_age_s` (the safety layer's frame_timeout_s) when it would be used is not used.
+
+    Where the loop's own step takes longer than its period, a new frame is fitted only every `every` frames
+    (the others coast): the fit's share of the cores goes to extraction and recognition, which the heading needs
+    every frame. Only in real time (`adapt`): a simulated world waits for the loop."""
+
+    MAX_EVERY = 4
+
+    def __init__(self, estimator: LateralEstimator, route: RouteMap, max_age_s: float, period_s: float,
+                 adapt: bool = True):
+        self.adapt = adapt
+        self.estimator = estimator
+        self.route = route
+        self.max_age_s = max_age_s
+        self.period_s = period_s
+        self.every = 1
+        self._frames = 0  # new frames since the last fitted one
+        self._step_s: Optional[float] = None  # running mean of the loop's step time
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lateral-fit")
+        self._pending: Optional[tuple[Future, Optional[float]]] = None
+        self._result: Optional[tuple[LateralEstimate, Optional[float]]] = None  # with its frame's stamp
+        self.fit_ms: Optional[float] = None  # the worker's time on the last collected fit of a frame
+
+    def _fit(self, *args) -> tuple[LateralEstimate, Optional[float]]:
+        t0 = time.perf_counter()
+        lat = self.estimator.step(*args)
+        return lat, 1e3 * (time.perf_counter() - t0) if args[1] is not None else None
+
+    def collect(self) -> float:
+        """Wait for the fit submitted last step (normally done by now); returns the ms waited."""
+        if self._pending is None:
+            return 0.0
+        t0 = time.perf_counter()
+        future, stamp = self._pending
+        self._pending = None
+        lat, self.fit_ms = future.result()
+        self._result = (lat, stamp)
+        return 1e3 * (time.perf_counter() - t0)
+
+    def current(self, now_s: float, tracking: bool) -> Optional[LateralEstimate]:
+        """The newest fit, unless localisation is not tracking or its frame is too old to act on."""
+        if not tracking:
+            return LateralEstimate.none("not localised")
+        if self._result is None:
+            return LateralEstimate.none("no fit yet")
+        lat, stamp = self._result
+        if stamp is not None and now_s - stamp > self.max_age_s:
+            return LateralEstimate.none(f"fit of a frame {now_s - stamp:.2f} s old (limit {self.max_age_s:.2f} s)")
+        return lat
+
+    def age_s(self, now_s: float) -> Optional[float]:
+        """How old the frame of the newest fit is."""
+        stamp = self._result[1] if self._result is not None else None
+        return now_s - stamp if stamp is not None else None
+
+    def submit(self, now_s: float, feats, node: Optional[int], dx, dy, velocity, shifts,
+               frame_stamp: Optional[float]) -> None:
+        """This step's fit (`feats` None without a new frame), started in the worker."""
+        if feats is not None:
+            self._frames += 1
+            if self._frames < self.every:
+                feats = None  # coasts: this frame is not fitted
+            else:
+                self._frames = 0
+        if feats is None:
+            frame_stamp = self._result[1] if self._result is not None else None
+        window = {i: self.route.features(i) for i in self.estimator.nodes_needed(node)} \
+            if node is not None and feats is not None else None
+        future = self._pool.submit(self._fit, now_s, feats, node, dx, dy, velocity, shifts, window)
+        self._pending = (future, frame_stamp)
+
+    def note_step(self, step_s: float) -> None:
+        """The loop's step time (wall seconds): `every` follows its running mean against the period."""
+        if not self.adapt:
+            return
+        self._step_s = step_s if self._step_s is None else 0.9 * self._step_s + 0.1 * step_s
+        need = max(1, min(self.MAX_EVERY, math.ceil(self._step_s / self.period_s - 0.05)))
+        if need != self.every:
+            log.info("repeat: step %.0f ms against a %.0f ms period: the lateral offset is fitted on one frame "
+                     "in %d", 1e3 * self._step_s, 1e3 * self.period_s, need)
+            self.every = need
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
 
 
 class OdometryAlignment:
@@ -228,7 +328,9 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     profile = TaughtProfile.from_route(route, cfg.control.profile_window_m)
     controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control, kind=cfg.platform.kind,
                             min_turn_radius_m=getattr(vehicle, "min_turn_radius_m", None))  # a car's (ground/)
-    lateral = LateralEstimator(route, cfg.camera, localizer.recognizer.hos, cfg.lateral) \
+    loop = FlightClock(vehicle, period_s, max_seconds)
+    lateral = LateralFit(LateralEstimator(route, cfg.camera, localizer.recognizer.hos, cfg.lateral), route,
+                         cfg.safety.frame_timeout_s, period_s, adapt=not loop.simulated) \
         if controller.lateral_mode != "off" else None
     lat: Optional[LateralEstimate] = None
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
@@ -236,7 +338,6 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     turned_back_at = None
     # the geofence needs a position in the taught frame, which dead reckoning from an arbitrary start lacks
     odometry = create_odometry(cfg.odometry)
-    loop = FlightClock(vehicle, period_s, max_seconds)
     clock = loop.clock
     flight_log = FlightLogWriter(log_path) if log_path else None
     if flight_log:
@@ -265,6 +366,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         t_start = loop.start()
         while True:
             now = clock()
+            t_step = time.perf_counter()
             over = loop.time_up(now)
             if over:
                 reason = over
@@ -291,11 +393,13 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             else:
                 est = localizer.estimate()
             tracking = est.mode is LocalizationMode.TRACKING
-            if lateral is not None:
-                t_lateral = time.perf_counter()
-                lat = lateral.step(now, feats if new_frame else None, est.node_index if tracking else None, dx, dy,
-                                   known_velocity(tel, last_cmd))
-                stage_ms["lateral"] = 1e3 * (time.perf_counter() - t_lateral)
+            if lateral is not None:  # the fit of the step before, made while this frame was extracted
+                stage_ms["lateral"] = lateral.collect()
+                lat = lateral.current(now, tracking)
+                lateral.submit(now, feats if new_frame else None, est.node_index if tracking else None, dx, dy,
+                               known_velocity(tel, last_cmd),
+                               {m.node: (m.dx, m.dy) for m in located.matches} if new_frame else None,
+                               frame.stamp if new_frame else None)
             t4 = time.perf_counter()
             position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
                 if cfg.safety.geofence_m else None
@@ -334,7 +438,10 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                             match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
                             decision.clamped, n_cand, stage_ms, tel.battery_pct, tel.altitude_m, tel.link_ok,
                             pf.particles, true_pose, frame.image if new_frame else None, lat, reverse,
-                            est.confirmed)
+                            est.confirmed, now - frame.stamp if frame is not None else None,
+                            lateral.age_s(now) if lateral is not None and lat is not None and lat.usable else None,
+                            lateral.every if lateral is not None else 1, new_frame and located.global_search,
+                            {"lateral fit": lateral.fit_ms} if lateral is not None and lateral.fit_ms else {})
             loop.count_tick()
             if flight_log:
                 jpeg = None
@@ -344,6 +451,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 flight_log.step(info.record(), jpeg)
             if on_step is not None:
                 on_step(info)
+            if lateral is not None and new_frame:
+                lateral.note_step(time.perf_counter() - t_step)
             if decision.turn_back and not reverse and decision.action not in TERMINAL:
                 reverse, turned_back_at = True, loop.ticks
                 safety.set_reverse(True)
@@ -377,6 +486,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             requests.done(acted_on, _outcome(vehicle, last_action, took_over))
         if flight_log:
             flight_log.close()
+        if lateral is not None:
+            lateral.close()
     final = pf.estimate()
     return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
                         float(final.distance_m), route_length, true_path, reverse, turned_back_at,

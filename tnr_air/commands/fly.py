@@ -185,7 +185,8 @@ def run_repeat(args) -> int:
         side = f"{100 * lat.offset_m:+5.0f}+-{100 * lat.std_m:<3.0f}cm" if known else "     -      "
         _status(f"{'back ' if i.reverse else ''}{i.mode:12s} {i.distance_m:6.1f} m conf {i.confidence:.2f} "
                 f"node {i.node:4d} dx {dx} dy {dy} side {side} fwd {c.forward_m_s:+.2f} right {c.right_m_s:+.2f} "
-                f"yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}")
+                f"yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}"
+                + (f" (slow computer: side fitted on 1 frame in {i.lateral_every})" if i.lateral_every > 1 else ""))
 
     from tnr_air.commands.console import open_console
 

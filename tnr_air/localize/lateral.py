@@ -382,6 +382,17 @@ class LateralEstimator:
         self._cache_nodes = cache_nodes
         self._last_s: Optional[float] = None
         self._heading: float = 0.0  # the last measured heading error (rad, right positive)
+        self._window: Optional[dict] = None  # this call's taught features, read beforehand (`nodes_needed`)
+
+    def nodes_needed(self, node: int) -> range:
+        """The nodes whose features a step at `node` can read: the node, the neighbour measured beside it, and
+        the partners their depth comes from (two nodes either side of each)."""
+        return range(max(0, node - 3), min(len(self._poses), node + 4))
+
+    def _features(self, node: int) -> Features:
+        if self._window is not None:
+            return self._window[node]
+        return self.route.features(node)
 
     def reset(self) -> None:
         """Forget the fused offset (localisation was lost: the next node may be anywhere)."""
@@ -396,7 +407,7 @@ class LateralEstimator:
         if node in self._cache:
             self._cache.move_to_end(node)
             return self._cache[node]
-        feats = self.route.features(node)
+        feats = self._features(node)
         found = []
         if self._sharp_turn(node):
             self._cache[node] = None
@@ -406,7 +417,7 @@ class LateralEstimator:
                 if not 0 <= partner < len(self._poses):
                     continue
                 centre, turn = expected_motion(self._poses[node], self._poses[partner])
-                pair = triangulate_pair(node, feats, partner, self.route.features(partner), centre, turn, self.K,
+                pair = triangulate_pair(node, feats, partner, self._features(partner), centre, turn, self.K,
                                         self.hos, self.cfg)
                 if pair is not None:
                     found.append(pair)
@@ -455,12 +466,23 @@ class LateralEstimator:
         return False
 
     def step(self, now_s: float, query: Optional[Features], node: Optional[int], dx_px: Optional[float],
-             dy_px: Optional[float], velocity_m_s: tuple[float, float]) -> LateralEstimate:
+             dy_px: Optional[float], velocity_m_s: tuple[float, float],
+             shifts: Optional[dict] = None, node_features: Optional[dict] = None) -> LateralEstimate:
         """One loop step. `node`: the taught node to compare with, None while not localised (the estimate is
         reset: the next node may be anywhere); `query`: the new frame's features, None without a new frame (the
         filter coasts); `dx_px`, `dy_px`: the image shift against the node (it guides the matching, and the fit
         starts at the heading it suggests);
-        `velocity_m_s`: (forward, right) body speed as known (`known_velocity`)."""
+        `velocity_m_s`: (forward, right) body speed as known (`known_velocity`); `shifts`: {node: (dx, dy)} of the
+        nodes place recognition compared this frame (a neighbour found there is not compared again);
+        `node_features`: {node: Features} for `nodes_needed(node)`, read by the caller (a step in another thread
+        than the route's reads nothing from the route itself)."""
+        self._window = node_features
+        try:
+            return self._step(now_s, query, node, dx_px, dy_px, velocity_m_s, shifts)
+        finally:
+            self._window = None
+
+    def _step(self, now_s, query, node, dx_px, dy_px, velocity_m_s, shifts) -> LateralEstimate:
         if node is None:
             self.reset()
             return LateralEstimate.none("not localised")
@@ -475,8 +497,11 @@ class LateralEstimator:
             # side is measured against too and both are fused; one node's depth errors then count half
             other = node + (1 if m.along_m > 0 else -1)
             if 0 <= other < len(self._poses):
-                r = self.hos.compare(query, [self.route.features(other)])[0]
-                m2, _ = self._measure(query, other, (r.dx, r.dy) if r.has_shift else None)
+                shift = (shifts or {}).get(other)
+                if shift is None:
+                    r = self.hos.compare(query, [self._features(other)])[0]
+                    shift = (r.dx, r.dy)
+                m2, _ = self._measure(query, other, shift if shift[0] is not None else None)
                 if m2 is not None:
                     found.append(m2)
         if not found:
@@ -496,7 +521,7 @@ class LateralEstimator:
         if structure is None:
             return None, "no depth at this node (a sharp turn or one on the spot, too few matches)"
         heading0 = -math.atan(shift_px[0] / self.K[0, 0]) if shift_px is not None else 0.0
-        m = measure_offset(query, self.route.features(node), structure, self.K, self.hos, self.cfg, heading0,
+        m = measure_offset(query, self._features(node), structure, self.K, self.hos, self.cfg, heading0,
                            shift_px)
         return m, "" if m is not None else "too few correspondences"
 

@@ -30,6 +30,7 @@ class LocalizationStep:
     matches: list[PlaceMatch] = field(default_factory=list)  # every node compared, best score first
     recognize_ms: float = 0.0
     filter_ms: float = 0.0
+    global_search: bool = False  # stage 1 ranked the whole route (not TRACKING before this frame)
 
 
 class Localizer:
@@ -66,7 +67,8 @@ class Localizer:
 
     def step(self, features: Features) -> LocalizationStep:
         t0 = time.perf_counter()
-        matches = self.recognizer.recognize(features, self.pf.candidate_nodes())
+        candidates = self.pf.candidate_nodes()
+        matches = self.recognizer.recognize(features, candidates)
         t1 = time.perf_counter()
         est = self.pf.update({m.node: m.similarity for m in matches if m.similarity > 0})
         t2 = time.perf_counter()
@@ -74,4 +76,5 @@ class Localizer:
         if match is None:  # the nearest node was not compared (stage 1 did not rank it)
             found = self.recognizer.recognize(features, [est.node_index])
             match = found[0] if found else None
-        return LocalizationStep(est, match, matches, 1e3 * (t1 - t0 + time.perf_counter() - t2), 1e3 * (t2 - t1))
+        return LocalizationStep(est, match, matches, 1e3 * (t1 - t0 + time.perf_counter() - t2), 1e3 * (t2 - t1),
+                                candidates is None)
