@@ -196,6 +196,7 @@ class MavlinkPeer(StandIn):
             self._intervals_s = {k: 1.0 / hz for k, hz in PX4_DEFAULT_STREAMS_HZ.items()}
         # what happened, for the tests
         self.received_setpoints = 0
+        self.setpoint_times: list[float] = []  # time.monotonic() of each setpoint received (the latest 100,000)
         self.setpoint_frames: set[int] = set()
         self.setpoint_masks: set[int] = set()
         self.stream_requests: list[tuple[str, int, float]] = []  # ("interval"|"data_stream", id, rate_hz)
@@ -661,6 +662,8 @@ class MavlinkPeer(StandIn):
 
     def _setpoint_msg(self, msg) -> None:
         self.received_setpoints += 1
+        self.setpoint_times.append(time.monotonic())
+        del self.setpoint_times[:-100_000]
         self.setpoint_frames.add(msg.coordinate_frame)
         self.setpoint_masks.add(msg.type_mask)
         if msg.type_mask & VELOCITY_IGNORED == VELOCITY_IGNORED:
