@@ -241,12 +241,18 @@ class HistogramOfShifts:
         k, m = ref.valid.shape
         count = min(count, m)
         r_idx = torch.empty(k, n, count, dtype=torch.long, device=self.device)
+        value = torch.empty(k, n, count, dtype=self.dtype, device=self.device)
         for k0, k1, sim in self._similarity_blocks(qdesc, ref):
-            r_idx[k0:k1] = sim.topk(count, dim=2, sorted=False)[1].permute(1, 0, 2)  # (k1 - k0, N, count)
+            v, i = sim.topk(count, dim=2, sorted=False)  # (N, k1 - k0, count)
+            value[k0:k1], r_idx[k0:k1] = v.permute(1, 0, 2), i.permute(1, 0, 2)
             del sim  # freed before the next block is made, so its memory is reused
         r_idx = r_idx.view(k, n * count)
         q_idx = torch.arange(n, device=self.device).repeat_interleave(count).expand(k, n * count)
-        ok = self._exact_similarity(qdesc, q_idx, ref, r_idx) >= self.cfg.min_similarity
+        # float32: the matmul's own values are the cosines (gathering every chosen pair's descriptors again, 125 MB
+        # for a stage-2 search over 60 nodes, took longer than the matmul); low precision: recomputed exactly
+        exact = value.view(k, n * count) if self.dtype == torch.float32 else \
+            self._exact_similarity(qdesc, q_idx, ref, r_idx)
+        ok = exact >= self.cfg.min_similarity
         ok &= torch.gather(ref.valid, 1, r_idx)
         return q_idx, r_idx, ok
 
