@@ -225,7 +225,7 @@ class HistogramOfShifts:
         # the exact tie-break below keeps the truly closest claimant
         tolerance = _LOW_PRECISION_TOLERANCE if low_precision else 0.0
         mutual = best_q.float() >= torch.gather(col_max, 1, q2r).float() - tolerance
-        exact = self._exact_similarity(qdesc, q_idx, ref, q2r)
+        exact = self._exact_similarity(qdesc, q_idx, ref, q2r) if low_precision else best_q  # float32: exact
         mutual &= exact >= self.cfg.min_similarity
         mutual &= torch.gather(ref.valid, 1, q2r)
         if low_precision:
