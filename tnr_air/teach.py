@@ -108,7 +108,8 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
           store_node_shifts: bool = True, takeoff: bool = True, passive: bool = False,
           max_seconds: Optional[float] = None,
           on_status: Optional[Callable[[TeachStatus], None]] = None,
-          on_node: Optional[Callable[[int, object], None]] = None, requests=None) -> TeachResult:
+          on_node: Optional[Callable[[int, object], None]] = None, requests=None,
+          start_when: Optional[Callable[[], object]] = None) -> TeachResult:
     """Fly `pilot`'s commands on a connected `vehicle` and record the route at `route_path`.
 
     The vehicle takes off first and lands at the end. `passive=True` (a MAVLink vehicle the pilot flies with
@@ -118,7 +119,10 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
 
     `requests` (optional, e.g. the console's PilotRequests): `pending()` is read every tick; "land" finishes as
     the pilot's own land does, "take_over" sends hover once and ends without landing (the route is kept);
-    `done(request, outcome)` reports what the vehicle did."""
+    `done(request, outcome)` reports what the vehicle did.
+
+    `start_when` (optional, e.g. waiting for the pilot's RC switch): called once everything is ready (the network
+    loaded and run once, the route open), so that recording begins the moment it returns, not seconds later."""
     extractor = create_extractor(cfg.features)
     odometry = create_odometry(cfg.odometry)
     policy = CapturePolicy(cfg.route.capture)
@@ -166,6 +170,8 @@ def teach(vehicle: Vehicle, cfg: Config, route_path: Path, pilot: Pilot, *, peri
         if takeoff and not passive:
             took_off = True  # from the first command on: a takeoff cut short may have left the ground
             vehicle.takeoff()
+        if start_when is not None:
+            start_when()
         loop.start()
         while True:
             now = clock()

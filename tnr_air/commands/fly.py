@@ -138,12 +138,16 @@ def run_teach(args) -> int:
     console = open_console(args)
     try:
         with vehicle:
+            hooks = {}
             if args.start_on_switch:  # the pilot flies; recording runs while the switch is up
                 high = cfg.mavlink.start_channel_high_us
-                print(f"waiting for the pilot to raise RC channel {channel} in the air ...", flush=True)
-                vehicle.await_pilot_start(channel, high, take_command=False)
                 pilot = PassivePilot(stop_when=lambda: (vehicle.rc_channel_us(channel) or 0) < high - 200)
-            hooks = {}
+
+                def switch_up():  # waited for once the network is loaded: recording starts at the switch
+                    print(f"waiting for the pilot to raise RC channel {channel} in the air ...", flush=True)
+                    vehicle.await_pilot_start(channel, high, take_command=False)
+
+                hooks["start_when"] = switch_up
             if console is not None:
                 console.set_phase("teach")
                 console_status, on_node = console.teach_callbacks(vehicle)
@@ -152,7 +156,7 @@ def run_teach(args) -> int:
                     status(s)
                     console_status(s)
 
-                hooks = {"on_status": both, "on_node": on_node, "requests": console.requests}
+                hooks |= {"on_status": both, "on_node": on_node, "requests": console.requests}
             result = teach(vehicle, cfg, args.route, pilot, passive=passive, max_seconds=args.max_seconds,
                            **({"on_status": status} | hooks))
             if console is not None:
