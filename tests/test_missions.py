@@ -75,9 +75,49 @@ def test_a_raised_rc_channel_starts_tnr_air_which_then_switches_to_guided():
         with MavlinkVehicle(cfg) as v:
             peer.pilot_takeoff(1.5)
             assert wait_until(lambda: peer.uav.altitude_m > 1.0, 5.0)
+            peer.pilot_set_channel(7, 1100)
+            started = []
+            waiter = threading.Thread(target=lambda: started.append(v.await_pilot_start(channel=7)), daemon=True)
+            waiter.start()
+            assert wait_until(lambda: v.rc_channel_us(7) == 1100, 3.0)
+            time.sleep(0.3)  # the wait has seen the switch down
             peer.pilot_set_channel(7, 1900)
-            assert v.await_pilot_start(channel=7) == "RC channel 7 raised"
+            waiter.join(timeout=5.0)
+            assert started == ["RC channel 7 raised"]
             assert peer.mode == "GUIDED" and v.telemetry().mode == "GUIDED" and v.commanding
+    finally:
+        peer.stop()
+
+
+@pytest.mark.parametrize("left_up", ["channel", "mode"])
+def test_a_restarted_tnr_air_takes_no_command_from_a_switch_left_up(left_up):
+    """A service restarted mid-flight finds the switch where the last flight left it (channel 7 up, or the
+    vehicle still in GUIDED, hovering): that is no handover. Only a new one starts it."""
+    peer, cfg = mavlink_pair("ardupilot")
+    try:
+        peer.pilot_takeoff(1.5)
+        assert wait_until(lambda: peer.uav.altitude_m > 1.0, 10.0)
+        if left_up == "channel":
+            peer.pilot_set_channel(7, 1900)
+        else:
+            peer.pilot_set_mode("GUIDED")
+        with MavlinkVehicle(cfg) as v:
+            started = []
+            waiter = threading.Thread(target=lambda: started.append(v.await_pilot_start(channel=7)), daemon=True)
+            waiter.start()
+            time.sleep(2.0)
+            assert not started and peer.received_setpoints == 0  # nothing commanded from the old switch
+            if left_up == "channel":
+                peer.pilot_set_channel(7, 1100)
+                time.sleep(0.5)
+                peer.pilot_set_channel(7, 1900)
+            else:
+                peer.pilot_set_mode("LOITER")
+                time.sleep(1.5)  # a heartbeat or two in LOITER
+                peer.pilot_set_mode("GUIDED")
+            waiter.join(timeout=5.0)
+            assert started == ["RC channel 7 raised" if left_up == "channel" else "the pilot selected GUIDED"]
+            assert v.commanding
     finally:
         peer.stop()
 

@@ -140,7 +140,11 @@ class AutopilotVehicle(Vehicle):
         the pilot selects GUIDED/OFFBOARD (with `take_command`) or raises RC `channel` above `high_us`. With
         `take_command` tnr-air then takes command (a raised channel: tnr-air switches the mode itself).
         Returns how it started. PX4 enters OFFBOARD only while setpoints stream, so zero setpoints stream
-        meanwhile (PX4 ignores them in the pilot's modes); they stop with the process, as any others."""
+        meanwhile (PX4 ignores them in the pilot's modes); they stop with the process, as any others.
+
+        Only a handover seen while waiting counts: the mode must be selected after another mode was seen, the
+        channel raised after it was seen low. A tnr-air restarted mid-flight (a service after a crash, or after
+        a flight that ended hovering) never takes command from a switch left where the last flight put it."""
         self._require_link()
         if channel is not None and self._state.rc_channels is None and \
                 not wait_until(lambda: self._state.rc_channels is not None, 3.0):
@@ -151,6 +155,7 @@ class AutopilotVehicle(Vehicle):
         offered_t = time.monotonic()
         said_t = 0.0
         how = ""
+        seen_low = seen_other_mode = False  # a handover is a change seen while waiting, not a switch left up
         while not how:
             if not self._link_ok:  # a gap in the link is no reason to give up waiting; the pilot has the vehicle
                 time.sleep(0.1)
@@ -158,8 +163,11 @@ class AutopilotVehicle(Vehicle):
             if self._keepalive is not None:
                 self._keepalive.command(VelocityCommand.zero())  # waiting is not hanging: the dead-man is fed
             t = self.telemetry()
-            raised = channel is not None and (self.rc_channel_us(channel) or 0) >= high_us
-            selected = take_command and t.mode == self.command_mode and self._state.mode_t >= offered_t
+            channel_us = self.rc_channel_us(channel) if channel is not None else None
+            seen_low |= channel_us is not None and channel_us < high_us
+            seen_other_mode |= bool(t.mode) and t.mode != self.command_mode and self._state.mode_t >= offered_t
+            raised = seen_low and channel_us is not None and channel_us >= high_us
+            selected = take_command and seen_other_mode and t.mode == self.command_mode
             if t.armed and t.flying and (raised or selected):
                 how = f"RC channel {channel} raised" if raised else f"the pilot selected {self.command_mode}"
                 break
@@ -167,9 +175,15 @@ class AutopilotVehicle(Vehicle):
                 said_t = time.monotonic()
                 switch = (f"raise RC channel {channel}" if channel is not None else "") + \
                     (f"{' or ' if channel is not None else ''}select {self.command_mode}" if take_command else "")
-                log.info("%s: waiting for the pilot (%s, %s, mode %s): fly to the route's start, then %s",
+                left = []  # what was already where a handover puts it when the wait began
+                if channel_us is not None and not seen_low:
+                    left.append(f"RC channel {channel} is up")
+                if take_command and not seen_other_mode and t.mode == self.command_mode:
+                    left.append(f"the mode is {self.command_mode}")
+                again = f" ({' and '.join(left)} already: switch away and back to hand over)" if left else ""
+                log.info("%s: waiting for the pilot (%s, %s, mode %s): fly to the route's start, then %s%s",
                          self.flavour, "armed" if t.armed else "disarmed", "flying" if t.flying else "on the ground",
-                         t.mode or "unknown", switch)
+                         t.mode or "unknown", switch, again)
             time.sleep(0.1)
         log.warning("%s: %s: tnr-air %s", self.flavour, how, "takes command" if take_command else "starts")
         if take_command:
