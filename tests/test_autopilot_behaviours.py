@@ -1,10 +1,12 @@
 """What real autopilots and Tellos did on the first real flights, reproduced by the stand-ins, through the real
-pymavlink, MAVSDK and djitellopy stacks: ArduCopter booting together with tnr-air, PX4 settling short of its
-takeoff height and refusing to arm after a landing, a Tello without video or with a lagging one."""
+pymavlink, MAVSDK and djitellopy stacks: ArduCopter booting together with tnr-air, PX4's own takeoff ending
+short of its height, its height wandering under velocity-only setpoints and its refusal to arm after a landing, a
+Tello without video or with a lagging one."""
 
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 
@@ -14,9 +16,10 @@ pytest.importorskip("pymavlink")
 
 from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
 from tnr_air.standins.tello_peer import TelloPeer  # noqa: E402
+from tnr_air.values import VelocityCommand  # noqa: E402
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
 from tnr_air.vehicles.mavlink import M, MavlinkVehicle  # noqa: E402
-from vehicle_helpers import free_port, mavlink_pair, quick_uav, run_cli, tello_config_yaml  # noqa: E402
+from vehicle_helpers import fly, free_port, mavlink_pair, quick_uav, run_cli, tello_config_yaml  # noqa: E402
 
 
 def test_ardupilot_started_together_with_tnr_air_passes_the_flight_check(tmp_path):
@@ -83,33 +86,97 @@ def test_a_refused_takeoff_quotes_only_what_the_autopilot_said_about_it():
         peer.stop()
 
 
-@pytest.mark.parametrize("backend", ["mavlink", "mavsdk"])
-def test_px4_takeoff_that_settles_short_is_done_and_a_second_flight_arms_after_the_landing(backend):
-    """PX4 ends its takeoff at 85% of the height (1.70 of 2.0 m): done, not a failure. After the landing PX4 is
-    back in OFFBOARD, where it refuses to arm: the backend puts it in Hold first."""
+def _px4_backend(backend: str):
     if backend == "mavsdk":
         mavsdk = pytest.importorskip("mavsdk")
         if not hasattr(mavsdk, "Configuration"):
             pytest.skip("the MAVSDK backend needs mavsdk >= 4")
-        from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle as Backend
-    else:
-        Backend = MavlinkVehicle
-    peer, cfg = mavlink_pair("px4", dict(uav=quick_uav("px4", vertical_time_constant_s=0.9)),
-                             url=backend if backend == "mavsdk" else "pymavlink", takeoff_height_m=2.0)
+        from tnr_air.vehicles.mavsdk_backend import MavsdkVehicle
+
+        return MavsdkVehicle
+    return MavlinkVehicle
+
+
+def _hold(vehicle, seconds: float) -> None:
+    """Hover under command for `seconds`, as a loop would."""
+    fly(vehicle, VelocityCommand.zero(), seconds)
+
+
+@pytest.mark.parametrize("backend,height", [("mavlink", 1.5), ("mavsdk", 3.0)])
+def test_px4_takeoff_reaches_the_height_asked_for_from_where_it_took_off(backend, height):
+    """PX4 takes off to MIS_TAKEOFF_ALT above where it stands (param7 NaN) and ends its takeoff 0.8 m short of it
+    (NAV_MC_ALT_RAD: 0.7 m of 1.5 m, 2.2 m of 3.0 m); its local altitude reads -0.24 m on the ground. tnr-air
+    reads the height from the ground it took off from, climbs the rest in OFFBOARD and holds it. After the landing
+    PX4 is back in OFFBOARD, where it refuses to arm: the backend puts it in Hold first."""
+    Backend = _px4_backend(backend)
+    peer, cfg = mavlink_pair("px4", dict(uav=quick_uav("px4", vertical_time_constant_s=0.9)), url=backend,
+                             takeoff_height_m=height)
     try:
         with Backend(cfg) as v:
-            t0 = time.monotonic()
+            assert wait_until(lambda: v.telemetry().altitude_m is not None, 3.0)
+            assert v.telemetry().altitude_m == pytest.approx(0.0, abs=0.05)  # on the ground, whatever PX4's origin
             v.takeoff()
-            assert time.monotonic() - t0 < 8.0
-            assert v.telemetry().altitude_m == pytest.approx(1.7, abs=0.15)
-            assert v.telemetry().mode == "OFFBOARD"
+            assert any(t.startswith("Using default takeoff altitude") for t in peer.statustexts)
+            assert peer.mode_history[-3:] == ["AUTO.TAKEOFF", "AUTO.LOITER", "OFFBOARD"]
+            for _ in range(2):  # reached, and held
+                assert peer.uav.altitude_m == pytest.approx(height, abs=0.15)
+                assert v.telemetry().altitude_m == pytest.approx(peer.uav.altitude_m, abs=0.05)
+                _hold(v, 1.5)
             v.land()
             assert wait_until(lambda: not peer.armed, 3.0)  # it disarms by itself on the ground
             assert peer.mode == "OFFBOARD"  # where PX4 SITL is after a landing
-            v.takeoff()
-            assert peer.armed and peer.uav.is_airborne() and v.telemetry().mode == "OFFBOARD"
+            v.takeoff(1.2)
+            assert peer.armed and v.telemetry().mode == "OFFBOARD"
+            assert peer.uav.altitude_m == pytest.approx(1.2, abs=0.15)
             assert "AUTO.LOITER" in peer.mode_history[peer.mode_history.index("AUTO.LAND"):]  # Hold, to arm
             assert (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_TEMPORARILY_REJECTED) not in peer.acks
+    finally:
+        peer.stop()
+
+
+@pytest.mark.parametrize("backend", ["mavlink", "mavsdk"])
+def test_px4_holds_its_height_flying_forward_and_back(backend):
+    """Velocity-only setpoints let PX4's height wander with the horizontal speed (PX4 SIH: 0.6 m lost in 10 s at
+    1 m/s forward, 0.9 m gained backward; here with a quicker drift, 1 s instead of 3 s, to keep the test short):
+    the height tnr-air asked for is held, and climbing moves it."""
+    Backend = _px4_backend(backend)
+    peer, cfg = mavlink_pair("px4", dict(height_drift_time_constant_s=1.0), url=backend, takeoff_height_m=2.0)
+    try:
+        with Backend(cfg) as v:
+            v.takeoff()
+            for forward in (1.0, -1.0):
+                before = peer.uav.altitude_m
+                fly(v, VelocityCommand(forward_m_s=forward), 4.0)
+                assert abs(peer.uav.pose().x_m) > 2.0 or forward < 0  # it flew
+                assert peer.uav.altitude_m == pytest.approx(before, abs=0.12), f"forward {forward} m/s"
+            before = peer.uav.altitude_m
+            fly(v, VelocityCommand(forward_m_s=0.5, down_m_s=-0.5), 2.0)  # climbing moves the height held
+            _hold(v, 2.0)
+            assert peer.uav.altitude_m - before == pytest.approx(1.0, abs=0.2)
+            assert v.telemetry().altitude_m == pytest.approx(peer.uav.altitude_m, abs=0.05)
+    finally:
+        peer.stop()
+
+
+def test_a_mode_change_that_follows_from_tnr_airs_takeoff_or_landing_is_not_the_pilots(caplog):
+    """Hold -> TAKEOFF -> Hold follows from the takeoff tnr-air sent, LAND -> OFFBOARD from its landing: no warning
+    about the pilot's mode switch; the pilot's own switch still gets one."""
+    peer, cfg = mavlink_pair("px4", dict(climb_m_s=1.0), takeoff_height_m=2.5)  # TAKEOFF lasts a few heartbeats
+    try:
+        with MavlinkVehicle(cfg) as v:
+            with caplog.at_level(logging.INFO, logger="tnr_air"):
+                for _ in range(2):  # the second from OFFBOARD after the landing: tnr-air asks for Hold to arm
+                    v.takeoff()
+                    v.land()
+                    assert wait_until(lambda: peer.mode == "OFFBOARD" and v.telemetry().mode == "OFFBOARD", 3.0)
+            assert not [r.message for r in caplog.records if "not by tnr-air" in r.message]
+            assert any("TAKEOFF" in r.message for r in caplog.records)  # still told, in plain words
+            caplog.clear()
+            with caplog.at_level(logging.INFO, logger="tnr_air"):
+                v.set_mode("LOITER")
+                peer.pilot_set_mode("POSCTL")
+                assert wait_until(lambda: v.telemetry().mode == "POSCTL", 2.5)
+            assert [r for r in caplog.records if "LOITER -> POSCTL, not by tnr-air" in r.message]
     finally:
         peer.stop()
 

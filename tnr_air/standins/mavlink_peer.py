@@ -43,11 +43,23 @@ TURN_RADIUS answer PARAM_REQUEST_READ as Rover's do.
 PX4: custom_mode = main_mode << 16 | sub_mode << 24 (MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 with sub modes
 READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6; OFFBOARD 6); it streams by default; OFFBOARD is
 refused unless setpoints are already streaming, and it leaves OFFBOARD when they stop for more than
-`offboard_timeout_s` (COM_OF_LOSS_T, 1 s as in PX4) for the mode COM_OBL_RC_ACT names (Hold by default here); NAV_TAKEOFF climbs
-in AUTO.TAKEOFF and ends the takeoff (Hold) at `takeoff_settle_fraction` of MIS_TAKEOFF_ALT, as PX4 SIH settles
-short of it; its vertical response is slow (first-order, 0.9 s). After a landing it goes back to the mode it
-was in before (OFFBOARD, when tnr-air landed it from there), where it refuses to arm
-(MAV_RESULT_TEMPORARILY_REJECTED, no text); it refuses in RTL as well.
+`offboard_timeout_s` (COM_OF_LOSS_T, 1 s as in PX4) for the mode COM_OBL_RC_ACT names (Hold by default here). Its
+vertical response is slow (first-order, 0.9 s). After a landing it goes back to the mode it was in before
+(OFFBOARD, when tnr-air landed it from there), where it refuses to arm (MAV_RESULT_TEMPORARILY_REJECTED, no text);
+it refuses in RTL as well. What PX4 does that a companion meets in its first flights (PX4's navigator, takeoff.cpp
+and mission_block.cpp):
+- its estimator's origin is not where it stands: LOCAL_POSITION_NED's altitude reads `ground_altitude_m` (-0.24 m,
+  as PX4 SIH) on the ground; GLOBAL_POSITION_INT's relative_alt and HOME_POSITION (home: the ground, with its
+  local z) are right;
+- NAV_TAKEOFF: param7 is the altitude AMSL; NaN takes MIS_TAKEOFF_ALT above where the vehicle is ("Using default
+  takeoff altitude"); one below the vehicle is raised to it ("Already higher than takeoff altitude"). The takeoff
+  ends (AUTO.TAKEOFF -> Hold) once within NAV_MC_ALT_RAD (0.8 m) of that altitude (half the takeoff height when
+  that is less), and Hold keeps climbing to it (the navigator keeps the takeoff's setpoint);
+- velocity-only OFFBOARD setpoints (position z ignored) let the height wander with the horizontal speed: the
+  vertical velocity drifts by `height_drift_m_s_per_m_s` (sinking 0.105 m/s per m/s forward, climbing 0.175 per
+  m/s backward) through a lag of `height_drift_time_constant_s` (3 s), which reproduces PX4 SIH's 0.6 m lost in
+  10 s at 1 m/s forward and 0.9 m gained backward, the height then held where it drifted to; a setpoint with a
+  position z (MAV_FRAME_LOCAL_NED) is held there (MPC_Z_P 1/s, the velocity as feed-forward).
 
 RC: RC_CHANNELS (18 channels, PWM in microseconds, 1500 at rest) streams as asked (PX4 by default at 5 Hz;
 ArduPilot in its RC_CHANNELS stream group).
@@ -125,14 +137,18 @@ class MavlinkPeer(StandIn):
                  battery_pct: float = 95.0, signing_key: Optional[bytes] = None, max_lifetime_s: float = 120.0,
                  message_interval_supported: bool = True, uav: Optional[PeerUav] = None, rover: bool = False,
                  boot_s: float = 0.0, rc_start_s: Optional[float] = None, rc_mode: Optional[str] = None,
-                 prearm_period_s: float = 2.0, takeoff_settle_fraction: float = 0.85,
-                 rover_frame: str = "ackermann", turn_radius_m: float = 0.9, ekf_origin_s: Optional[float] = None):
+                 prearm_period_s: float = 2.0, ground_altitude_m: Optional[float] = None,
+                 height_drift_m_s_per_m_s: tuple[float, float] = (0.105, 0.175),
+                 height_drift_time_constant_s: float = 3.0, rover_frame: str = "ackermann",
+                 turn_radius_m: float = 0.9, ekf_origin_s: Optional[float] = None):
         """`rover=True` (ArduPilot only): an ArduPilot Rover, a ground vehicle with Rover's mode numbers, no
         takeoff and no auto-disarm on the ground. `boot_s`, `rc_start_s`, `rc_mode` (ArduPilot): the boot of an
         autopilot started together with tnr-air (see the module's doc), `ekf_origin_s` the EKF origin's time
-        (default: two thirds of the way from the boot's end to the position estimate); `takeoff_settle_fraction`
-        (PX4): where its takeoff ends, as a share of the target; `rover_frame` ("ackermann" or "skid") and
-        `turn_radius_m`: how a Rover steers (a given `uav` is set to steer so)."""
+        (default: two thirds of the way from the boot's end to the position estimate). PX4: `ground_altitude_m`
+        (default -0.24) what its local altitude reads on the ground; `height_drift_m_s_per_m_s` (sink per m/s
+        forward, climb per m/s backward) and `height_drift_time_constant_s`: how velocity-only setpoints let its
+        height wander. `rover_frame` ("ackermann" or "skid") and `turn_radius_m`: how a Rover steers (a given `uav`
+        is set to steer so)."""
         if flavour not in ("ardupilot", "px4"):
             raise ValueError(f"flavour must be 'ardupilot' or 'px4', not {flavour!r}")
         if rover and flavour != "ardupilot":
@@ -151,7 +167,11 @@ class MavlinkPeer(StandIn):
         self.rc_start_s = rc_start_s if rc_start_s is not None else (boot_s + 2.0 if boot_s > 0 else None)
         self.rc_mode = rc_mode or ("MANUAL" if rover else "STABILIZE")
         self.prearm_period_s = prearm_period_s
-        self.takeoff_settle_fraction = takeoff_settle_fraction if flavour == "px4" else 1.0
+        px4 = flavour == "px4"
+        self.ground_altitude_m = (-0.24 if ground_altitude_m is None else ground_altitude_m) if px4 else 0.0
+        self.height_drift_m_s_per_m_s = height_drift_m_s_per_m_s if px4 else (0.0, 0.0)
+        self.height_drift_time_constant_s = height_drift_time_constant_s
+        self._drift_climb_m_s = 0.0  # the vertical velocity velocity-only setpoints let PX4's height drift at
         self._booted = self.boot_s <= 0
         self._rc_started = self.rc_start_s is None or flavour != "ardupilot"
         self._next_prearm_t = 0.0
@@ -172,7 +192,8 @@ class MavlinkPeer(StandIn):
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         # a few parameters, with the autopilots' defaults (the offboard-loss action: Hold, as PX4 without RC)
-        self.params = ({"MIS_TAKEOFF_ALT": 2.5, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0} if flavour == "px4"
+        self.params = ({"MIS_TAKEOFF_ALT": 2.5, "NAV_MC_ALT_RAD": 0.8, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0}
+                       if flavour == "px4"
                        else {"PILOT_TKOFF_ALT": 0.0, "WPNAV_SPEED_UP": 250.0, "GUID_TIMEOUT": 3.0,
                              "FS_GCS_ENABLE": 0.0, "FS_GCS_TIMEOUT": 5.0, "SYSID_MYGCS": 255.0})
         if flavour == "px4":
@@ -187,8 +208,10 @@ class MavlinkPeer(StandIn):
         self._silent = threading.Event()
         self._armed_t = 0.0
         self._landed_t: Optional[float] = None
+        self._takeoff_acceptance_m = 0.0  # PX4: how far below its altitude its takeoff ends
         self._target_alt_m: Optional[float] = None  # takeoff/land in progress
         self._setpoint = (0.0, 0.0, 0.0, 0.0)  # body forward, right, down, yaw rate
+        self._setpoint_z: Optional[float] = None  # a position z in the setpoint (local NED, as reported)
         self._setpoint_t = -1e9
         self._intervals_s: dict[int, float] = {}  # message id -> period, as requested (or PX4's defaults)
         self._next_send_t: dict[int, float] = {}
@@ -315,7 +338,8 @@ class MavlinkPeer(StandIn):
         vn, ve, vd = self.uav.velocity_ned()
         if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if self.position_ok:  # no local position without an estimate, as both autopilots
-                self._send("local_position_ned_send", self._time_boot_ms(), p.x_m, p.y_m, p.z_m, vn, ve, vd)
+                self._send("local_position_ned_send", self._time_boot_ms(), p.x_m, p.y_m, self._local_z(p.z_m), vn,
+                           ve, vd)
         elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             # ArduPilot sends it whatever its estimator's state (latitude and longitude 0 before the EKF has an
             # origin); PX4 only with a global position
@@ -348,9 +372,14 @@ class MavlinkPeer(StandIn):
         """PX4 sets home at the start point once it has a position estimate; a request before that is denied."""
         if not self.position_ok:
             return M.MAV_RESULT_DENIED
-        self._send("home_position_send", HOME_LAT_E7, HOME_LON_E7, int(HOME_AMSL_M * 1000), 0.0, 0.0, 0.0,
+        self._send("home_position_send", HOME_LAT_E7, HOME_LON_E7, int(HOME_AMSL_M * 1000), 0.0, 0.0,
+                   self._local_z(0.0),
                    [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int((time.monotonic() - self._boot_t) * 1e6))
         return M.MAV_RESULT_ACCEPTED
+
+    def _local_z(self, model_z_m: float) -> float:
+        """The flight model's z (0 on the ground) as the estimator's local frame reports it."""
+        return model_z_m - self.ground_altitude_m
 
     def landed_state(self) -> int:
         if self._target_alt_m is not None:
@@ -442,19 +471,20 @@ class MavlinkPeer(StandIn):
         self._boot_events(now)
         alt = self.uav.altitude_m
         if self._target_alt_m is not None:
-            # PX4 ends its takeoff short of the target (settle fraction); a proportional climb (the autopilot's
-            # altitude controller), so that a slow response does not overshoot
-            goal = self._target_alt_m * (self.takeoff_settle_fraction if self._target_alt_m > 0 else 1.0)
-            err = goal - alt
+            # a proportional climb (the autopilot's altitude controller), so that a slow response does not overshoot
+            err = self._target_alt_m - alt
             rate = self.climb_m_s if err > 0 else self.land_m_s
             self.uav.command(0.0, 0.0, -math.copysign(min(rate, 0.8 * abs(err) + 0.15), err), 0.0)
             still = abs(self.uav.velocity_ned()[2]) < 0.15
-            if self._target_alt_m > 0 and abs(err) < 0.1 and still:
+            if self.mode == "AUTO.TAKEOFF" and self._target_alt_m > 0 and err < self._takeoff_acceptance_m:
+                # PX4 (mission_block.cpp): the takeoff is reached once within NAV_MC_ALT_RAD of its altitude, and
+                # Hold keeps climbing to it (the navigator keeps the takeoff's setpoint into Loiter)
+                self._hold_alt_m, self._target_alt_m = self._target_alt_m, None
+                self._set_mode("AUTO.LOITER", reason="takeoff done")
+            elif self._target_alt_m > 0 and abs(err) < 0.1 and still:
                 self._target_alt_m = None
                 self._hold_alt_m = alt
                 self.uav.command(0.0, 0.0, 0.0, 0.0)
-                if self.mode == "AUTO.TAKEOFF":
-                    self._set_mode("AUTO.LOITER", reason="takeoff done")
             elif self._target_alt_m <= 0 and alt <= 0.0:
                 self._target_alt_m = None
                 self._landed_t = now
@@ -473,8 +503,9 @@ class MavlinkPeer(StandIn):
             elif self.flavour == "ardupilot" and age > self.params["GUID_TIMEOUT"]:
                 self.uav.command(0.0, 0.0, 0.0, 0.0)  # ArduCopter's guided velocity timeout
             else:
-                self.uav.command(*self._setpoint)
+                self.uav.command(*self._offboard_command(dt))
         elif self.uav.is_airborne():  # any other mode (Hold, the pilot's): the sticks, else hold the altitude
+            self._drift_climb_m_s = 0.0
             if self._hold_alt_m is None or self._sticks[2] != 0.0:
                 self._hold_alt_m = alt
             fwd, right, down, yaw = self._sticks if self.mode in PILOT_MODES else (0.0, 0.0, 0.0, 0.0)
@@ -489,6 +520,23 @@ class MavlinkPeer(StandIn):
         if self.armed and not self.rover and not self.uav.is_airborne() and self._target_alt_m is None:
             if (self._landed_t is not None and now - self._landed_t > 0.5) or now - self._armed_t > 10.0:
                 self._disarm("auto disarm")
+
+    def _offboard_command(self, dt: float) -> tuple[float, float, float, float]:
+        """What the setpoint flies: a position z is held (MPC_Z_P, the velocity as feed-forward); without one, PX4's
+        height drifts with the horizontal speed (the lagged drift, see the module's doc)."""
+        fwd, right, down, yaw_rate = self._setpoint
+        if self._setpoint_z is not None:
+            down += 1.0 * (self._setpoint_z - self._local_z(self.uav.pose().z_m))
+            limit = self.uav.dynamics.max_vertical_m_s
+            self._drift_climb_m_s = 0.0
+            return fwd, right, max(-limit, min(limit, down)), yaw_rate
+        vn, ve, _ = self.uav.velocity_ned()
+        yaw = self.uav.pose().yaw_rad
+        speed = math.cos(yaw) * vn + math.sin(yaw) * ve  # forward, body
+        sink, climb = self.height_drift_m_s_per_m_s
+        goal = -sink * speed if speed > 0 else -climb * speed  # climbing positive
+        self._drift_climb_m_s += (goal - self._drift_climb_m_s) * min(1.0, dt / self.height_drift_time_constant_s)
+        return fwd, right, down - self._drift_climb_m_s, yaw_rate
 
     # --- handling ------------------------------------------------------------------------------------------
 
@@ -626,8 +674,22 @@ class MavlinkPeer(StandIn):
                 return M.MAV_RESULT_FAILED  # ArduCopter's do_user_takeoff refuses
             self._target_alt_m = float(param7)  # relative to home
         else:
-            # PX4: param7 is AMSL; NaN takes MIS_TAKEOFF_ALT above home
-            self._target_alt_m = (param7 - HOME_AMSL_M) if math.isfinite(param7) else self.params["MIS_TAKEOFF_ALT"]
+            # PX4 (takeoff.cpp): param7 is AMSL; NaN takes MIS_TAKEOFF_ALT above where the vehicle is; one below the
+            # vehicle is raised to it. The ground is at HOME_AMSL_M.
+            alt = self.uav.altitude_m
+            if math.isfinite(param7):
+                target = param7 - HOME_AMSL_M
+            else:
+                target = alt + self.params["MIS_TAKEOFF_ALT"]
+                self._statustext(M.MAV_SEVERITY_INFO,
+                                 f"Using default takeoff altitude: {self.params['MIS_TAKEOFF_ALT']:.1f} m")
+            if target < alt:
+                target = alt
+                self._statustext(M.MAV_SEVERITY_CRITICAL, "Already higher than takeoff altitude")
+            self._target_alt_m = target
+            # reached within NAV_MC_ALT_RAD, or half the takeoff height when that is less (mission_block.cpp)
+            radius = self.params["NAV_MC_ALT_RAD"]
+            self._takeoff_acceptance_m = target / 2 if 0 < target < radius else radius
             self._set_mode("AUTO.TAKEOFF", reason="command")
         self._landed_t = None
         return M.MAV_RESULT_ACCEPTED
@@ -667,8 +729,13 @@ class MavlinkPeer(StandIn):
         self.setpoint_frames.add(msg.coordinate_frame)
         self.setpoint_masks.add(msg.type_mask)
         if msg.type_mask & VELOCITY_IGNORED == VELOCITY_IGNORED:
-            return  # this peer flies velocity setpoints only
+            return  # this peer flies velocity setpoints, with a position z (PX4, MAV_FRAME_LOCAL_NED) or without
         vx, vy, vz = msg.vx, msg.vy, msg.vz
+        setpoint_z = None
+        if not msg.type_mask & M.POSITION_TARGET_TYPEMASK_Z_IGNORE:
+            if self.flavour != "px4" or msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+                return  # not what this peer flies
+            setpoint_z = float(msg.z)
         yaw_rate = 0.0 if msg.type_mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
         if msg.coordinate_frame in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED):
             yaw = self.uav.pose().yaw_rad  # NED -> body for the flight model
@@ -678,4 +745,5 @@ class MavlinkPeer(StandIn):
         if self.flavour == "ardupilot" and self.mode != "GUIDED":
             return  # ArduCopter ignores guided setpoints in other modes
         self._setpoint = (vx, vy, vz, yaw_rate)
+        self._setpoint_z = setpoint_z
         self._setpoint_t = time.monotonic()
