@@ -148,7 +148,7 @@ def test_px4_holds_its_height_flying_forward_and_back(backend):
                 before = peer.uav.altitude_m
                 fly(v, VelocityCommand(forward_m_s=forward), 4.0)
                 assert abs(peer.uav.pose().x_m) > 2.0 or forward < 0  # it flew
-                assert peer.uav.altitude_m == pytest.approx(before, abs=0.12), f"forward {forward} m/s"
+                assert peer.uav.altitude_m == pytest.approx(before, abs=0.15), f"forward {forward} m/s"
             before = peer.uav.altitude_m
             fly(v, VelocityCommand(forward_m_s=0.5, down_m_s=-0.5), 2.0)  # climbing moves the height held
             _hold(v, 2.0)

@@ -18,7 +18,8 @@ pytest.importorskip("pymavlink")
 from tnr_air.config import MavlinkConfig  # noqa: E402
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
-from tnr_air.vehicles.mavlink import VELOCITY_YAW_RATE_MASK, M, MavlinkVehicle, connection_args, load_signing_key  # noqa: E402
+from tnr_air.vehicles.mavlink import (HEIGHT_VELOCITY_YAW_RATE_MASK, VELOCITY_YAW_RATE_MASK, M, MavlinkVehicle,  # noqa: E402
+                                     connection_args, load_signing_key)
 from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
 from vehicle_helpers import check_body_frame_motion, fly, free_port, mavlink_pair, quick_uav, run_cli, start_cli  # noqa: E402
 
@@ -134,9 +135,13 @@ def test_takeoff_waits_for_the_position_estimate_then_body_frame_velocity(flavou
             assert v.telemetry().yaw_rad == pytest.approx(yaw1, abs=0.2)
 
             check_body_frame_motion(v, peer)
-            assert peer.setpoint_masks == {VELOCITY_YAW_RATE_MASK}
-            expected_frame = M.MAV_FRAME_BODY_OFFSET_NED if flavour == "ardupilot" else M.MAV_FRAME_BODY_NED
-            assert peer.setpoint_frames == {expected_frame}
+            if flavour == "ardupilot":  # GUIDED holds the height by itself
+                assert peer.setpoint_masks == {VELOCITY_YAW_RATE_MASK}
+                assert peer.setpoint_frames == {M.MAV_FRAME_BODY_OFFSET_NED}
+            else:  # PX4 is given the height to hold with the velocity (and before it reports a heading, none)
+                assert HEIGHT_VELOCITY_YAW_RATE_MASK in peer.setpoint_masks
+                assert peer.setpoint_masks <= {HEIGHT_VELOCITY_YAW_RATE_MASK, VELOCITY_YAW_RATE_MASK}
+                assert M.MAV_FRAME_LOCAL_NED in peer.setpoint_frames
         assert not peer.uav.is_airborne()  # leaving the block landed
         if flavour == "ardupilot":
             assert peer.mode_history[-1] == "LAND"

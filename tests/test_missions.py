@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("pymavlink")
 
+from tnr_air.route import RouteMap  # noqa: E402
 from tnr_air.standins.mavlink_peer import MavlinkPeer  # noqa: E402
 from tnr_air.values import VelocityCommand  # noqa: E402
 from tnr_air.vehicles.base import VehicleError, wait_until  # noqa: E402
@@ -230,12 +231,15 @@ def test_teach_check_return_and_repeat_on_one_autopilot(flavour, tmp_path):
                                  env=cli_env())
         assert wait_until(lambda: peer.in_command_mode and peer.uav.altitude_m > 1.0, 60.0), "no takeoff"
         time.sleep(1.0)  # the teach loop runs
-        _keyboard(teach, [("w", 9.0), ("wd", 4.0), ("w", 7.0)])
+        _keyboard(teach, [("w", 9.0), ("wd", 4.0), ("w", 5.0), ("wr", 2.0)])  # climbing at the end
         out, _ = teach.communicate(timeout=60)
         assert teach.returncode == 0, out
         assert not peer.uav.is_airborne()
         taught_end = peer.uav.pose()
         assert math.hypot(taught_end.x_m, taught_end.y_m) > 6.0
+        with RouteMap.open(route) as taught_route:
+            end_height = -float(taught_route.poses()[-1, 2])
+        assert end_height > 2.0  # the pilot climbed at the end (taken off to 1.5 m)
 
         check = run_cli("vehicle", "check", "--vehicle", "mavlink", "--config", config, "--connect", connect,
                         "--fly", "--step-s", "2", timeout=120)
@@ -245,6 +249,10 @@ def test_teach_check_return_and_repeat_on_one_autopilot(flavour, tmp_path):
                        "--reverse", "--max-seconds", "150", "--log", tmp_path / "back.mcap", timeout=300)
         assert back.returncode == 0, back.stdout + back.stderr
         assert "completed" in back.stdout
+        # it took off to 1.5 m and went to the height the route's end was taught at, before flying back
+        line = (back.stdout + back.stderr).split("repeat: at ")[1].split("\n")[0]
+        reached, asked = float(line.split(" m,")[0]), float(line.split("starts (")[1].split(" m)")[0])
+        assert asked == pytest.approx(end_height, abs=0.05) and reached == pytest.approx(end_height, abs=0.2)
         assert math.hypot(peer.uav.pose().x_m, peer.uav.pose().y_m) < 1.5 and not peer.uav.is_airborne()
 
         repeat = run_cli("repeat", "--vehicle", "mavlink", "--config", config, "--connect", connect, "--route", route,

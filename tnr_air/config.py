@@ -363,6 +363,9 @@ class MavlinkConfig:
     takeoff_height_m: float = 2.0
     takeoff_timeout_s: float = 30.0
     velocity_frame: Literal["auto", "body_ned", "body_offset_ned"] = "auto"
+    # PX4: hold the height asked for while flying (pymavlink: a position z in the setpoint; MAVSDK: a climb
+    # correction); false: velocity-only setpoints, under which PX4's height wanders with the horizontal speed
+    hold_height: bool = True
     signing_key_file: Optional[str] = None  # MAVLink 2 signing: 32 raw bytes or 64 hex digits
     camera: str = ""  # "" none, "sim", a device index ("0"), a file, or an RTSP/GStreamer URL
 

@@ -8,15 +8,18 @@ Any other vehicle runs on time.monotonic() and the loop paces itself to `period_
 from __future__ import annotations
 
 import logging
+import math
 import time
 from typing import Optional
 
-from tnr_air.values import Frame
+from tnr_air.values import Frame, VelocityCommand
 from tnr_air.vehicles.base import Vehicle, VehicleError, vehicle_clock, wait_until
 
 log = logging.getLogger(__name__)
 
 CAMERA_WAIT_S = 5.0  # before a takeoff, the camera has this long to deliver its first frame
+HEIGHT_TOLERANCE_M = 0.15  # go_to_height: done this close
+HEIGHT_GAIN_PER_S = 1.0  # go_to_height: climb rate per metre to go
 
 
 class FlightClock:
@@ -75,6 +78,30 @@ def first_frame(vehicle: Vehicle, timeout_s: float = CAMERA_WAIT_S) -> Frame:
         why = getattr(vehicle, "video_error", "") or "no frame arrived"
         raise VehicleError(f"{vehicle.name}: no camera frame within {timeout_s:.0f} s ({why}): not taking off")
     return vehicle.latest_frame()
+
+
+def go_to_height(vehicle: Vehicle, height_m: float, loop: FlightClock, max_vertical_m_s: float,
+                 timeout_s: float = 30.0, who: str = "flight") -> Optional[float]:
+    """Climb or descend to `height_m` (above the takeoff point) before the flight proper, straight up or down:
+    a proportional climb on the reported altitude until within HEIGHT_TOLERANCE_M, then a hover. Returns the
+    altitude reached; None when the vehicle reports none (nothing is flown)."""
+    start = loop.clock()
+    while True:
+        now = loop.clock()
+        altitude = vehicle.telemetry().altitude_m
+        if altitude is None or not math.isfinite(altitude):
+            log.warning("%s: no altitude reported: not going to the taught height %.2f m", who, height_m)
+            return None
+        to_go = height_m - altitude
+        if abs(to_go) <= HEIGHT_TOLERANCE_M or now - start > timeout_s:
+            vehicle.hover()
+            if abs(to_go) > HEIGHT_TOLERANCE_M:
+                log.warning("%s: %.2f m after %.0f s, not the taught %.2f m; flying on", who, altitude, timeout_s,
+                            height_m)
+            return altitude
+        climb = max(-max_vertical_m_s, min(max_vertical_m_s, HEIGHT_GAIN_PER_S * to_go))
+        vehicle.send_velocity(VelocityCommand(down_m_s=-climb))
+        loop.pace(now)
 
 
 def interrupted_reason(exc: BaseException) -> str:

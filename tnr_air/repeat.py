@@ -29,7 +29,7 @@ from tnr_air.control.profile import TaughtProfile
 from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
 from tnr_air.exit_codes import Exit, for_signal
 from tnr_air.features import create_extractor
-from tnr_air.flight import FlightClock, bring_to_rest, first_frame, interrupted_reason, vehicle_state
+from tnr_air.flight import FlightClock, bring_to_rest, first_frame, go_to_height, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
 from tnr_air.localize.lateral import LateralEstimate, LateralEstimator, known_velocity
 from tnr_air.localize.localizer import Localizer
@@ -305,6 +305,32 @@ class OdometryAlignment:
         return float(q[0]), float(q[1])
 
 
+def taught_height(route: RouteMap, reverse: bool) -> Optional[float]:
+    """The height the route was taught at where a repeat starts on it (its last node flying back), from the
+    pose each node stores; None for a route whose heights are not from the vehicle's own position (dead
+    reckoning starts its z at zero in the air)."""
+    if route.metadata.odometry_source == "dead_reckoning" or len(route) == 0:
+        return None
+    z = float(route.poses()[-1 if reverse else 0, 2])
+    return -z if math.isfinite(z) else None
+
+
+def _go_to_taught_height(vehicle: Vehicle, route: RouteMap, reverse: bool, cfg: Config, loop: FlightClock) -> None:
+    """Before the flight proper: the height the route was taught at where it starts, inside the altitude band (the
+    camera then sees what it saw; a start metres off the taught height reads a large dy and may never localise)."""
+    height = taught_height(route, reverse)
+    if height is None or vehicle.telemetry().position_ned_m is None:
+        return  # a vehicle without a position taught heights from where its flight began, not from the ground
+    band = cfg.safety
+    if band.min_altitude_m is not None:
+        height = max(height, band.min_altitude_m)
+    if band.max_altitude_m is not None:
+        height = min(height, band.max_altitude_m)
+    reached = go_to_height(vehicle, height, loop, band.max_vertical_m_s, who="repeat")
+    if reached is not None:
+        log.info("repeat: at %.2f m, the height the route was taught at where it starts (%.2f m)", reached, height)
+
+
 def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional[Path] = None,
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
            backend: str = "sim", rng: Optional[np.random.Generator] = None,
@@ -363,6 +389,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             vehicle.await_pilot_start(cfg.mavlink.start_channel, cfg.mavlink.start_channel_high_us)
         elif takeoff:
             vehicle.takeoff()
+        if (start_on_switch or takeoff) and cfg.platform.kind == "uav":
+            _go_to_taught_height(vehicle, route, reverse, cfg, loop)
         t_start = loop.start()
         while True:
             now = clock()

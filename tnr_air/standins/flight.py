@@ -30,10 +30,13 @@ class PeerUav:
         self._pending: deque[tuple[float, VelocityCommand]] = deque()  # (arrived, setpoint), not in effect yet
         self.motors_on = False
 
-    def command(self, forward_m_s: float, right_m_s: float, down_m_s: float, yaw_rate_rad_s: float) -> None:
+    def command(self, forward_m_s: float, right_m_s: float, down_m_s: float, yaw_rate_rad_s: float,
+                delayed: bool = True) -> None:
+        """`delayed=False`: a command the autopilot computed now from a setpoint that was itself late (a position
+        loop runs on the current state)."""
         cmd = VelocityCommand(forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
         with self._lock:
-            if self.command_delay_s > 0:
+            if self.command_delay_s > 0 and delayed:
                 self._pending.append((time.monotonic(), cmd))
             else:
                 self._cmd = cmd

@@ -78,6 +78,7 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from typing import Optional
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -212,6 +213,8 @@ class MavlinkPeer(StandIn):
         self._target_alt_m: Optional[float] = None  # takeoff/land in progress
         self._setpoint = (0.0, 0.0, 0.0, 0.0)  # body forward, right, down, yaw rate
         self._setpoint_z: Optional[float] = None  # a position z in the setpoint (local NED, as reported)
+        self._late_setpoints: deque = deque()  # (arrived, (setpoint, z)) with a position z, not in effect yet
+        self._held_setpoint = None  # the one in effect
         self._setpoint_t = -1e9
         self._intervals_s: dict[int, float] = {}  # message id -> period, as requested (or PX4's defaults)
         self._next_send_t: dict[int, float] = {}
@@ -503,7 +506,8 @@ class MavlinkPeer(StandIn):
             elif self.flavour == "ardupilot" and age > self.params["GUID_TIMEOUT"]:
                 self.uav.command(0.0, 0.0, 0.0, 0.0)  # ArduCopter's guided velocity timeout
             else:
-                self.uav.command(*self._offboard_command(dt))
+                *cmd, held = self._offboard_command(dt)
+                self.uav.command(*cmd, delayed=not held)
         elif self.uav.is_airborne():  # any other mode (Hold, the pilot's): the sticks, else hold the altitude
             self._drift_climb_m_s = 0.0
             if self._hold_alt_m is None or self._sticks[2] != 0.0:
@@ -521,22 +525,27 @@ class MavlinkPeer(StandIn):
             if (self._landed_t is not None and now - self._landed_t > 0.5) or now - self._armed_t > 10.0:
                 self._disarm("auto disarm")
 
-    def _offboard_command(self, dt: float) -> tuple[float, float, float, float]:
-        """What the setpoint flies: a position z is held (MPC_Z_P, the velocity as feed-forward); without one, PX4's
-        height drifts with the horizontal speed (the lagged drift, see the module's doc)."""
-        fwd, right, down, yaw_rate = self._setpoint
-        if self._setpoint_z is not None:
-            down += 1.0 * (self._setpoint_z - self._local_z(self.uav.pose().z_m))
+    def _offboard_command(self, dt: float) -> tuple[float, float, float, float, bool]:
+        """What the setpoint flies, and whether it holds a position z: that is held (MPC_Z_P, the velocity as
+        feed-forward; a late setpoint is late, the loop on the current state is not); without one, PX4's height
+        drifts with the horizontal speed (the lagged drift, see the module's doc)."""
+        now = time.monotonic()
+        while self._late_setpoints and self._late_setpoints[0][0] <= now - self.uav.command_delay_s:
+            _, self._held_setpoint = self._late_setpoints.popleft()
+        if self._held_setpoint is not None:
+            (fwd, right, down, yaw_rate), z = self._held_setpoint
+            down += 1.0 * (z - self._local_z(self.uav.pose().z_m))
             limit = self.uav.dynamics.max_vertical_m_s
             self._drift_climb_m_s = 0.0
-            return fwd, right, max(-limit, min(limit, down)), yaw_rate
+            return fwd, right, max(-limit, min(limit, down)), yaw_rate, True
+        fwd, right, down, yaw_rate = self._setpoint
         vn, ve, _ = self.uav.velocity_ned()
         yaw = self.uav.pose().yaw_rad
         speed = math.cos(yaw) * vn + math.sin(yaw) * ve  # forward, body
         sink, climb = self.height_drift_m_s_per_m_s
         goal = -sink * speed if speed > 0 else -climb * speed  # climbing positive
         self._drift_climb_m_s += (goal - self._drift_climb_m_s) * min(1.0, dt / self.height_drift_time_constant_s)
-        return fwd, right, down - self._drift_climb_m_s, yaw_rate
+        return fwd, right, down - self._drift_climb_m_s, yaw_rate, False
 
     # --- handling ------------------------------------------------------------------------------------------
 
@@ -747,3 +756,8 @@ class MavlinkPeer(StandIn):
         self._setpoint = (vx, vy, vz, yaw_rate)
         self._setpoint_z = setpoint_z
         self._setpoint_t = time.monotonic()
+        if setpoint_z is None:
+            self._late_setpoints.clear()
+            self._held_setpoint = None
+        else:  # it takes effect command_delay_s late, as any setpoint
+            self._late_setpoints.append((self._setpoint_t, (self._setpoint, setpoint_z)))

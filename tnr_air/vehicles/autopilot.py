@@ -5,8 +5,16 @@
 - `AutopilotVehicle`: the Vehicle built on it: telemetry, the preflight report's readings (message rates,
   failsafe parameters), the camera, refusals in the autopilot's own words, a mode change told in plain words,
   the pilot override, the hand-back, and the keep-alive with its dead-man (tnr_air/vehicles/keepalive.py).
-- `wait_for_takeoff`: a takeoff is done when the autopilot says so (PX4: its takeoff mode ended with the vehicle
-  in the air; ArduPilot: near the target and no longer climbing), with the altitude as a sanity check.
+- Heights are measured from where the vehicle last stood on the ground (where it took off), not from the
+  estimator's origin: PX4's local altitude read -0.24 m on the ground. A vehicle met in the air measures from home
+  (GLOBAL_POSITION_INT's relative altitude) where the backend has it.
+- The height held while commanding: `_height_setpoint` is the height tnr-air asks for, moved only by the commanded
+  climb rate (so the safety layer's altitude band, which clamps that rate, stays in charge); each backend makes the
+  autopilot hold it (PX4 through pymavlink: a position z in the setpoint; through MAVSDK: a climb correction on
+  the velocity setpoint; ArduCopter's GUIDED holds its height under velocity setpoints by itself).
+- `wait_for_takeoff`: a takeoff is done when the autopilot says so (PX4: its takeoff mode ended in Hold with the
+  vehicle in the air, at whatever height: PX4 ends it NAV_MC_ALT_RAD short, and the backend climbs the rest in
+  OFFBOARD; ArduPilot: near the target and no longer climbing).
 
 Both backends name modes as pymavlink does, for PX4 (POSCTL, OFFBOARD, LOITER = Hold, TAKEOFF, LAND, RTL,
 MISSION...) and for ArduPilot (STABILIZE, GUIDED, LAND...), and landed states as MAVLink does without its prefix
@@ -37,6 +45,11 @@ COMMAND_MODE = {"ardupilot": "GUIDED", "px4": "OFFBOARD"}
 # flight); it arms in Hold
 PX4_NOT_ARMABLE = ("OFFBOARD", "RTL", "LAND", "UNKNOWN")
 PX4_ARMING_MODE = "LOITER"  # Hold
+HEIGHT_LEAD_M = 1.0  # the height setpoint stays within this of the vehicle's height (no wind-up when it lags)
+HEIGHT_REACHED_M = 0.15  # a climb to the height asked for is done within this, still for HEIGHT_SETTLED_S
+HEIGHT_SETTLED_S = 0.5
+# MAVSDK's velocity setpoints: the climb correction towards the height held (PI; PX4's own MPC_Z_P is 1/s)
+HEIGHT_P_PER_S, HEIGHT_I_PER_S2, HEIGHT_I_MAX_M_S, HEIGHT_I_BAND_M = 1.5, 0.6, 0.3, 0.2
 # the autopilots' own answer to a lost companion, read by `tnr-air vehicle check`
 FAILSAFE_PARAMS = {"px4": ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"),
                    "ardupilot": ("GUID_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "SYSID_MYGCS", "MAV_GCS_SYSID")}
@@ -63,8 +76,16 @@ class AutopilotState:
     statustexts: deque = field(default_factory=lambda: deque(maxlen=100))  # (monotonic time, severity, text)
     arrivals: dict = field(default_factory=dict)  # message name -> deque of monotonic arrival times
     rc_channels: Optional[tuple[int, ...]] = None  # RC_CHANNELS: PWM (us) of channels 1..18
+    ground_z: Optional[float] = None  # local z where the vehicle last stood on the ground: heights start there
     bad_data: int = 0
     messages: int = 0
+
+    def position_arrived(self, position_ned: tuple[float, float, float], velocity_ned: tuple[float, float, float],
+                         now: float) -> None:
+        """A local position: disarmed, the vehicle stands on the ground, where heights start."""
+        self.position_ned, self.velocity_ned, self.position_t = position_ned, velocity_ned, now
+        if not self.armed:
+            self.ground_z = position_ned[2]
 
     def arrived(self, name: str, now: float) -> None:
         self.arrivals.setdefault(name, deque(maxlen=64)).append(now)
@@ -92,6 +113,12 @@ class AutopilotVehicle(Vehicle):
         self._asked_mode = ""  # the mode tnr-air asked for last, to tell its own changes from others'
         self._keepalive: Optional[KeepAlive] = None
         self._took_off = False  # tnr-air took off (and has not landed since)
+        self._follow_modes: tuple[str, ...] = ()  # modes that follow from what tnr-air sent (takeoff, landing)
+        self._follow_why = ""
+        self._height_target_m: Optional[float] = None  # the height held while commanding (above the ground)
+        self._height_t = 0.0
+        self._height_i = 0.0  # the integral of the climb correction (MAVSDK)
+        self._takeoff_height_m: Optional[float] = None  # the height engage() climbs to after a takeoff
 
     # --- modes ----------------------------------------------------------------------------------------------
 
@@ -109,11 +136,18 @@ class AutopilotVehicle(Vehicle):
             return
         if self._engaged and mode != self.command_mode:
             self._take_override(f"mode changed {old} -> {mode}")
-        elif old == self._asked_mode and mode != old:  # it left the mode tnr-air asked for
+        elif mode == self._asked_mode or mode in self._follow_modes:
+            why = "asked by tnr-air" if mode == self._asked_mode else self._follow_why
+            log.info("%s: mode %s -> %s (%s)", self.flavour, old, mode, why)
+        elif old in (self._asked_mode, *self._follow_modes):  # it left the mode tnr-air asked for
             log.warning("%s: the mode changed %s -> %s, not by tnr-air (the pilot's mode switch, or the "
                         "autopilot itself)", self.flavour, old, mode)
         else:
             log.info("%s: mode %s -> %s", self.flavour, old, mode)
+
+    def _expect_modes(self, why: str, *modes: str) -> None:
+        """The modes a command tnr-air sends leads to (PX4's takeoff: TAKEOFF, then Hold at its end): no pilot's."""
+        self._follow_modes, self._follow_why = modes, why
 
     def _take_override(self, reason: str) -> None:
         self._override = True
@@ -327,22 +361,95 @@ class AutopilotVehicle(Vehicle):
         """True while setpoints flow from this backend."""
         return self._engaged and self._link_ok and not self._override and not self.handed_back
 
+    def _ground_z(self) -> float:
+        """The local z heights are measured from (under `_lock`): where the vehicle last stood disarmed; met armed,
+        home (z + the relative altitude) where the backend has it; else the estimator's origin."""
+        s = self._state
+        if s.ground_z is None and s.position_ned is not None and s.relative_alt_m is not None:
+            s.ground_z = s.position_ned[2] + s.relative_alt_m  # met armed: home
+        return s.ground_z if s.ground_z is not None else 0.0
+
+    def _altitude(self) -> Optional[float]:
+        """The height above where the vehicle took off (under `_lock`)."""
+        s = self._state
+        return -(s.position_ned[2] - self._ground_z()) if s.position_ned is not None else s.relative_alt_m
+
     def telemetry(self) -> Telemetry:
         with self._lock:
             s = self._state
-            altitude = -s.position_ned[2] if s.position_ned is not None else s.relative_alt_m
+            altitude = self._altitude()
             if s.landed_state:
                 flying = s.landed_state in IN_AIR_STATES
             else:
                 flying = s.armed and (altitude or 0.0) > 0.3
+            position = None if s.position_ned is None else \
+                (s.position_ned[0], s.position_ned[1], s.position_ned[2] - self._ground_z())
             roll, pitch, yaw = s.attitude if s.attitude is not None else (None, None, None)
             return Telemetry(stamp=max(s.position_t, s.attitude_t) or s.rx_t, battery_pct=s.battery_pct,
                              altitude_m=altitude, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
-                             velocity_ned_m_s=s.velocity_ned, position_ned_m=s.position_ned, armed=s.armed,
+                             velocity_ned_m_s=s.velocity_ned, position_ned_m=position, armed=s.armed,
                              flying=flying, link_ok=self._link_ok, pilot_override=self._override, mode=s.mode,
                              extra={"autopilot": self.flavour, "landed_state": s.landed_state or None,
                                     "override_reason": self._override_reason or None,
                                     "handed_back": self.handed_back or None, "commanding": self.commanding})
+
+    # --- the height held ------------------------------------------------------------------------------------
+
+    def _note_ground(self) -> None:
+        """Before arming for a takeoff: a position on the ground to measure heights from (the first one may still be
+        on its way right after connecting; without one within 2 s, heights start at the estimator's origin)."""
+        wait_until(lambda: self._state.ground_z is not None, 2.0)
+
+    def _start_height_hold(self) -> None:
+        """Commanding begins: hold the height a takeoff asked for, else the height the vehicle is at."""
+        with self._lock:
+            pending, self._takeoff_height_m = self._takeoff_height_m, None
+            self._height_target_m = pending if pending is not None else self._altitude()
+            self._height_t, self._height_i = time.monotonic(), 0.0
+
+    def _height_setpoint(self, cmd: VelocityCommand, now: float) -> Optional[float]:
+        """The height to hold with `cmd` (m above the ground), moved by its climb rate since the last setpoint and
+        kept within HEIGHT_LEAD_M of the vehicle; None while there is none (not commanding, no height yet)."""
+        with self._lock:
+            target, last_t, self._height_t = self._height_target_m, self._height_t, now
+            altitude = self._altitude()
+            if target is None or altitude is None or not self.cfg.hold_height:
+                return None
+            target -= cmd.down_m_s * min(max(now - last_t, 0.0), 0.2)
+            self._height_target_m = min(max(target, altitude - HEIGHT_LEAD_M), altitude + HEIGHT_LEAD_M)
+            return self._height_target_m
+
+    def _climb_correction(self, target_m: float, dt: float) -> float:
+        """Climb rate (m/s, up) that brings the vehicle to `target_m`: PI on the reported height, for a backend
+        whose setpoints carry velocities only. Zero without a fresh position."""
+        with self._lock:
+            altitude = self._altitude()
+            if altitude is None or time.monotonic() - self._state.position_t > 0.5:
+                return 0.0
+            err = target_m - altitude
+            if abs(err) < HEIGHT_I_BAND_M:  # near the height only: a climb winds nothing up
+                self._height_i = min(max(self._height_i + err * dt, -HEIGHT_I_MAX_M_S / HEIGHT_I_PER_S2),
+                                     HEIGHT_I_MAX_M_S / HEIGHT_I_PER_S2)
+            return HEIGHT_P_PER_S * err + HEIGHT_I_PER_S2 * self._height_i
+
+    def _climb_to_takeoff_height(self, target_m: float) -> None:
+        """After engage(): wait, commanding a hover at the height asked for, until the vehicle is there (PX4
+        ends its own takeoff short of it)."""
+        deadline = time.monotonic() + self.cfg.takeoff_timeout_s
+        settled_since = None
+        while True:
+            t = self.telemetry()
+            altitude, climb = t.altitude_m, -t.velocity_ned_m_s[2] if t.velocity_ned_m_s is not None else 0.0
+            there = altitude is not None and abs(altitude - target_m) <= HEIGHT_REACHED_M and abs(climb) < 0.15
+            settled_since = (settled_since or time.monotonic()) if there else None
+            if settled_since is not None and time.monotonic() - settled_since >= HEIGHT_SETTLED_S:
+                log.info("%s: at %.2f m (asked %.2f m)", self.flavour, altitude, target_m)
+                return
+            if time.monotonic() > deadline:
+                raise VehicleError(f"{self.flavour}: climbing to {target_m:.1f} m after the takeoff: at {altitude} m "
+                                   f"after {self.cfg.takeoff_timeout_s:.0f} s")
+            self.send_velocity(VelocityCommand.zero())  # the height held is the one asked for
+            time.sleep(0.05)
 
     # --- camera ---------------------------------------------------------------------------------------------
 
@@ -373,10 +480,10 @@ class AutopilotVehicle(Vehicle):
 def wait_for_takeoff(vehicle: AutopilotVehicle, target_m: float, timeout_s: float) -> None:
     """After an accepted takeoff: wait until the autopilot says the takeoff is done, else raise VehicleError.
 
-    PX4: its takeoff mode (TAKEOFF) has ended and the vehicle is in the air. PX4 settles where its own
-    controller ends the takeoff, often below the target (1.7 m of 2.0 m), which is done, not a failure.
-    ArduPilot: near the target and no longer climbing for a second. Either way the altitude must be at least
-    half the target: a takeoff that ends near the ground is a failure."""
+    PX4: its takeoff mode (TAKEOFF) has ended in Hold with the vehicle in the air, at whatever height: PX4 ends its
+    takeoff once within NAV_MC_ALT_RAD (0.8 m) of MIS_TAKEOFF_ALT (0.72 m of 1.5 m), which is done, not a failure;
+    the backend climbs the rest. A takeoff that PX4 ended in another mode (LAND: a failsafe; the pilot's switch) is
+    a failure, in PX4's words. ArduPilot: near the target and no longer climbing for a second."""
     start = time.monotonic()
     deadline = start + timeout_s
     seen_takeoff_mode = False
@@ -389,12 +496,13 @@ def wait_for_takeoff(vehicle: AutopilotVehicle, target_m: float, timeout_s: floa
             seen_takeoff_mode |= t.mode == "TAKEOFF"
             # a takeoff mode that ended (or never showed within 2 s) with the vehicle in the air
             ended = t.mode != "TAKEOFF" and (seen_takeoff_mode or time.monotonic() - start > 2.0)
+            if ended and t.mode != PX4_ARMING_MODE and t.mode:
+                words = "; ".join(vehicle.statustexts_since(start)) or "PX4 gave no reason"
+                at = "an unknown height" if alt is None else f"{alt:.2f} m"
+                raise VehicleError(f"px4: its takeoff ended in {t.mode}, not Hold, at {at} of {target_m:.1f} m ({words})")
             if ended and t.flying and alt is not None:
-                if alt < 0.5 * target_m:
-                    raise VehicleError(f"px4: takeoff ended at {alt:.2f} m of {target_m:.1f} m (mode {t.mode})")
-                if abs(alt - target_m) > 0.1 * target_m:
-                    log.info("px4: takeoff done at %.2f m (target %.1f m; PX4 settles where its takeoff ends)",
-                             alt, target_m)
+                log.info("px4: PX4 ended its takeoff at %.2f m (it stops within NAV_MC_ALT_RAD of MIS_TAKEOFF_ALT); "
+                         "climbing to %.2f m in OFFBOARD", alt, target_m)
                 return
         else:
             near = alt is not None and alt >= target_m - max(0.3, 0.2 * target_m)

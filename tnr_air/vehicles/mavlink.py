@@ -18,14 +18,22 @@ Starting together with the autopilot (a companion that powers up with the vehicl
 - Arming is retried while the autopilot refuses (pre-arm checks, no position estimate yet) until arm_timeout_s;
   PX4 is first put in Hold when it sits in a mode it refuses to arm in (OFFBOARD after a landing, RTL).
 - A refusal quotes what the autopilot said about that command only (its STATUSTEXTs since it was sent).
-- The takeoff is done when the autopilot says so (tnr_air.vehicles.autopilot.wait_for_takeoff).
+- The takeoff is done when the autopilot says so (tnr_air.vehicles.autopilot.wait_for_takeoff); PX4 ends its own
+  takeoff NAV_MC_ALT_RAD (0.8 m) short of MIS_TAKEOFF_ALT, so the backend then climbs the rest in OFFBOARD.
 
 Commanding: ArduPilot in GUIDED, PX4 in OFFBOARD, which PX4 only enters while setpoints already stream, and
-leaves when they stop (< 2 Hz, COM_OF_LOSS_T). Setpoints: SET_POSITION_TARGET_LOCAL_NED with velocity and yaw
-rate only (type mask ignores position, acceleration and yaw). Our command is body FRD, which is MAVLink's body
-frame, so it passes through unchanged. The frame: ArduPilot documents MAV_FRAME_BODY_OFFSET_NED for "speed
-forward, right and down" (it treats BODY_NED velocities the same in 4.x, but older releases read BODY_NED as
-NED); PX4 rotates velocities by heading for MAV_FRAME_BODY_NED, its documented body frame for offboard velocity.
+leaves when they stop (< 2 Hz, COM_OF_LOSS_T). Setpoints: SET_POSITION_TARGET_LOCAL_NED.
+- PX4: a position z with the velocity (MAV_FRAME_LOCAL_NED; x, y, acceleration and yaw ignored): z is the height
+  held (tnr_air.vehicles.autopilot, moved by the commanded climb rate), the velocity is our body FRD command turned
+  to north/east by the heading PX4 reports, its down component PX4's feed-forward, plus the yaw rate. PX4 reads each
+  axis it is given (mavlink_receiver: NaN for an ignored one; its position controller adds the position loop only
+  where there is a position), so it holds the height while the x/y velocity flies: velocity-only setpoints let its
+  height wander with the horizontal speed (PX4 SIH: 0.6 m lost in 10 s at 1 m/s forward). Until PX4 reports a
+  position and heading, velocity only in MAV_FRAME_BODY_NED.
+- ArduPilot: velocity and yaw rate only, in MAV_FRAME_BODY_OFFSET_NED, its documented frame for "speed forward,
+  right and down" (4.x treats BODY_NED the same, older releases read it as NED); GUIDED holds its height under
+  velocity setpoints by itself (ArduCopter SITL: 2.96-2.97 m through a whole flight).
+Our command is body FRD, which is MAVLink's body frame, so a body-frame setpoint passes it through unchanged.
 
 Safety: the keep-alive (tnr_air/vehicles/keepalive.py) re-sends the setpoint at `setpoint_hz`, sends zero
 velocity when the caller has not commanded for `command_timeout_s`, and when it has been silent for
@@ -65,6 +73,10 @@ VELOCITY_YAW_RATE_MASK = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGE
                           | M.POSITION_TARGET_TYPEMASK_Z_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
                           | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
                           | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+# PX4: position z, velocity and yaw rate (MAV_FRAME_LOCAL_NED); ignore x, y, acceleration and yaw
+HEIGHT_VELOCITY_YAW_RATE_MASK = (M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                                 | M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                                 | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in flight
 TELEMETRY_MESSAGES = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_SYS_STATUS,
                       M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
@@ -324,7 +336,7 @@ class MavlinkVehicle(AutopilotVehicle):
                 log.log(logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.INFO,
                         "autopilot: %s", text)
             elif kind == "LOCAL_POSITION_NED":
-                s.position_ned, s.velocity_ned, s.position_t = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now
+                s.position_arrived((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now)
             elif kind == "GLOBAL_POSITION_INT":
                 s.relative_alt_m = msg.relative_alt / 1000.0
             elif kind == "ATTITUDE":
@@ -388,10 +400,22 @@ class MavlinkVehicle(AutopilotVehicle):
         return None
 
     def _send_setpoint(self, cmd: VelocityCommand) -> None:
+        boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
+        height = self._height_setpoint(cmd, time.monotonic()) if self.flavour == "px4" else None
+        with self._lock:
+            yaw = self._state.attitude[2] if self._state.attitude is not None else None
+            ground_z = self._ground_z()
+        if height is not None and yaw is not None:
+            # body FRD -> north/east by the heading; z: the height held, in PX4's local frame
+            c, s = math.cos(yaw), math.sin(yaw)
+            north, east = c * cmd.forward_m_s - s * cmd.right_m_s, s * cmd.forward_m_s + c * cmd.right_m_s
+            self._send("set_position_target_local_ned_send", boot_ms, *self._target, M.MAV_FRAME_LOCAL_NED,
+                       HEIGHT_VELOCITY_YAW_RATE_MASK, 0.0, 0.0, ground_z - height, north, east, cmd.down_m_s,
+                       0.0, 0.0, 0.0, 0.0, cmd.yaw_rate_rad_s)
+            return
         frame = {"body_ned": M.MAV_FRAME_BODY_NED, "body_offset_ned": M.MAV_FRAME_BODY_OFFSET_NED}.get(
             self.cfg.velocity_frame,
             M.MAV_FRAME_BODY_OFFSET_NED if self.flavour == "ardupilot" else M.MAV_FRAME_BODY_NED)
-        boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
         # body FRD in, body FRD out: forward = x, right = y, down = z, yaw rate clockwise-positive about z
         self._send("set_position_target_local_ned_send", boot_ms, *self._target, frame, VELOCITY_YAW_RATE_MASK,
                    0.0, 0.0, 0.0, cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s, 0.0, 0.0, 0.0, 0.0,
@@ -476,18 +500,24 @@ class MavlinkVehicle(AutopilotVehicle):
             return
         self.wait_ready()  # an autopilot booting with tnr-air: no GUIDED, no arming before its position estimate
         if self.flavour == "ardupilot":
+            self._note_ground()
             self._ardupilot_takeoff(target)
         else:
             self._set_param("MIS_TAKEOFF_ALT", target)
+            self._note_ground()
             self.arm()
             attempt_t = time.monotonic()
-            # PX4 reads param7 as AMSL; NaN means "MIS_TAKEOFF_ALT above home"
+            # PX4 reads param7 as AMSL; NaN takes MIS_TAKEOFF_ALT above where the vehicle stands (takeoff.cpp)
+            self._expect_modes("tnr-air's takeoff", "TAKEOFF", PX4_ARMING_MODE)
             result = self._command_ack(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
             if result != M.MAV_RESULT_ACCEPTED:
                 raise self._refusal("the takeoff", result_name(result), attempt_t)
         self._took_off = True
         wait_for_takeoff(self, target, self.cfg.takeoff_timeout_s)
+        self._takeoff_height_m = target
         self.engage()
+        if self.flavour == "px4" and self.cfg.hold_height:  # PX4 ended its takeoff short: the rest in OFFBOARD
+            self._climb_to_takeoff_height(target)
 
     def _ardupilot_takeoff(self, target_m: float) -> None:
         """GUIDED (set and confirmed right before the takeoff: ArduPilot applies the RC mode switch a few
@@ -523,6 +553,7 @@ class MavlinkVehicle(AutopilotVehicle):
         self._require_link()
         self._override = False
         self._override_reason = ""
+        self._start_height_hold()
         self._keepalive.restart()
         self._streaming = True
         if self.flavour == "px4":
@@ -543,6 +574,7 @@ class MavlinkVehicle(AutopilotVehicle):
     def _take_command(self) -> None:
         self._override = False
         self._override_reason = ""
+        self._start_height_hold()
         self._keepalive.restart()
         self._streaming = True
         self._engaged = True
@@ -574,6 +606,8 @@ class MavlinkVehicle(AutopilotVehicle):
         self._keepalive.command(VelocityCommand.zero())
         was_engaged, self._engaged = self._engaged, False  # the mode change to LAND is ours, not the pilot's
         self._asked_mode = "LAND"
+        # landed, PX4 goes to Hold when it disarms, or back to the mode it was in (SITL)
+        self._expect_modes("tnr-air's landing", "LAND", PX4_ARMING_MODE, self._state.mode)
         attempt_t = time.monotonic()
         result = self._command_ack(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, 0)
         if result != M.MAV_RESULT_ACCEPTED:

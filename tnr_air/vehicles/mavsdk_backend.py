@@ -12,7 +12,11 @@ pymavlink forms are translated (`udpin:0.0.0.0:14550` -> `udpin://0.0.0.0:14550`
 `tcpout://HOST:PORT`, `/dev/ttyACM0,57600` -> `serial:///dev/ttyACM0:57600`).
 
 Commanding: Offboard with VelocityBodyYawspeed (forward, right, down in m/s, yaw speed in deg/s clockwise:
-our body FRD, the yaw rate converted from rad/s). MAVSDK re-sends the current setpoint at 20 Hz by itself;
+our body FRD, the yaw rate converted from rad/s). The height held (tnr_air.vehicles.autopilot, moved by the
+commanded climb rate) is kept by a climb correction on the down velocity, from PX4's reported height, at the
+keep-alive's 20 Hz: velocity-only setpoints let PX4's height wander with the horizontal speed, and MAVSDK's
+Offboard has no setpoint with a position z and a yaw rate (set_position_velocity_ned holds x/y and takes an
+absolute yaw; the repeat steers by yaw rate). MAVSDK re-sends the current setpoint at 20 Hz by itself;
 PX4 enters OFFBOARD only while setpoints already stream, so engage() sets a zero setpoint first, lets it
 stream, then starts offboard. Modes are named as pymavlink names PX4's (MAVSDK's HOLD is LOITER, RETURN_TO_LAUNCH
 is RTL), so that both backends read the same.
@@ -28,7 +32,8 @@ dead-man tnr_air/vehicles/keepalive.py):
 Stopping means dropping MAVSDK's Offboard plugin, which ends its setpoint stream without a mode change
 (Offboard.stop() would switch PX4 to Hold, over the pilot's choice).
 - PX4 in a mode it refuses to arm in (OFFBOARD after a landing, RTL) is first put in Hold; the takeoff is done when
-  PX4 says so (its takeoff mode ended with the vehicle in the air).
+  PX4 says so (its takeoff mode ended in Hold with the vehicle in the air, NAV_MC_ALT_RAD short of
+  set_takeoff_altitude's MIS_TAKEOFF_ALT), and the rest is climbed in OFFBOARD.
 
 MAVSDK's own log (one per process) goes to the `tnr_air.vehicles.mavsdk_backend.mavsdk` logger, not stderr.
 
@@ -273,8 +278,10 @@ class MavsdkVehicle(AutopilotVehicle):
 
     def _on_position(self, pv) -> None:
         p, v = pv.position, pv.velocity
-        self._update("LOCAL_POSITION_NED", position_ned=(p.north_m, p.east_m, p.down_m),
-                     velocity_ned=(v.north_m_s, v.east_m_s, v.down_m_s), position_t=time.monotonic())
+        now = time.monotonic()
+        with self._lock:
+            self._state.position_arrived((p.north_m, p.east_m, p.down_m), (v.north_m_s, v.east_m_s, v.down_m_s), now)
+            self._state.arrived("LOCAL_POSITION_NED", now)
 
     def _on_attitude(self, a) -> None:
         self._update("ATTITUDE", attitude=(math.radians(a.roll_deg), math.radians(a.pitch_deg),
@@ -320,10 +327,18 @@ class MavsdkVehicle(AutopilotVehicle):
         """Hand the setpoint to MAVSDK, which repeats it at 20 Hz (so only a change is handed over)."""
         offboard_mod = self._api.offboard
         with self._keepalive.lock:
-            if self._offboard is None or cmd == self._last_set:
+            if self._offboard is None:
+                return
+            now = time.monotonic()
+            last_t = self._height_t
+            height = self._height_setpoint(cmd, now)
+            down = cmd.down_m_s
+            if height is not None:  # the height held: a climb correction, each tick
+                down -= self._climb_correction(height, min(max(now - last_t, 0.0), 0.2))
+            elif cmd == self._last_set:
                 return
             # body FRD in, body FRD out; MAVSDK takes the yaw speed in deg/s, clockwise-positive like ours
-            setpoint = offboard_mod.VelocityBodyYawspeed(cmd.forward_m_s, cmd.right_m_s, cmd.down_m_s,
+            setpoint = offboard_mod.VelocityBodyYawspeed(cmd.forward_m_s, cmd.right_m_s, down,
                                                          math.degrees(cmd.yaw_rate_rad_s))
             try:
                 self._offboard.set_velocity_body(setpoint)
@@ -397,15 +412,20 @@ class MavsdkVehicle(AutopilotVehicle):
             self._action.set_takeoff_altitude(target_m)  # MIS_TAKEOFF_ALT
         except action_mod.ActionError as exc:
             raise self._refusal(f"takeoff altitude {target_m:.1f} m", exc.result.name, attempt_t) from exc
+        self._note_ground()
         self.arm()
         attempt_t = time.monotonic()
+        self._expect_modes("tnr-air's takeoff", "TAKEOFF", PX4_ARMING_MODE)
         try:
-            self._action.takeoff()
+            self._action.takeoff()  # param7 NaN: MIS_TAKEOFF_ALT above where PX4 stands
         except action_mod.ActionError as exc:
             raise self._refusal("the takeoff", exc.result.name, attempt_t) from exc
         self._took_off = True
         wait_for_takeoff(self, target_m, self.cfg.takeoff_timeout_s)
+        self._takeoff_height_m = target_m
         self.engage()
+        if self.cfg.hold_height:
+            self._climb_to_takeoff_height(target_m)  # PX4 ended its takeoff short of the height
 
     def engage(self) -> None:
         """Take command: a zero setpoint first (MAVSDK streams it), then OFFBOARD, confirmed by PX4's heartbeat.
@@ -414,6 +434,7 @@ class MavsdkVehicle(AutopilotVehicle):
         offboard_mod = self._api.offboard
         self._override = False
         self._override_reason = ""
+        self._start_height_hold()
         self._keepalive.restart()
         with self._keepalive.lock:
             if self._offboard is None:
@@ -469,6 +490,8 @@ class MavsdkVehicle(AutopilotVehicle):
         attempt_t = time.monotonic()
         was_engaged, self._engaged = self._engaged, False  # the mode change to LAND is ours, not the pilot's
         self._asked_mode = "LAND"
+        # landed, PX4 goes to Hold when it disarms, or back to the mode it was in (SITL)
+        self._expect_modes("tnr-air's landing", "LAND", PX4_ARMING_MODE, self._state.mode)
         self._keepalive.command(VelocityCommand.zero(), send_now=True)
         try:
             self._action.land()
