@@ -23,13 +23,14 @@ MISSION...) and for ArduPilot (STABILIZE, GUIDED, LAND...), and landed states as
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Callable, Iterator, Optional
 
 from tnr_air.progress import WaitLine
 from tnr_air.values import Frame, Telemetry, VelocityCommand
@@ -119,6 +120,7 @@ class AutopilotVehicle(Vehicle):
         self._height_t = 0.0
         self._height_i = 0.0  # the integral of the climb correction (MAVSDK)
         self._takeoff_height_m: Optional[float] = None  # the height engage() climbs to after a takeoff
+        self._height_suspended = False  # inside velocity_only()
 
     # --- modes ----------------------------------------------------------------------------------------------
 
@@ -395,6 +397,19 @@ class AutopilotVehicle(Vehicle):
 
     # --- the height held ------------------------------------------------------------------------------------
 
+    @contextlib.contextmanager
+    def velocity_only(self) -> Iterator[None]:
+        """Velocity setpoints without the height held (the flight check measures the vehicle's own response to a
+        climb rate, which dead reckoning models); the height held afterwards is where the vehicle is then."""
+        self._height_suspended = True
+        try:
+            yield
+        finally:
+            self._height_suspended = False
+            with self._lock:
+                self._height_target_m = self._altitude() if self._height_target_m is not None else None
+                self._height_t, self._height_i = time.monotonic(), 0.0
+
     def _note_ground(self) -> None:
         """Before arming for a takeoff: a position on the ground to measure heights from (the first one may still be
         on its way right after connecting; without one within 2 s, heights start at the estimator's origin)."""
@@ -413,7 +428,7 @@ class AutopilotVehicle(Vehicle):
         with self._lock:
             target, last_t, self._height_t = self._height_target_m, self._height_t, now
             altitude = self._altitude()
-            if target is None or altitude is None or not self.cfg.hold_height:
+            if target is None or altitude is None or not self.cfg.hold_height or self._height_suspended:
                 return None
             target -= cmd.down_m_s * min(max(now - last_t, 0.0), 0.2)
             self._height_target_m = min(max(target, altitude - HEIGHT_LEAD_M), altitude + HEIGHT_LEAD_M)

@@ -13,6 +13,7 @@ and the camera's latency is measured from the picture's motion against the telem
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import sys
@@ -395,18 +396,20 @@ def fly_test(vehicle: Vehicle, report: Report, cfg, height_m: float, yaw_rate_de
         return
     rec = FlightRecorder(vehicle)
     settle_s = min(1.0, step_s / 2)
-    rec.hold(VelocityCommand.zero(), settle_s)
     yaw = lambda: vehicle.telemetry().yaw_rad  # noqa: E731
     altitude = lambda: vehicle.telemetry().altitude_m  # noqa: E731
-    for name, sign in (("yaw left", -1.0), ("yaw right", 1.0)):
-        rate = sign * math.radians(yaw_rate_deg_s)
-        report.steps.append(measured_step(rec, name, VelocityCommand(yaw_rate_rad_s=rate), rate, yaw, step_s,
-                                          180 / math.pi, "deg/s", unwrap=True, settle_s=settle_s))
+    # the vehicle's own responses to velocity setpoints (what dead reckoning models), without PX4's height held
+    with getattr(vehicle, "velocity_only", contextlib.nullcontext)():
         rec.hold(VelocityCommand.zero(), settle_s)
-    for name, up in (("climb", climb_m_s), ("descend", -climb_m_s)):
-        report.steps.append(measured_step(rec, name, VelocityCommand(down_m_s=-up), up, altitude, step_s, 1.0,
-                                          "m/s (up)", settle_s=settle_s))
-        rec.hold(VelocityCommand.zero(), settle_s)
+        for name, sign in (("yaw left", -1.0), ("yaw right", 1.0)):
+            rate = sign * math.radians(yaw_rate_deg_s)
+            report.steps.append(measured_step(rec, name, VelocityCommand(yaw_rate_rad_s=rate), rate, yaw, step_s,
+                                              180 / math.pi, "deg/s", unwrap=True, settle_s=settle_s))
+            rec.hold(VelocityCommand.zero(), settle_s)
+        for name, up in (("climb", climb_m_s), ("descend", -climb_m_s)):
+            report.steps.append(measured_step(rec, name, VelocityCommand(down_m_s=-up), up, altitude, step_s, 1.0,
+                                              "m/s (up)", settle_s=settle_s))
+            rec.hold(VelocityCommand.zero(), settle_s)
     report.steps.append(latency_step(vehicle, cfg, rec))
     vehicle.land()
     t = vehicle.telemetry()
