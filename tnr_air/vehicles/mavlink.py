@@ -499,8 +499,7 @@ class MavlinkVehicle(AutopilotVehicle):
             self.engage()
             return
         self.wait_ready()  # an autopilot booting with tnr-air: no GUIDED, no arming before its position estimate
-        if self.flavour == "ardupilot":
-            self._note_ground()
+        if self.flavour == "ardupilot":  # GUIDED waits for a position estimate: heights start there
             self._ardupilot_takeoff(target)
         else:
             self._set_param("MIS_TAKEOFF_ALT", target)
