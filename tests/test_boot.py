@@ -250,34 +250,30 @@ def test_a_keyboard_teach_started_with_arducopter_waits_then_records_a_route(tmp
     assert not run.peer.uav.is_airborne()
 
 
-def test_vehicle_check_passes_an_estimate_that_came_late_within_the_limit(tmp_path):
-    """Before: "position estimate: none (waited 30 s)" FAIL and exit 1, though the flight then passed: the check
-    waited arm_timeout_s, 30 s of a 40.6 s boot (here 10 s of 20.3 s)."""
+def _booted_check(tmp_path, config, *args, **peer_kw):
+    """`tnr-air vehicle check --fly` started together with a booting ArduCopter: (run, exit code, steps by name)."""
     out = tmp_path / "check.json"
-    run = BootedTogether("vehicle", "check", "--vehicle", "mavlink", "--config", _config(tmp_path, arm_timeout_s=10),
-                         "--camera", "",
-                         "--fly", "--height", "1.2", "--step-s", "1.5", "--json", out)
+    run = BootedTogether("vehicle", "check", "--vehicle", "mavlink", "--config", config, "--camera", "", "--fly",
+                         *args, "--json", out, **peer_kw)
     try:
         code = run.finish()
     finally:
         run.close()
-    report = json.loads(out.read_text())
-    steps = {s["name"]: s for s in report["steps"]}
+    return run, code, {s["name"]: s for s in json.loads(out.read_text())["steps"]}
+
+
+def test_vehicle_check_passes_an_estimate_that_came_late_within_the_limit(tmp_path):
+    """Before: "position estimate: none (waited 30 s)" FAIL and exit 1, though the flight then passed: the check
+    waited arm_timeout_s, 30 s of a 40.6 s boot (here 10 s of 20.3 s)."""
+    run, code, steps = _booted_check(tmp_path, _config(tmp_path, arm_timeout_s=10), "--height", "1.2",
+                                     "--step-s", "1.5")
     assert code == 0, run.out
     assert steps["position estimate"]["ok"] and steps["position estimate"]["note"].startswith("after "), run.out
     assert steps["land"]["ok"]
 
 
 def test_vehicle_check_flies_nothing_without_an_estimate(tmp_path):
-    out = tmp_path / "check.json"
-    run = BootedTogether("vehicle", "check", "--vehicle", "mavlink", "--config", _config(tmp_path, boot_timeout_s=2),
-                         "--camera", "", "--fly", "--json", out, position_estimate_after_s=600.0)
-    try:
-        code = run.finish()
-    finally:
-        run.close()
-    report = json.loads(out.read_text())
-    steps = {s["name"]: s for s in report["steps"]}
+    run, code, steps = _booted_check(tmp_path, _config(tmp_path, boot_timeout_s=2), position_estimate_after_s=600.0)
     assert code == 1, run.out
     assert not steps["position estimate"]["ok"] and "within 2 s" in steps["position estimate"]["note"]
     assert steps["flight"] == {**steps["flight"], "ok": False, "note": "not flown: no position estimate"}
