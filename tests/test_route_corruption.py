@@ -88,7 +88,8 @@ def test_garbage_in_middle_pages(route_path, seed):
 def test_single_flipped_byte_in_a_blob_is_caught(route_path):
     # a flip inside image or descriptor data leaves SQLite's structure intact: the checksums catch it
     with open(route_path, "r+b") as fh:
-        fh.seek(route_path.stat().st_size // 2)
+        # past a page's first bytes: the last overflow page of a blob starts with a next-page pointer no reader follows
+        fh.seek(route_path.stat().st_size // 2 + 64)
         b = fh.read(1)
         fh.seek(-1, os.SEEK_CUR)
         fh.write(bytes([b[0] ^ 0x5A]))
@@ -116,7 +117,7 @@ def test_newer_schema(route_path):
     conn.execute("PRAGMA user_version=99")
     conn.commit()
     conn.close()
-    _expect_error(route_path, "schema version 99 is newer than this tnr-air reads \\(2\\); upgrade")
+    _expect_error(route_path, "schema version 99 is newer than this tnr-air reads \\(3\\); upgrade")
 
 
 def test_missing_file(tmp_path):

@@ -103,11 +103,14 @@ def test_image_resized_to_working_resolution(tmp_path):
 
 
 def test_node_size_budget_at_default_settings(tmp_path):
-    # 1024 keypoints of 64-D descriptors and a 336x336 image: at most 64 KiB per node on disk
+    # 1024 keypoints of 64-D descriptors and a 336x336 image: at most 64 KiB per node on disk, besides the
+    # file's fixed part (one page per table and index, whatever the route's length)
     path = tmp_path / "r.db"
     write_synthetic_route(path, nodes=12, keypoints=1024)
-    with RouteMap.open(path) as route:
-        assert route.size_bytes() / len(route) <= 65536
+    write_synthetic_route(tmp_path / "empty.db", nodes=0)
+    with RouteMap.open(path) as route, RouteMap.open(tmp_path / "empty.db") as empty:
+        assert empty.size_bytes() <= 16 * 4096
+        assert (route.size_bytes() - empty.size_bytes()) / len(route) <= 65536
 
 
 def test_writer_refuses_bad_input(tmp_path):

@@ -46,9 +46,9 @@ def test_a_schema_1_route_opens_without_an_index_and_is_upgraded_in_place(old_ro
     assert "impostor levels missing" in capsys.readouterr().out
 
     assert main(["route", "upgrade", str(old_route)]) == 0
-    assert "schema 1 upgraded to 2" in capsys.readouterr().out
+    assert "schema 1 upgraded to 3" in capsys.readouterr().out
     with RouteMap.open(old_route) as route:
-        assert route.version == 2 and route.metadata.schema_version == 2
+        assert route.version == 3 and route.metadata.schema_version == 3
         levels = route.impostor_levels(impostor_settings(load_config(), "xfeat"))
         assert levels is not None and levels.shape == (12,) and (levels > 0).all()
         vocabulary, vectors = route.vlad()
@@ -99,7 +99,7 @@ def test_resuming_a_teach_drops_the_index_it_would_make_wrong(tmp_path):
     writer = RouteWriter.resume(path)
     writer.close()
     with RouteMap.open(path) as route:
-        assert route.version == 2 and route.impostor_levels() is None and route.vlad() is None
+        assert route.version == 3 and route.impostor_levels() is None and route.vlad() is None
         assert "impostor" not in route.info and "vlad" not in route.info
 
 

@@ -93,6 +93,7 @@ def _info(args) -> int:
          + ("stored" if summary["vlad"] else "missing")
          + ("" if summary["impostor_levels"] and summary["vlad"] else
             " (`tnr-air route upgrade` stores them; repeat makes them before flying)")),
+        ("experiences", f"{summary['experiences']} learned (`tnr-air route experiences` lists them)"),
         ("size on disk", f"{summary['size_bytes'] / 1e6:.2f} MB"
          + ("" if per_node is None else f" ({per_node / 1024:.1f} KiB per node)")),
     ]
@@ -177,11 +178,12 @@ def _show(args) -> int:
 def _upgrade(args) -> int:
     from tnr_air.config import load_config
     from tnr_air.progress import bar
+    from tnr_air.route.metadata import SCHEMA_VERSION
     from tnr_air.route.upgrade import ensure_route_index
 
     try:
         done = ensure_route_index(args.route, load_config(args.config), progress=bar)
     except RouteError as exc:
         return _fail(exc)
-    print(done or f"{args.route}: up to date (schema 2, route index stored)")
+    print(done or f"{args.route}: up to date (schema {SCHEMA_VERSION}, route index stored)")
     return 0

@@ -59,6 +59,7 @@ def summarize(route: RouteMap) -> dict:
         "schema_version": route.version,
         "impostor_levels": route.impostor_levels() is not None,
         "vlad": route.vlad() is not None,
+        "experiences": len(route.experiences()),
         "size_bytes": size,
         "bytes_per_node": size / len(route) if len(route) else None,
     }
@@ -133,6 +134,15 @@ def verify(path: str | os.PathLike, max_problems: int = 20) -> VerifyReport:
             if missing:
                 report.notes.append(f"no route index ({', '.join(missing)}; schema 1 or an interrupted teach): "
                                     "`tnr-air route upgrade` stores it")
+        except RouteError as exc:
+            report.problems.append(str(exc))
+        try:  # every learned experience decodes, against an existing node, with the route's descriptors
+            for e in route.experiences():
+                if not 0 <= e.node < len(route):
+                    report.problems.append(f"experience {e.id}: of node {e.node}, which the route lacks")
+                elif route.experience_features(e.id).dim != m.descriptor_dim:
+                    report.problems.append(f"experience {e.id}: descriptors are not {m.descriptor_dim}-D")
+            route.experience_globals()
         except RouteError as exc:
             report.problems.append(str(exc))
         try:

@@ -10,7 +10,7 @@ from typing import Any
 
 from tnr_air.route.errors import RouteError
 
-SCHEMA_VERSION = 2  # 2: impostor levels per node (table node_impostor); 1 is read and upgraded
+SCHEMA_VERSION = 3  # 3: learned experiences (table experiences); 2: the route index; 1 and 2 are read and upgraded
 UNITS = {
     "distance": "m", "time": "s", "angle": "rad",
     "position": "m, local NED-like (x ahead/north, y right/east, z down)",

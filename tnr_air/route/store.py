@@ -50,6 +50,21 @@ INDEX_TABLES = {
     "vocabulary": "CREATE TABLE vocabulary (id INTEGER PRIMARY KEY CHECK (id = 0), words INTEGER NOT NULL, "
                   "dim INTEGER NOT NULL, centroids BLOB NOT NULL, crc32 INTEGER NOT NULL)",
 }
+# schema 3, experiences: what later repeats saw at a node, each one row (whole or absent after a crash); the
+# feature columns are as node_features. Rows with pending = 1 belong to a flight whose outcome is not known yet
+# (tnr_air/route/experiences.py): readers skip them, and the next writer deletes those a crash left.
+EXPERIENCES_TABLE = (
+    "CREATE TABLE experiences (id INTEGER PRIMARY KEY AUTOINCREMENT, node INTEGER NOT NULL, added_utc TEXT NOT NULL, "
+    "flight TEXT NOT NULL, dx_px REAL NOT NULL, dy_px REAL NOT NULL, lateral_m REAL, similarity REAL NOT NULL, "
+    "brightness REAL NOT NULL, conditions TEXT NOT NULL, matched INTEGER NOT NULL DEFAULT 0, "
+    "last_matched_utc TEXT, pending INTEGER NOT NULL DEFAULT 0, "
+    "count INTEGER NOT NULL, dim INTEGER NOT NULL, encoding TEXT NOT NULL, image_width INTEGER NOT NULL, "
+    "image_height INTEGER NOT NULL, scale_x REAL NOT NULL, scale_y REAL NOT NULL, keypoints BLOB NOT NULL, "
+    "descriptors BLOB NOT NULL, scores BLOB NOT NULL, global_dim INTEGER NOT NULL, global BLOB NOT NULL, "
+    "thumb_jpeg BLOB NOT NULL, crc32 INTEGER NOT NULL)")
+EXPERIENCES_INDEX = "CREATE INDEX experiences_node ON experiences (node)"
+EXPERIENCE_FIELDS = ("id, node, added_utc, flight, dx_px, dy_px, lateral_m, similarity, brightness, conditions, "
+                     "matched, last_matched_utc")  # what `Experience` holds, in its order
 SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE nodes (
@@ -68,7 +83,7 @@ CREATE TABLE node_images (idx INTEGER PRIMARY KEY, width INTEGER NOT NULL, heigh
     quality INTEGER NOT NULL, jpeg BLOB NOT NULL, crc32 INTEGER NOT NULL);
 CREATE TABLE commands (id INTEGER PRIMARY KEY, time_s REAL NOT NULL, distance_m REAL NOT NULL,
     forward_m_s REAL NOT NULL, right_m_s REAL NOT NULL, down_m_s REAL NOT NULL, yaw_rate_rad_s REAL NOT NULL);
-""" + "".join(f"{statement};\n" for statement in INDEX_TABLES.values())
+""" + "".join(f"{statement};\n" for statement in (*INDEX_TABLES.values(), EXPERIENCES_TABLE, EXPERIENCES_INDEX))
 TABLES = ("meta", "nodes", "node_features", "node_global", "node_images", "commands")  # every schema version
 
 
@@ -348,46 +363,19 @@ class RouteWriter:
             raise
 
     def _encode_features(self, f: Features, where: str) -> tuple:
-        kp, desc, scores = f.keypoints, f.descriptors, f.scores
-        n = kp.shape[0]
-        if kp.shape != (n, 2) or desc.ndim != 2 or desc.shape[0] != n or scores.shape != (n,):
-            raise RouteError(f"{where}: features have inconsistent shapes: keypoints {kp.shape}, descriptors "
-                             f"{desc.shape}, scores {scores.shape}")
-        if desc.shape[1] != self.metadata.descriptor_dim:
-            raise RouteError(f"{where}: descriptors are {desc.shape[1]}-D, the route's extractor gives "
-                             f"{self.metadata.descriptor_dim}-D")
-        if not (np.isfinite(kp).all() and np.isfinite(desc).all() and np.isfinite(scores).all()):
-            raise RouteError(f"{where}: features hold non-finite values")
-        limit = self.storage.max_keypoints
-        if limit is not None and n > limit:
-            keep = np.sort(np.argsort(-scores, kind="stable")[:limit])
-            kp, desc, scores, n = kp[keep], desc[keep], scores[keep], limit
-        encoding = self.storage.descriptor_encoding
-        try:
-            kp_blob = codec.encode_keypoints(kp)
-        except ValueError as exc:
-            raise RouteError(f"{where}: {exc}") from None
-        d_blob = codec.encode_descriptors(desc, encoding)
-        s_blob = codec.encode_float16(scores)
-        return (n, desc.shape[1], encoding, int(f.image_size[0]), int(f.image_size[1]), float(f.scale[0]),
-                float(f.scale[1]), kp_blob, d_blob, s_blob, _crc(kp_blob, d_blob, s_blob))
+        return encode_features(f, self.metadata.descriptor_dim, self.storage, where)
 
     def _encode_global(self, vector: np.ndarray, where: str) -> tuple:
         v = np.asarray(vector, np.float32).reshape(-1)
-        if v.size == 0 or not np.isfinite(v).all():
-            raise RouteError(f"{where}: the global descriptor is empty or not finite")
-        if self._global_dim is None:
-            self._global_dim = v.size
-        elif v.size != self._global_dim:
-            raise RouteError(f"{where}: global descriptor has {v.size} values, earlier nodes {self._global_dim}")
-        blob = codec.encode_float16(v)
-        return (v.size, blob, _crc(blob))
+        row = encode_global(v, self._global_dim or v.size, where)
+        self._global_dim = v.size
+        return row
 
     def _encode_image(self, image: np.ndarray, where: str, other_bytes: int) -> tuple:
+        w, h = self.metadata.working_width, self.metadata.working_height
         if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             shape = getattr(image, "shape", None)
             raise RouteError(f"{where}: image must be an (H, W, 3) uint8 RGB array, got {shape}")
-        w, h = self.metadata.working_width, self.metadata.working_height
         if image.shape[:2] != (h, w):
             interp = cv2.INTER_AREA if image.shape[1] > w else cv2.INTER_LINEAR
             image = cv2.resize(image, (w, h), interpolation=interp)
@@ -406,6 +394,44 @@ class RouteWriter:
         return (w, h, quality, blob, _crc(blob))
 
 
+def encode_features(f: Features, descriptor_dim: int, storage: RouteStorageConfig, where: str) -> tuple:
+    """A node_features row (without its key) in the route's storage settings: count, dim, encoding, image size,
+    scale, the three blobs and their CRC. The strongest `storage.max_keypoints` are kept."""
+    kp, desc, scores = f.keypoints, f.descriptors, f.scores
+    n = kp.shape[0]
+    if kp.shape != (n, 2) or desc.ndim != 2 or desc.shape[0] != n or scores.shape != (n,):
+        raise RouteError(f"{where}: features have inconsistent shapes: keypoints {kp.shape}, descriptors "
+                         f"{desc.shape}, scores {scores.shape}")
+    if desc.shape[1] != descriptor_dim:
+        raise RouteError(f"{where}: descriptors are {desc.shape[1]}-D, the route's extractor gives "
+                         f"{descriptor_dim}-D")
+    if not (np.isfinite(kp).all() and np.isfinite(desc).all() and np.isfinite(scores).all()):
+        raise RouteError(f"{where}: features hold non-finite values")
+    limit = storage.max_keypoints
+    if limit is not None and n > limit:
+        keep = np.sort(np.argsort(-scores, kind="stable")[:limit])
+        kp, desc, scores, n = kp[keep], desc[keep], scores[keep], limit
+    encoding = storage.descriptor_encoding
+    try:
+        kp_blob = codec.encode_keypoints(kp)
+    except ValueError as exc:
+        raise RouteError(f"{where}: {exc}") from None
+    d_blob = codec.encode_descriptors(desc, encoding)
+    s_blob = codec.encode_float16(scores)
+    return (n, desc.shape[1], encoding, int(f.image_size[0]), int(f.image_size[1]), float(f.scale[0]),
+            float(f.scale[1]), kp_blob, d_blob, s_blob, _crc(kp_blob, d_blob, s_blob))
+
+
+def encode_global(v: np.ndarray, dim: int, where: str) -> tuple:
+    """A node_global row (without its key): dim, the float16 blob, its CRC."""
+    if v.size == 0 or not np.isfinite(v).all():
+        raise RouteError(f"{where}: the global descriptor is empty or not finite")
+    if v.size != dim:
+        raise RouteError(f"{where}: global descriptor has {v.size} values, earlier nodes {dim}")
+    blob = codec.encode_float16(v)
+    return (v.size, blob, _crc(blob))
+
+
 def _storage_dict(storage: RouteStorageConfig) -> dict:
     return dataclasses.asdict(storage)
 
@@ -414,12 +440,30 @@ def route_version(conn: sqlite3.Connection) -> int:
     return int(conn.execute("PRAGMA user_version").fetchone()[0])
 
 
+def upgrade_schema(conn: sqlite3.Connection) -> int:
+    """Inside the caller's write transaction: add the tables an older route lacks (schema 1: the route index;
+    schema 2: experiences) and mark it as the current schema. Nothing recorded changes. Returns the version
+    before."""
+    before = route_version(conn)
+    if before >= SCHEMA_VERSION:
+        return before
+    have = {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
+    wanted = ({**INDEX_TABLES} if before < 2 else {}) | {"experiences": EXPERIENCES_TABLE,
+                                                         "experiences_node": EXPERIENCES_INDEX}
+    for name, statement in wanted.items():
+        if name not in have:
+            conn.execute(statement)
+    conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+    conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)", (json.dumps(SCHEMA_VERSION),))
+    return before
+
+
 def write_route_index(path: str | os.PathLike, *, impostor: Optional[tuple[np.ndarray, dict]] = None,
                       vlad: Optional[tuple[np.ndarray, np.ndarray, dict]] = None) -> int:
     """Store the route index, in one transaction (a crash leaves the route as it was): `impostor` = (every node's
     level, settings), `vlad` = (vocabulary (W, D), every node's vector (N, W * D), settings); a part left None is
-    kept as it is. A schema-1 route becomes schema 2 in the same transaction (nothing else in it changes).
-    Returns the schema version before."""
+    kept as it is (both None: only the schema upgrade). An older route becomes the current schema in the same
+    transaction (nothing recorded in it changes). Returns the schema version before."""
     path = Path(path)
     with RouteMap.open(path) as route:
         count = len(route)
@@ -450,13 +494,7 @@ def write_route_index(path: str | os.PathLike, *, impostor: Optional[tuple[np.nd
     try:
         conn = sqlite3.connect(str(path), isolation_level=None)
         conn.execute("BEGIN IMMEDIATE")
-        before = route_version(conn)
-        if before < 2:
-            for statement in INDEX_TABLES.values():
-                conn.execute(statement)
-            conn.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
-            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)",
-                         (json.dumps(SCHEMA_VERSION),))
+        before = upgrade_schema(conn)
         for key, settings, table in meta:
             conn.execute(f"DELETE FROM {table}")
             if table == "node_vlad":
@@ -563,7 +601,8 @@ class RouteMap:
                              f"({SCHEMA_VERSION}); upgrade tnr-air to open it")
         if version < 1:
             raise RouteError(f"{path}: damaged: route schema version {version} is invalid")
-        missing = [t for t in TABLES + (tuple(INDEX_TABLES) if version >= 2 else ()) if t not in tables]
+        missing = [t for t in TABLES + (tuple(INDEX_TABLES) if version >= 2 else ())
+                   + (("experiences",) if version >= 3 else ()) if t not in tables]
         if missing:
             raise RouteError(f"{path}: damaged: missing table(s) {', '.join(missing)}")
         try:
@@ -624,13 +663,8 @@ class RouteMap:
                         "descriptors, scores, crc32 FROM node_features WHERE idx=?", f"reading node {i}", (i,))
         if not r:
             raise RouteError(f"{self.path}: damaged: the features of node {i} are missing")
-        n, dim, enc, w, h, sx, sy, kp_b, d_b, s_b, crc = r[0]
-        self._check_crc(i, "features", crc, kp_b, d_b, s_b)
-        try:
-            feats = Features(codec.decode_keypoints(kp_b, n), codec.decode_descriptors(d_b, n, dim, enc),
-                             codec.decode_float16(s_b, n, "scores"), (int(w), int(h)), (float(sx), float(sy)))
-        except (ValueError, TypeError) as exc:
-            raise RouteError(f"{self.path}: damaged: node {i} features: {exc}") from None
+        self._check_crc(i, "features", r[0][10], *r[0][7:10])
+        feats = self._decode_features(r[0], f"node {i}")
         self._cache[i] = feats
         if len(self._cache) > self._cache_nodes:
             self._cache.popitem(last=False)
@@ -752,7 +786,78 @@ class RouteMap:
         rows = self._query("PRAGMA integrity_check", "checking integrity")
         return [r[0] for r in rows if r[0] != "ok"]
 
+    # -- experiences (schema 3; tnr_air/route/experiences.py) --------------------------------------------------
+    def experiences(self, node: Optional[int] = None) -> list:
+        """The learned experiences (metadata only, no blobs) of `node`, or of every node when None, ordered by
+        node and id; empty on a route without any (schema 1 or 2). Pending ones (a flight not yet over) are
+        not included."""
+        from tnr_air.route.experiences import experience_rows
+
+        if self.version < 3:
+            return []
+        where, params = ("AND node=?", (self._index(node),)) if node is not None else ("", ())
+        return experience_rows(self._query(
+            f"SELECT {EXPERIENCE_FIELDS} FROM experiences WHERE pending=0 {where} ORDER BY node, id",
+            "reading experiences", params), self.path)
+
+    def experience_features(self, exp_id: int) -> Features:
+        """The features of learned experience `exp_id`, checked and decoded as a node's are."""
+        r = self._experience_blob_row(exp_id, "count, dim, encoding, image_width, image_height, scale_x, scale_y, "
+                                              "keypoints, descriptors, scores, crc32, global, thumb_jpeg")
+        self._check_experience_crc(exp_id, r[10], *r[7:10], r[11], r[12])
+        return self._decode_features(r[:11], f"experience {exp_id}")
+
+    def experience_thumbnail(self, exp_id: int) -> np.ndarray:
+        """The small RGB image stored with learned experience `exp_id`."""
+        r = self._experience_blob_row(exp_id, "keypoints, descriptors, scores, global, thumb_jpeg, crc32")
+        self._check_experience_crc(exp_id, r[5], *r[:5])
+        rgb = cv2.imdecode(np.frombuffer(r[4], np.uint8), cv2.IMREAD_COLOR)
+        if rgb is None:
+            raise RouteError(f"{self.path}: damaged: experience {exp_id} thumbnail is not a decodable JPEG")
+        return cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB)
+
+    def experience_globals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ids (E,) int64, nodes (E,) int64, vectors (E, G) float32): every learned experience's global
+        descriptor (the pooled one, as node_global); empty arrays on a route without experiences."""
+        if self.version < 3:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 0), np.float32)
+        rows = self._query("SELECT id, node, global_dim, global, keypoints, descriptors, scores, thumb_jpeg, crc32 "
+                           "FROM experiences WHERE pending=0 ORDER BY node, id", "reading experience descriptors")
+        vectors = []
+        for exp_id, _, dim, g, kp, d, sc, thumb, crc in rows:
+            self._check_experience_crc(exp_id, crc, kp, d, sc, g, thumb)
+            try:
+                vectors.append(codec.decode_float16(g, dim, f"experience {exp_id} global descriptor values"))
+            except ValueError as exc:
+                raise RouteError(f"{self.path}: damaged: {exc}") from None
+        dims = {v.size for v in vectors}
+        if len(dims) > 1:
+            raise RouteError(f"{self.path}: damaged: experience global descriptors of sizes {sorted(dims)}")
+        ids = np.array([r[0] for r in rows], np.int64)
+        nodes = np.array([r[1] for r in rows], np.int64)
+        return ids, nodes, (np.stack(vectors) if vectors else np.zeros((0, 0), np.float32))
+
+    def _experience_blob_row(self, exp_id: int, columns: str) -> tuple:
+        r = self._query(f"SELECT {columns} FROM experiences WHERE id=? AND pending=0", f"reading experience {exp_id}",
+                        (int(exp_id),)) if self.version >= 3 else []
+        if not r:
+            raise KeyError(f"{self.path}: no experience {exp_id}")
+        return r[0]
+
+    def _check_experience_crc(self, exp_id: int, crc: int, *blobs: bytes) -> None:
+        if _crc(*blobs) != crc:
+            raise RouteError(f"{self.path}: damaged: experience {exp_id}: checksum mismatch")
+
     # -- internals ---------------------------------------------------------------------------------------------
+    def _decode_features(self, row: tuple, what: str) -> Features:
+        """A node_features-shaped row (checksum already checked by the caller) as Features."""
+        n, dim, enc, w, h, sx, sy, kp_b, d_b, s_b, _ = row
+        try:
+            return Features(codec.decode_keypoints(kp_b, n), codec.decode_descriptors(d_b, n, dim, enc),
+                            codec.decode_float16(s_b, n, "scores"), (int(w), int(h)), (float(sx), float(sy)))
+        except (ValueError, TypeError) as exc:
+            raise RouteError(f"{self.path}: damaged: {what} features: {exc}") from None
+
     def _index(self, index: int) -> int:
         i = int(index)
         if i < 0:

@@ -1,4 +1,5 @@
-"""The route index: what is made from the whole route once it is taught, and stored in it (schema 2).
+"""The route index: what is made from the whole route once it is taught, and stored in it (schema 2), and the
+upgrade of older routes to the current schema (3: learned experiences, tnr_air/route/experiences.py).
 
 - Each node's impostor level: its mean histogram-of-shifts similarity to a fixed sample of the route's other
   images (tnr_air.vpr.recognizer.PlaceRecognizer.impostor_level). Repeat divides every similarity by it, so 1
@@ -21,6 +22,7 @@ from typing import Optional
 import numpy as np
 
 from tnr_air.config import Config
+from tnr_air.route.metadata import SCHEMA_VERSION
 from tnr_air.route.store import RouteMap, write_route_index
 
 log = logging.getLogger(__name__)
@@ -55,17 +57,23 @@ def ensure_route_index(path: str | os.PathLike, cfg: Config, progress=None) -> O
         want_vlad = cfg.vpr.global_descriptor == "vlad"
         need_levels = route.impostor_levels(imp_settings) is None
         need_vlad = want_vlad and route.vlad(vlad_settings(cfg)) is None
-        if not (need_levels or need_vlad):
-            return None
         before = route.version
-        recognizer = _recognizer(route, cfg)
-        impostor = (recognizer.impostor_levels(progress), imp_settings) if need_levels else None
-        vlad = (*recognizer.vlad(), vlad_settings(cfg)) if need_vlad else None
+        if need_levels or need_vlad:
+            recognizer = _recognizer(route, cfg)
+            impostor = (recognizer.impostor_levels(progress), imp_settings) if need_levels else None
+            vlad = (*recognizer.vlad(), vlad_settings(cfg)) if need_vlad else None
+    if not (need_levels or need_vlad):
+        if before >= SCHEMA_VERSION:
+            return None
+        write_route_index(path)  # the schema alone
+        done = f"{path}: route schema {before} upgraded to {SCHEMA_VERSION} (nothing recorded changed)"
+        log.info(done)
+        return done
     write_route_index(path, impostor=impostor, vlad=vlad)
     made = [what for what, done in (("impostor levels", need_levels), ("VLAD vocabulary and vectors", need_vlad))
             if done]
     done = (f"{path}: made and stored the {' and the '.join(made)} for {len(recognizer.db)} nodes"
-            + (f" (route schema {before} upgraded to 2)" if before < 2 else ""))
+            + (f" (route schema {before} upgraded to {SCHEMA_VERSION})" if before < SCHEMA_VERSION else ""))
     log.info(done)
     return done
 
