@@ -139,3 +139,60 @@ def test_a_camera_at_or_below_the_ground_renders_without_warnings():
                         rng.uniform(-3.1, 3.1), rng.normal(0, 0.02), rng.normal(0, 0.02))
             image = sim.render(pose)
             assert image.dtype == np.uint8 and image.shape == (sim.camera.height, sim.camera.width, 3)
+
+
+@pytest.fixture(scope="module")
+def seasons(outdoor) -> dict[str, Renderer]:
+    path = straight_path(40.0)
+    return {"summer": outdoor, **{s: Renderer(build_world(SceneConfig(kind="outdoor", seed=4, season=s), path), CAM)
+                                  for s in ("autumn", "winter")}}
+
+
+def _crowns(world: World) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(RGB, alpha) of every quad with an alpha mask (the tree crowns)."""
+    return [(q.texture.levels[0], q.texture.alpha_levels[0]) for q in world.quads if q.texture.alpha_levels]
+
+
+def test_every_season_has_the_same_geometry_and_summer_is_the_world_as_before(seasons):
+    corners = seasons["summer"].world.corners
+    for s in ("autumn", "winter"):
+        assert np.array_equal(seasons[s].world.corners, corners)  # same places, same objects, same sizes
+    explicit = Renderer(build_world(SceneConfig(kind="outdoor", seed=4, season="summer"), straight_path(40.0)), CAM)
+    pose = Pose(12.0, 0.0, -1.5, 0.2)
+    for condition in ("day", "night"):
+        assert np.array_equal(explicit.render(pose, Lighting(condition=condition), t_s=0.5),
+                              seasons["summer"].render(pose, Lighting(condition=condition), t_s=0.5))
+
+
+def test_winter_has_snow_on_the_ground_and_bare_trees(seasons):
+    pose = Pose(12.0, 0.0, -1.5, 0.0)
+    summer, winter = (seasons[s].render(pose, Lighting(noise_std=0.0)) for s in ("summer", "winter"))
+    ground = slice(int(CAM.cy) + 40, None)
+    assert winter[ground].mean() > summer[ground].mean() + 50
+    sat = [cv2.cvtColor(i[ground], cv2.COLOR_RGB2HSV)[..., 1].mean() for i in (summer, winter)]
+    assert sat[1] < 0.5 * sat[0]
+    # the trodden path (straight ahead, 3 m wide) stays darker than the snow on the fields beside it
+    w = winter[ground].astype(float).mean(axis=2)
+    c = int(CAM.cx)
+    assert w[:, c - 20:c + 20].mean() < min(w[:, :40].mean(), w[:, -40:].mean()) - 20
+    cover = [np.mean([(a > 127).mean() for _, a in _crowns(seasons[s].world)]) for s in ("summer", "winter")]
+    assert cover[1] < 0.3 * cover[0]
+
+
+def test_autumn_crowns_turn_from_green_to_yellow_and_red(seasons):
+    def red_over_green(world):
+        ratios = [rgb[a > 127, 0].mean() / max(rgb[a > 127, 1].mean(), 1.0) for rgb, a in _crowns(world)
+                  if (a > 127).any()]
+        return float(np.median(ratios))
+
+    assert red_over_green(seasons["summer"].world) < 0.8
+    assert red_over_green(seasons["autumn"].world) > 1.1
+
+
+def test_a_season_renders_the_same_every_time(seasons):
+    again = Renderer(build_world(SceneConfig(kind="outdoor", seed=4, season="winter"), straight_path(40.0)), CAM)
+    pose = Pose(20.0, 0.5, -1.5, -0.3)
+    for condition in ("day", "night"):
+        a = again.render(pose, Lighting(condition=condition), t_s=1.0)
+        assert np.array_equal(a, seasons["winter"].render(pose, Lighting(condition=condition), t_s=1.0))
+        assert not np.array_equal(a, seasons["summer"].render(pose, Lighting(condition=condition), t_s=1.0))

@@ -67,6 +67,7 @@ def test_unknown_key_is_an_error_naming_it(changes, key):
     ({"route": [{"type": "turn", "yaw_rate_deg_s": 10.0, "angle_deg": 90.0, "distance_m": 3}]}, "route[0].distance_m"),
     ({"route": [{"type": "jump", "duration_s": 1.0}]}, "route[0].type"),
     ({"lighting": {"condition": "noon"}}, "lighting.condition"),
+    ({"scene": {"kind": "outdoor", "season": "spring"}}, "scene.season"),
     ({"vehicle": {"preset": "blimp"}}, "vehicle.preset"),
     ({"vehicle": {"time_constant_s": -1}}, "vehicle.time_constant_s"),
     ({"faults": {"drop_rate": 1.5}}, "faults.drop_rate"),
@@ -106,3 +107,15 @@ def test_vehicle_overrides_preset():
 def test_scenario_dir_has_only_valid_yaml():
     for p in SCENARIO_DIR.glob("*.yaml"):
         assert isinstance(yaml.safe_load(p.read_text()), dict)
+
+
+def test_season_is_read_and_defaults_to_summer():
+    assert scenario_from_dict(with_()).scene.season == "summer"
+    assert all(load_scenario(n).scene.season == "summer" for n in scenario_names())
+    s = scenario_from_dict(with_(scene={"kind": "outdoor", "season": "winter"}), "mine.yaml")
+    assert s.scene.season == "winter"
+    with pytest.raises(ConfigError, match=re.escape("mine.yaml: scene.season: 'spring' is not one of "
+                                                    "'summer', 'autumn', 'winter'")):
+        scenario_from_dict(with_(scene={"season": "spring"}), "mine.yaml")
+    with pytest.raises(ConfigError, match=re.escape("scene.season: a corridor has no seasons")):
+        scenario_from_dict(with_(scene={"kind": "corridor", "season": "winter"}))

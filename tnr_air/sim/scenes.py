@@ -15,6 +15,7 @@ import numpy as np
 
 from tnr_air.config import ConfigError
 from tnr_air.sim import textures as tx
+from tnr_air.sim.seasons import SEASONS, Season, SeasonName
 from tnr_air.sim.sky import build_skybox
 from tnr_air.sim.textures import PhotoLibrary, Texture
 from tnr_air.sim.world import (LAYER_OBJECT, PointLight, Quad, World, billboard_cross, facing_wall, horizontal,
@@ -30,8 +31,12 @@ class SceneConfig:
     density: float = 1.0  # how many objects line the route, relative to the default
     corridor_width_m: float = 2.0  # corridor: whole metres, the grid is 1 m
     corridor_height_m: float = 2.7
+    season: SeasonName = "summer"  # outdoor: summer (green), autumn (coloured leaves), winter (bare, snow)
 
     def validate(self, key: str) -> None:
+        if self.kind == "corridor" and self.season != "summer":
+            raise ConfigError(f"{key}.season: a corridor has no seasons (only kind: outdoor takes "
+                              f"{', '.join(repr(s) for s in SEASONS)})")
         if not 0 < self.density <= 4:
             raise ConfigError(f"{key}.density: must be in (0, 4]")
         if not 1 <= self.corridor_width_m <= 10:
@@ -48,7 +53,7 @@ def build_world(cfg: SceneConfig, path: Optional[np.ndarray] = None) -> World:
     if path.ndim != 2 or path.shape[1] != 3 or len(path) < 2:
         raise ValueError("path must be an (N >= 2, 3) array of NED points")
     if cfg.kind == "outdoor":
-        return outdoor_world(path, cfg.seed, cfg.density)
+        return outdoor_world(path, cfg.seed, cfg.density, cfg.season)
     return corridor_world(path, cfg.seed, cfg.corridor_width_m, cfg.corridor_height_m)
 
 
@@ -93,7 +98,8 @@ def _resample(path: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
 
 # --- outdoor ---------------------------------------------------------------------------------------------------
 
-def _ground_variants(rng, photos: PhotoLibrary, kind: str, n: int, size_px: int) -> list[Texture]:
+def _ground_variants(rng, photos: PhotoLibrary, kind: str, n: int, size_px: int, size_m: float,
+                     season: Season) -> list[Texture]:
     base = photos.get("gravel" if kind == "path" else "grass")[:, :, 0].astype(np.float32)
     out = []
     for _ in range(n):
@@ -110,6 +116,8 @@ def _ground_variants(rng, photos: PhotoLibrary, kind: str, n: int, size_px: int)
             for _ in range(int(rng.integers(0, 6))):  # flowers, leaves, stones
                 c = tuple(int(v) for v in rng.integers(60, 255, 3))
                 cv2.circle(img, tuple(int(v) for v in rng.integers(0, size_px, 2)), int(rng.integers(2, 6)), c, -1)
+        if not season.summer:
+            img = (season.path if kind == "path" else season.grass)(img, size_px / size_m)
         out.append(Texture.from_image(img))
     return out
 
@@ -139,14 +147,14 @@ def _path_tile(grass: Texture, gravel: Texture, x0: float, y0: float, size_m: fl
     return Texture.from_image((g * (1 - w) + gravel_img * w).astype(np.uint8))
 
 
-def _ground(rng, photos: PhotoLibrary, path: np.ndarray, margin_m: float) -> list[Quad]:
+def _ground(rng, photos: PhotoLibrary, path: np.ndarray, margin_m: float, season: Season) -> list[Quad]:
     """A three-level grid: 32 m tiles far away, 8 m in the middle distance, 2 m near the path. Tiles the
     path crosses get their own texture with the path painted in."""
     lo = path[:, :2].min(axis=0) - margin_m
     hi = path[:, :2].max(axis=0) + margin_m
     sizes, open_m = (32.0, 8.0, 2.0), (64.0, 12.0)
-    grass = {s: _ground_variants(rng, photos, "grass", 12, 256 if s == 2.0 else 192) for s in sizes}
-    gravel = {s: _ground_variants(rng, photos, "path", 4, 256 if s == 2.0 else 192) for s in sizes}
+    grass = {s: _ground_variants(rng, photos, "grass", 12, 256 if s == 2.0 else 192, s, season) for s in sizes}
+    gravel = {s: _ground_variants(rng, photos, "path", 4, 256 if s == 2.0 else 192, s, season) for s in sizes}
     path_pts, _ = _resample(path, 1.0)
     quads: list[Quad] = []
     lo = np.floor(lo / 32.0) * 32.0
@@ -195,7 +203,7 @@ def _panels(a, b, z_top: float, z_bottom: float, image: np.ndarray, viewer_xy, m
     return out
 
 
-def _building(rng, photos, center, tangent, side: int, label: str, width: float, depth: float,
+def _building(rng, photos, season: Season, center, tangent, side: int, label: str, width: float, depth: float,
               height: float) -> list[Quad]:
     """A box building whose front (towards the path) is centred on `center`."""
     t = tangent / np.linalg.norm(tangent)
@@ -211,12 +219,15 @@ def _building(rng, photos, center, tangent, side: int, label: str, width: float,
         a, b = corners[k], corners[(k + 1) % 4]
         length = float(np.linalg.norm(b - a))
         outside = (a + b) / 2 + ((a + b) / 2 - c) * 2.0
+        face_px_per_m = 64.0 if k == 0 else px_per_m
         if k == 0:  # the face towards the path: windows, door, sign, poster, at higher resolution
-            day, night = tx.window_facade(rng, length, height, 64.0, wall_rgb, label, photo)
+            day, night = tx.window_facade(rng, length, height, face_px_per_m, wall_rgb, label, photo)
         else:
-            day, night = tx.window_facade(rng, length, height, px_per_m, wall_rgb * 0.9, label)
+            day, night = tx.window_facade(rng, length, height, face_px_per_m, wall_rgb * 0.9, label)
+        if not season.summer:
+            day, night = season.wall_foot(day, face_px_per_m), season.wall_foot(night, face_px_per_m, night=True)
         quads += _panels(a, b, -height, 0.0, day, outside, night=night)
-    roof = tx.colorize(tx.fractal_noise(rng, 128, 128), (60, 60, 65), (140, 135, 130))
+    roof = season.roof(tx.colorize(tx.fractal_noise(rng, 128, 128), (60, 60, 65), (140, 135, 130)))
     x0, y0 = np.min(corners, axis=0)
     x1, y1 = np.max(corners, axis=0)
     quads.append(horizontal(x0 + 0.3, y0 + 0.3, max(x1 - x0 - 0.6, 0.5), max(y1 - y0 - 0.6, 0.5), -height,
@@ -224,14 +235,14 @@ def _building(rng, photos, center, tangent, side: int, label: str, width: float,
     return quads
 
 
-def _tree(rng, x, y) -> list[Quad]:
+def _tree(rng, season: Season, x, y) -> list[Quad]:
     h = rng.uniform(4, 9)
     crown = rng.uniform(2.5, 5)
     bark = tx.colorize(tx.fractal_noise(rng, 128, 32, octaves=5, base_cells=8), (45, 30, 20), (120, 95, 70))
     trunk_h = h - crown * 0.7
     angle = rng.uniform(0, np.pi)
     quads = billboard_cross(x, y, 0.0, 0.35, trunk_h, Texture.from_image(bark), angle)
-    rgb, alpha = tx.foliage(rng, 256)
+    rgb, alpha = season.crown(*tx.foliage(rng, 256))
     quads += billboard_cross(x, y, -trunk_h + crown * 0.3, crown, crown, Texture.from_image(rgb, alpha), angle)
     for q in quads:
         q.max_distance_m = 90.0
@@ -271,7 +282,7 @@ def _poster(rng, photos, center, tangent, side) -> list[Quad]:
     return quads
 
 
-def _fence(rng, photos, center, tangent, side) -> list[Quad]:
+def _fence(rng, photos, season: Season, center, tangent, side) -> list[Quad]:
     t = tangent / np.linalg.norm(tangent)
     length, h = rng.uniform(3, 7), rng.uniform(0.8, 2.0)
     style = rng.integers(3)
@@ -287,11 +298,12 @@ def _fence(rng, photos, center, tangent, side) -> list[Quad]:
         mh = min(int(mw * photo.shape[0] / photo.shape[1]), hpx - 4)
         x0 = int(rng.integers(2, wpx - mw - 1))
         img[2:2 + mh, x0:x0 + mw] = cv2.resize(photo, (mw, mh), interpolation=cv2.INTER_AREA)
+    img = season.wall_foot(img, 60.0)
     a, b = center - t * length / 2, center + t * length / 2
     return [wall(a, b, -h, 0.0, Texture.from_image(img), two_sided=True)], length / 2
 
 
-def _place(rng, photos, k, p, t, n, side, free, placed, quads, lights) -> bool:
+def _place(rng, photos, season, k, p, t, n, side, free, placed, quads, lights) -> bool:
     """Try to put one random object beside path point p (tangent t, left normal n) on `side`."""
     roll = rng.random()
     if roll < 0.22:
@@ -303,13 +315,13 @@ def _place(rng, photos, k, p, t, n, side, free, placed, quads, lights) -> bool:
         cc = c + n * side * r * 0.5
         if not free(cc, r, clearance=5.0):  # checked before the (costly) facades are made
             return False
-        quads += _building(rng, photos, c, t, side, label, width, depth, height)
+        quads += _building(rng, photos, season, c, t, side, label, width, depth, height)
         placed.append((cc, r))
     elif roll < 0.5:
         c = p[:2] + n * side * rng.uniform(3, 7) + t * rng.uniform(-1, 1)
         if not free(c, 1.5):
             return False
-        quads += _tree(rng, *c)
+        quads += _tree(rng, season, *c)
         placed.append((c, 1.5))
     elif roll < 0.62:
         c = p[:2] + n * side * rng.uniform(2.5, 3.5)
@@ -327,7 +339,7 @@ def _place(rng, photos, k, p, t, n, side, free, placed, quads, lights) -> bool:
         placed.append((c, 1.8))
     else:
         c = p[:2] + n * side * rng.uniform(3, 6)
-        qs, r = _fence(rng, photos, c, t, side)
+        qs, r = _fence(rng, photos, season, c, t, side)
         if not free(c, r):
             return False
         quads += qs
@@ -335,12 +347,14 @@ def _place(rng, photos, k, p, t, n, side, free, placed, quads, lights) -> bool:
     return True
 
 
-def outdoor_world(path: np.ndarray, seed: int = 1, density: float = 1.0) -> World:
+def outdoor_world(path: np.ndarray, seed: int = 1, density: float = 1.0, season: str = "summer") -> World:
     """Textured ground with a gravel path along the route, and on both sides buildings, trees, lamps,
-    billboards and fences at 2-15 m, more trees at 15-40 m, hills and sky at infinity."""
+    billboards and fences at 2-15 m, more trees at 15-40 m, hills and sky at infinity. Every season has the
+    same geometry and objects (tnr_air/sim/seasons.py)."""
     rng = np.random.default_rng(seed)
+    season_ = Season(season, seed)
     photos = PhotoLibrary()
-    quads = _ground(rng, photos, path, margin_m=70.0)
+    quads = _ground(rng, photos, path, margin_m=70.0, season=season_)
     lights: list[PointLight] = []
     placed: list[tuple[np.ndarray, float]] = []  # footprint centre, radius
 
@@ -355,16 +369,16 @@ def outdoor_world(path: np.ndarray, seed: int = 1, density: float = 1.0) -> Worl
         n = np.array([-t[1], t[0]])
         for side in (-1, 1):
             for _attempt in range(3):  # a slot blocked by a neighbour gets another kind of object
-                if _place(rng, photos, k, p, t, n, side, free, placed, quads, lights):
+                if _place(rng, photos, season_, k, p, t, n, side, free, placed, quads, lights):
                     break
         # far trees give the depth spread between near objects and the hills at infinity
         for _ in range(2):
             side = rng.choice((-1, 1))
             c = p[:2] + n * side * rng.uniform(15, 40) + t * rng.uniform(-2, 2)
             if free(c, 1.5, clearance=12.0):
-                quads += _tree(rng, *c)
+                quads += _tree(rng, season_, *c)
                 placed.append((c, 1.5))
-    return World("outdoor", quads, lights, build_skybox(seed), indoor=False, background_rgb=(120, 130, 110),
+    return World("outdoor", quads, lights, build_skybox(seed, season_), indoor=False, background_rgb=(120, 130, 110),
                  draw_distance_m=150.0, path=path)
 
 

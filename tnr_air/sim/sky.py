@@ -6,9 +6,13 @@ exactly f * tan(angle) and a sideways move not at all.
 
 from __future__ import annotations
 
+import functools
+from typing import Optional
+
 import numpy as np
 import cv2
 
+from tnr_air.sim.seasons import Season
 from tnr_air.sim.textures import Texture, fractal_noise
 from tnr_air.sim.world import LAYER_OBJECT, Quad, SkyBox
 
@@ -42,8 +46,11 @@ def _seamless(noise: np.ndarray) -> np.ndarray:
     return (out - lo) / max(hi - lo, 1e-6)
 
 
-def _panorama(rng: np.random.Generator, condition: str) -> np.ndarray:
-    horizon, zenith, cloud, hills, ground = (np.asarray(c, np.float32) for c in _COLOURS[condition])
+def _panorama(rng: np.random.Generator, condition: str, season: Optional[Season] = None) -> np.ndarray:
+    colours = _COLOURS[condition]
+    if season is not None and not season.summer:  # the hills and the land below the horizon change
+        colours = colours[:3] + (season.hills(colours[3], colours[0]), season.hills(colours[4], colours[0]))
+    horizon, zenith, cloud, hills, ground = (np.asarray(c, np.float32) for c in colours)
     el = np.linspace(90, -90, PANO_H, dtype=np.float32)[:, None]  # degrees, row 0 = zenith
     up = np.clip(el / 90.0, 0, 1) ** 0.6
     img = (horizon + up[..., None] * (zenith - horizon)) * np.ones((1, PANO_W, 1), np.float32)
@@ -87,11 +94,12 @@ def _face_image(pano: np.ndarray, origin, u, v) -> np.ndarray:
     return cv2.remap(pano, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
 
-def sky_faces(seed: int, condition: str) -> list[Quad]:
-    """The six sky-box quads for one condition (the same clouds and hills for every condition of a seed)."""
+def sky_faces(seed: int, condition: str, season: Optional[Season] = None) -> list[Quad]:
+    """The six sky-box quads for one condition (the same clouds and hills for every condition and season of a
+    seed; the season colours the hills)."""
     if condition not in _COLOURS:
         raise ValueError(f"no sky for condition {condition!r}; choose one of {', '.join(_COLOURS)}")
-    pano = _panorama(np.random.default_rng(seed), condition)
+    pano = _panorama(np.random.default_rng(seed), condition, season)
     quads = []
     for origin, u, v in _FACES.values():
         tex = Texture.from_image(_face_image(pano, origin, u, v))
@@ -100,6 +108,6 @@ def sky_faces(seed: int, condition: str) -> list[Quad]:
     return quads
 
 
-def build_skybox(seed: int) -> SkyBox:
+def build_skybox(seed: int, season: Optional[Season] = None) -> SkyBox:
     """A sky box whose faces are made on first use of each condition (each takes a fraction of a second)."""
-    return SkyBox(seed=seed, make_faces=sky_faces)
+    return SkyBox(seed=seed, make_faces=functools.partial(sky_faces, season=season))
