@@ -12,6 +12,7 @@ from tnr_air.sim.geometry import PinholeCamera
 from tnr_air.sim.lighting import Lighting
 from tnr_air.sim.render import Renderer
 from tnr_air.sim.scenes import SceneConfig, build_world, straight_path
+from tnr_air.sim.seasons import Season
 from tnr_air.sim.textures import Texture, fractal_noise
 from tnr_air.sim.world import World, wall
 from tnr_air.values import Pose
@@ -157,11 +158,15 @@ def test_every_season_has_the_same_geometry_and_summer_is_the_world_as_before(se
     corners = seasons["summer"].world.corners
     for s in ("autumn", "winter"):
         assert np.array_equal(seasons[s].world.corners, corners)  # same places, same objects, same sizes
-    explicit = Renderer(build_world(SceneConfig(kind="outdoor", seed=4, season="summer"), straight_path(40.0)), CAM)
-    pose = Pose(12.0, 0.0, -1.5, 0.2)
-    for condition in ("day", "night"):
-        assert np.array_equal(explicit.render(pose, Lighting(condition=condition), t_s=0.5),
-                              seasons["summer"].render(pose, Lighting(condition=condition), t_s=0.5))
+    # summer hands every texture back untouched and draws nothing from any random stream
+    summer = Season("summer", 4)
+    state = summer.rng.bit_generator.state
+    img, alpha = np.full((8, 8, 3), 90, np.uint8), np.full((8, 8), 255, np.uint8)
+    assert summer.grass(img, 100.0) is img and summer.path(img, 100.0) is img and summer.roof(img) is img
+    assert summer.wall_foot(img, 60.0) is img and summer.crown(img, alpha) == (img, alpha)
+    assert summer.rng.bit_generator.state == state
+    with pytest.raises(ValueError, match="unknown season 'spring'"):
+        Season("spring", 4)
 
 
 def test_winter_has_snow_on_the_ground_and_bare_trees(seasons):
