@@ -43,6 +43,9 @@ def test_unknown_section_is_named(tmp_path):
     ("features:\n  variant: n16\n", "features.variant"),
     ("features:\n  keep_aspect: 1\n", "features.keep_aspect"),
     ("vpr:\n  top_k: 0\n", "vpr.top_k"),
+    ("experiences:\n  max_per_node: -1\n", "experiences.max_per_node"),
+    ("experiences:\n  learn: maybe\n", "experiences.learn"),
+    ("experiences:\n  novelty_score: 1.0\n", "experiences.novelty_score"),
 ])
 def test_bad_value_is_named(tmp_path, text, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):

@@ -4,6 +4,7 @@ none. Real SQLite files."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sqlite3
@@ -221,7 +222,6 @@ LEARNER = textwrap.dedent("""
         exp_id = writer.add(i % 8, synthetic_features(rng, 1024), rng.standard_normal(global_dim(64)),
                             synthetic_image(rng), dx_px=float(i), dy_px=0.5, lateral_m=None, similarity=1.0,
                             brightness=50.0, conditions={"i": i}, flight="killed", pending=pending)
-        writer.note_match(exp_id)
         print(exp_id, flush=True)  # committed
         i += 1
 """)
@@ -258,9 +258,9 @@ def test_sigkill_while_learning_leaves_every_experience_whole_or_absent(route_pa
     with RouteMap.open(route_path) as route:
         stored = route.experiences()
         ids = {e.id for e in stored}
-        # every reported one is there unless the bound of 3 per node dropped it for a newer one; at most the
-        # one being written when killed is beyond them, and it is whole
-        survivors = {i for k, i in enumerate(committed) if k >= len(committed) - 3 * 8}
+        # every reported one is there unless the bound of 3 per node (oldest first: none is matched) dropped it
+        # for a newer one; at most the one being written when killed is beyond them (and pushed one out), whole
+        survivors = set(committed[-(3 * 8 - 1):])
         assert survivors <= ids and len(ids - set(committed)) <= 1
         assert all(len(route.experiences(n)) <= 3 for n in range(8))
         for e in stored:
@@ -298,3 +298,66 @@ def test_a_damaged_experience_is_reported_by_name(route_path, capsys):
     report = verify(route_path)
     assert not report.ok and any(f"experience {exp_id}" in p for p in report.problems)
     assert main(["route", "verify", str(route_path)]) == 1
+
+
+def test_route_experiences_lists_them_per_node(route_path, capsys):
+    rng = np.random.default_rng(12)
+    assert main(["route", "experiences", str(route_path)]) == 0
+    assert "no learned experiences" in capsys.readouterr().out
+    with ExperienceWriter.open(route_path) as w:
+        a, b = add(w, 3, rng), add(w, 3, rng)
+        c = w.add(5, synthetic_features(rng, 64), rng.standard_normal(global_dim(64)), synthetic_image(rng),
+                  dx_px=0, dy_px=0, lateral_m=None, similarity=1.9, brightness=20.0,
+                  conditions={"lighting": "night", "season": "winter"}, flight="f2")
+        w.note_match(a)
+    assert main(["route", "experiences", str(route_path)]) == 0
+    out = capsys.readouterr().out
+    lines = {line.split()[0]: line for line in out.splitlines() if line[:1].isdigit() and "learned" not in line}
+    assert set(lines) == {"3", "5"}
+    assert " 2 " in lines["3"] and "dusk" in lines["3"] and f"{a} {b}" in lines["3"]
+    assert "night, winter" in lines["5"] and " 20 " in lines["5"]
+    assert "3 learned experience(s) at 2 of 8 nodes; 2 flight(s)" in out
+    assert main(["route", "experiences", str(route_path), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["id"] for r in rows] == [a, b, c] and rows[0]["matched"] == 1 and rows[2]["distance_m"] == 5.0
+
+
+def test_route_forget_by_age_and_all(route_path, capsys):
+    rng = np.random.default_rng(13)
+    with ExperienceWriter.open(route_path) as w:
+        old, new = add(w, 1, rng), add(w, 2, rng)
+    conn = sqlite3.connect(route_path)
+    conn.execute("UPDATE experiences SET added_utc='2025-01-01T00:00:00+00:00' WHERE id=?", (old,))
+    conn.commit()
+    conn.close()
+    assert main(["route", "forget", str(route_path), "--older-than", "30"]) == 0
+    assert "dropped 1" in capsys.readouterr().out
+    with RouteMap.open(route_path) as route:
+        assert [e.id for e in route.experiences()] == [new]
+    assert main(["route", "forget", str(route_path), "--all-learned"]) == 0
+    assert "dropped 1" in capsys.readouterr().out
+    with RouteMap.open(route_path) as route:
+        assert route.experiences() == [] and len(route) == 8
+    assert verify(route_path).ok
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--older-than", "-3"], "--older-than must be a number of days >= 0"),
+    (["--older-than", "nan"], "--older-than must be a number of days >= 0"),
+    (["--older-than", "soon"], "invalid float value"),
+    ([], "one of the arguments --older-than --all-learned is required"),
+    (["--older-than", "3", "--all-learned"], "not allowed with argument"),
+])
+def test_route_forget_refuses_bad_input(route_path, capsys, argv, message):
+    try:
+        rc = main(["route", "forget", str(route_path), *argv])
+    except SystemExit as exc:  # argparse's own usage errors
+        rc = exc.code
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
+def test_route_commands_name_a_missing_route(tmp_path, capsys):
+    for action in (["experiences"], ["forget", "--all-learned"]):
+        assert main(["route", action[0], str(tmp_path / "nope.db"), *action[1:]]) == 2
+        assert "no such route file" in capsys.readouterr().err

@@ -277,6 +277,7 @@ class Config:
     lateral: "LateralConfig" = field(default_factory=lambda: LateralConfig())
     control: "ControlConfig" = field(default_factory=lambda: ControlConfig())
     safety: "SafetyConfig" = field(default_factory=lambda: SafetyConfig())
+    experiences: "ExperiencesConfig" = field(default_factory=lambda: ExperiencesConfig())
 
 
 # --- vehicle backends (tnr_air/vehicles/tello.py, tnr_air/vehicles/mavlink.py) ---------------------------------
@@ -728,3 +729,21 @@ class SafetyConfig:
         _check(0 <= self.low_battery_pct < 100, f"{key}.low_battery_pct", "must be in [0, 100)")
         for name in ("lost_land_after_s", "stale_land_after_s"):
             _check(getattr(self, name) is None or getattr(self, name) >= 0, f"{key}.{name}", "must be >= 0 (or null)")
+
+
+# --- routes that learn (tnr_air/route/learning.py, tnr_air/route/experiences.py; docs/route.md) ------------------
+
+@dataclass(frozen=True)
+class ExperiencesConfig:
+    """What a repeat adds to the route it flies: a new view of a node where the node's views match it weakly.
+    Scores are HoS similarity / the node's impostor level, as localize.*: 1 is what unrelated images score."""
+
+    learn: bool = True  # `tnr-air repeat` learns (`--no-learn` turns it off for one flight)
+    max_per_node: int = 3  # learned views kept per node besides the taught one (the least useful go first)
+    novelty_score: float = 3.0  # a frame is a new view when its best score against the node's views is below this
+    min_score: float = 1.6  # ... but not below this: a weaker match's shift to the taught view is not trusted
+
+    def validate(self, key: str) -> None:
+        _check(0 <= self.max_per_node <= 32, f"{key}.max_per_node", "must be in [0, 32]")
+        _check(self.min_score >= 1.0, f"{key}.min_score", "must be >= 1 (what unrelated images score)")
+        _check(self.novelty_score > self.min_score, f"{key}.novelty_score", "must exceed min_score")

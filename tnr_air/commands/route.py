@@ -1,5 +1,5 @@
-"""`tnr-air route info|verify|export|show|upgrade ROUTE`: look into a taught route file, or bring an older one up
-to date."""
+"""`tnr-air route info|verify|export|show|upgrade|experiences|forget ROUTE`: look into a taught route file, bring
+an older one up to date, list or drop what repeats have learned into it."""
 
 from __future__ import annotations
 
@@ -47,6 +47,22 @@ def register(subparsers) -> None:
     p.add_argument("route", type=Path)
     p.add_argument("--config", type=Path, help="platform config YAML (default: built-in defaults)")
     p.set_defaults(func=_upgrade)
+
+    p = sub.add_parser("experiences", help="what repeats have learned: views per node, when, conditions, matches",
+                       description="Lists the learned experiences of every node that has any: how many, when the "
+                                   "first and last were added, the conditions they were seen in (lighting, season, "
+                                   "brightness) and how often later repeats matched them. The taught view of each "
+                                   "node is not listed: it is always there.")
+    p.add_argument("route", type=Path)
+    p.add_argument("--json", action="store_true", help="every experience as a JSON list")
+    p.set_defaults(func=_experiences)
+
+    p = sub.add_parser("forget", help="drop learned experiences: by age, or all of them (the taught views stay)")
+    p.add_argument("route", type=Path)
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--older-than", type=float, metavar="DAYS", help="those added more than DAYS days ago")
+    which.add_argument("--all-learned", action="store_true", help="every learned experience")
+    p.set_defaults(func=_forget)
 
 
 def _fail(exc: Exception) -> int:
@@ -187,3 +203,62 @@ def _upgrade(args) -> int:
         return _fail(exc)
     print(done or f"{args.route}: up to date (schema {SCHEMA_VERSION}, route index stored)")
     return 0
+
+
+def _experiences(args) -> int:
+    import dataclasses
+
+    from tnr_air.route.store import RouteMap
+    from tnr_air.table import format_table
+
+    try:
+        with RouteMap.open(args.route) as route:
+            learned, distances, version = route.experiences(), route.distances, route.version
+    except RouteError as exc:
+        return _fail(exc)
+    if args.json:
+        print(json.dumps([dataclasses.asdict(e) | {"distance_m": float(distances[e.node])} for e in learned],
+                         indent=2))
+        return 0
+    if not learned:
+        print(f"{args.route}: no learned experiences"
+              + (f" (schema {version}: a repeat that learns, or `tnr-air route upgrade`, adds the table)"
+                 if version < 3 else " (only the taught views)"))
+        return 0
+    rows = []
+    for node in sorted({e.node for e in learned}):
+        views = [e for e in learned if e.node == node]
+        labels = sorted({str(e.conditions[k]) for e in views for k in ("season", "lighting") if k in e.conditions})
+        rows.append({"node": node, "distance": float(distances[node]), "count": len(views),
+                     "first": min(e.added_utc for e in views)[:16].replace("T", " "),
+                     "last": max(e.added_utc for e in views)[:16].replace("T", " "),
+                     "conditions": ", ".join(labels) or "-",
+                     "brightness": " / ".join(f"{e.brightness:.0f}" for e in views),
+                     "matched": sum(e.matched for e in views),
+                     "ids": " ".join(str(e.id) for e in views)})
+    print(format_table(rows, [("node", "node", None), ("distance", "at m", ".1f"), ("count", "learned", None),
+                              ("first", "first added (UTC)", None), ("last", "last added (UTC)", None),
+                              ("conditions", "conditions", None), ("brightness", "brightness", None),
+                              ("matched", "matched", None), ("ids", "ids", None)]))
+    print(f"{len(learned)} learned experience(s) at {len(rows)} of {len(distances)} nodes; "
+          f"{len({e.flight for e in learned})} flight(s)")
+    return 0
+
+
+def _forget(args) -> int:
+    import math
+
+    from tnr_air.route.experiences import ExperienceWriter
+
+    if args.older_than is not None and not (math.isfinite(args.older_than) and args.older_than >= 0):
+        print(f"tnr-air: error: --older-than must be a number of days >= 0, got {args.older_than:g}", file=sys.stderr)
+        return 2
+    try:
+        with ExperienceWriter.open(args.route) as writer:
+            dropped = writer.forget(older_than_days=args.older_than, all_learned=args.all_learned)
+    except RouteError as exc:
+        return _fail(exc)
+    which = "every learned experience" if args.all_learned else f"experiences added over {args.older_than:g} days ago"
+    print(f"{args.route}: dropped {dropped} ({which}); the taught views stay")
+    return 0
+
