@@ -44,6 +44,8 @@ def short_taught_route(tmp_path_factory):
     base = load_scenario("default")
     scenario = dataclasses.replace(base, route=base.route[:3], control_period_s=0.1)
     cfg = sim_config(scenario)
+    # the tests that share this route only read it: their repeats learn nothing into it (tests of learning copy it)
+    cfg = dataclasses.replace(cfg, experiences=dataclasses.replace(cfg.experiences, learn=False))
     path = tmp_path_factory.mktemp("short_route") / "route.db"
     xy, info = teach_route(scenario, cfg, path)
     return scenario, cfg, path, xy, info

@@ -83,6 +83,10 @@ def test_the_cli_repeat_in_the_curved_world_goes_nowhere_and_fails(default_route
     started at take-off lands the vehicle on time."""
     rc, out, steps = _cli_repeat_in_the_curved_world(default_route, tmp_path, capsys)
     assert rc == 1 and "stopped:" in out and "completed" not in out, out
+    # the flight learned (the default), but nothing from a place that is not the route
+    assert "learned: 0 new experience(s)" in out and not any(s["learned"] == "added" for s in steps)
+    with RouteMap.open(default_route[1]) as route:
+        assert route.experiences() == []
     # no place on the route claimed where the vehicle never was
     assert re.search(r"position on the [\d.]+ m route not known \((lost|initialising)\)", out), out
     assert not any(s["confirmed"] for s in steps)

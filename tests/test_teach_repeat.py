@@ -112,7 +112,7 @@ def test_cli_repeat_reverse_flies_the_route_back_to_its_start(taught, short_scen
     scenario_file.write_text(yaml.safe_dump(json.loads(json.dumps(to_dict(short_scenario)))))
     log = tmp_path / "back.mcap"
     rc = main(["repeat", "--vehicle", "sim", "--scenario", str(scenario_file), "--route", str(path), "--reverse",
-               "--start", "end", "--log", str(log), "--max-seconds", "90"])
+               "--start", "end", "--log", str(log), "--max-seconds", "90", "--no-learn"])  # the route is shared
     assert rc == 0
     steps = read_flight_log(log)["steps"]
     assert all(s["reverse"] for s in steps)

@@ -35,8 +35,10 @@ from tnr_air.localize.lateral import LateralEstimate, LateralEstimator, known_ve
 from tnr_air.localize.localizer import Localizer
 from tnr_air.localize.particle_filter import LocalizationMode
 from tnr_air.odometry import create_odometry
-from tnr_air.route import RouteMap, RouteMetadata
+from tnr_air.route import RouteError, RouteMap, RouteMetadata
 from tnr_air.route.inspection import require_repeatable
+from tnr_air.route.learning import Learner, known_conditions
+from tnr_air.route.metadata import utc_now
 from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
 from tnr_air.vehicles.base import Vehicle
@@ -109,6 +111,9 @@ class StepInfo:
     lateral_every: int = 1  # the lateral offset is fitted on one frame in this many (more on a slow computer)
     global_search: bool = False  # this frame ran stage 1 over the whole route (not yet TRACKING)
     beside_ms: dict = field(default_factory=dict)  # work beside the loop's own (the lateral fit in its thread)
+    experience: int = 0  # the view of the node that matched (0: the taught view; tnr_air/route/experiences.py)
+    learned: Optional[str] = None  # "added" (a new experience of the node) or "matched" (a view matched well)
+    learned_experience: Optional[int] = None  # the experience added, or the view matched
 
     def record(self) -> dict:
         c = self.command
@@ -122,6 +127,8 @@ class StepInfo:
                 "frame_age_s": self.frame_age_s, "lateral_frame_age_s": self.lateral_frame_age_s,
                 "lateral_every": self.lateral_every,
                 "global_search": self.global_search, "beside_ms": self.beside_ms,
+                "experience": self.experience, "learned": self.learned,
+                "learned_experience": self.learned_experience,
                 **lateral_record(self.lateral)}
 
 
@@ -151,6 +158,10 @@ class RepeatResult:
     signal: Optional[int] = None  # the signal (2: Ctrl-C, 15: SIGTERM, 1: SIGHUP) that stopped the flight
     pilot: bool = False  # the pilot took over (RC override, or the console's PILOT TAKES OVER)
     final_mode: str = "tracking"  # the localisation mode at the end (LocalizationMode's value)
+    learning: bool = False  # the flight learned into its route
+    experiences_added: int = 0  # new experiences kept in the route (0 when the flight's outcome dropped them)
+    experiences_dropped: int = 0  # added while flying, then dropped (a lost fix, or the flight did not complete)
+    experiences_matched: int = 0  # nodes passed where an existing view matched well
 
     def where(self) -> str:
         """Where on the route the flight ended, as the stop line says it."""
@@ -335,7 +346,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
            takeoff: bool = True, max_seconds: Optional[float] = None, period_s: float = 0.05,
            backend: str = "sim", rng: Optional[np.random.Generator] = None,
            on_step: Optional[Callable[[StepInfo], None]] = None, requests=None, reverse: bool = False,
-           start_on_switch: bool = False) -> RepeatResult:
+           start_on_switch: bool = False, learn: Optional[bool] = None) -> RepeatResult:
     """Repeat `route` on a connected `vehicle`. Stops at the end of the route, on a terminal safety action
     (land, hand back, pilot override), on Ctrl-C (hover, land) or after `max_seconds`. `reverse`: fly the route
     back to its start from wherever the vehicle is on it (its end is then the route's start).
@@ -345,7 +356,10 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     flies the route to its start; `done(request, outcome)` reports what the vehicle did.
 
     `start_on_switch` (MAVLink): instead of taking off, wait until the pilot, flying by hand, selects
-    GUIDED/OFFBOARD or raises `mavlink.start_channel`; the pilot-override rules apply from then on."""
+    GUIDED/OFFBOARD or raises `mavlink.start_channel`; the pilot-override rules apply from then on.
+
+    `learn` (default `experiences.learn`): add new views of the nodes passed at a confirmed fix to the route,
+    kept only when the flight reaches the end of the route (tnr_air/route/learning.py)."""
     require_repeatable(route)
     extractor = create_extractor(cfg.features)
     route.check_compatible(RouteMetadata.from_setup(cfg, extractor))
@@ -366,6 +380,9 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     odometry = create_odometry(cfg.odometry)
     clock = loop.clock
     flight_log = FlightLogWriter(log_path) if log_path else None
+    learn = cfg.experiences.learn if learn is None else learn
+    learner = Learner.open(route, localizer.recognizer, cfg.experiences,
+                           Path(log_path).name if log_path else f"repeat {utc_now()}") if learn else None
     if flight_log:
         flight_log.route(route.distances, route.poses()[:, :2])
 
@@ -375,7 +392,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     last_seq = None
     prev_odo = None
     reason, completed = "", False
-    match_sim, dx, dy, n_cand = 0.0, None, None, 0
+    match_sim, dx, dy, n_cand, viewed = 0.0, None, None, 0, 0
     true_path = []
     last_action: Optional[SafetyAction] = None
     acted_on = None  # the console request pending when the flight ended
@@ -416,6 +433,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 est, m = located.estimate, located.match
                 n_cand = len(located.matches)
                 match_sim, dx, dy = (m.similarity, m.dx, m.dy) if m is not None else (0.0, None, None)
+                viewed = int(getattr(m, "experience", 0)) if m is not None else 0
                 stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": located.recognize_ms,
                             "filter": located.filter_ms}
             else:
@@ -462,6 +480,12 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             true_pose = (truth.x_m, truth.y_m, truth.z_m, truth.yaw_rad) if truth is not None else None
             if true_pose is not None:
                 true_path.append(true_pose[:2])
+            event = None
+            if learner is not None and new_frame:
+                t5 = time.perf_counter()
+                event = learner.step(est, m, feats, frame.image, lat.offset_m if lat is not None and lat.usable
+                                     else None, lambda: known_conditions(vehicle, frame.image))
+                stage_ms["learn"] = 1e3 * (time.perf_counter() - t5)
             info = StepInfo(now - t_start, est.mode.value, est.distance_m, est.confidence, est.node_index,
                             match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
                             decision.clamped, n_cand, stage_ms, tel.battery_pct, tel.altitude_m, tel.link_ok,
@@ -469,7 +493,9 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                             est.confirmed, now - frame.stamp if frame is not None else None,
                             lateral.age_s(now) if lateral is not None and lat is not None and lat.usable else None,
                             lateral.every if lateral is not None else 1, new_frame and located.global_search,
-                            {"lateral fit": lateral.fit_ms} if lateral is not None and lateral.fit_ms else {})
+                            {"lateral fit": lateral.fit_ms} if lateral is not None and lateral.fit_ms else {},
+                            experience=viewed, learned=event.what if event else None,
+                            learned_experience=event.experience if event else None)
             loop.count_tick()
             if flight_log:
                 jpeg = None
@@ -516,7 +542,14 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             flight_log.close()
         if lateral is not None:
             lateral.close()
-    final = pf.estimate()
+        final = pf.estimate()
+        if learner is not None:  # kept only from a flight that reached the end of the route, knowing where it was
+            try:
+                learner.finish(keep=completed and final.mode is LocalizationMode.TRACKING)
+            except RouteError as exc:  # the route stays as it was; the pending rows go at the next open
+                log.warning("repeat: could not finish learning: %s", exc)
     return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
                         float(final.distance_m), route_length, true_path, reverse, turned_back_at,
-                        stopped_by, last_action is SafetyAction.PILOT, final.mode.value)
+                        stopped_by, last_action is SafetyAction.PILOT, final.mode.value, learner is not None,
+                        len(learner.added) if learner else 0, learner.dropped if learner else 0,
+                        len(learner.matched) if learner else 0)

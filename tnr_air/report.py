@@ -95,6 +95,15 @@ def log_report(log_path: Path, out_dir: Path, data: dict | None = None) -> list[
         progress = PathProgress(PathRef(np.array(data["route"]["xy_m"])))
         axes[0].plot(t, [progress.update(p[:2]) for p in truth], "k-", alpha=0.4, lw=2,
                      label="true (along the taught nodes, step by step)")
+    # where along the route the flight learned (experiences added) and where a learned view matched
+    added = [s for s in steps if s.get("learned") == "added"]
+    if added:
+        axes[0].plot([s["t_s"] for s in added], [s["distance_m"] for s in added], "^", color="tab:red", ms=6,
+                     label=f"experience added ({len(added)})")
+    matched = [s for s in steps if (s.get("experience") or 0) > 0]
+    if matched:
+        axes[0].plot([s["t_s"] for s in matched], [s["distance_m"] for s in matched], ".", color="tab:purple",
+                     ms=3, label="a learned view matched")
     axes[0].set_ylabel("along route (m)")
     axes[0].legend(fontsize=8)
     axes[1].plot(t, col("confidence"), color="tab:green")
@@ -142,3 +151,24 @@ def lateral_summary(steps: list[dict]) -> str:
     return (f"lateral offset: measured in {100 * len(measured) / len(frames):.0f}% of {len(frames)} steps, steered by "
             f"in {100 * len(usable) / len(frames):.0f}%; |offset| median {100 * np.median(offset):.1f} cm, max "
             f"{100 * offset.max():.1f} cm; std median {100 * np.median(std):.1f} cm")
+
+
+def experiences_summary(steps: list[dict]) -> str:
+    """One line on what the flight learned and which views it matched (tnr_air/route/learning.py)."""
+    if not any("experience" in s for s in steps):
+        return "experiences: not in this log (a log from before routes learned)"
+    added = [s for s in steps if s.get("learned") == "added"]
+    frames = [s for s in steps if s.get("confirmed") and s.get("dx_px") is not None]
+    learned_view = [s for s in frames if (s.get("experience") or 0) > 0]
+    where = ", ".join(f"{s['distance_m']:.1f}" for s in added[:12]) + (" ..." if len(added) > 12 else "")
+    passes = [s for s in steps if s.get("learned") == "matched"]
+    line = (f"experiences: {len(added)} added while flying" + (f" at {where} m" if added else "")
+            + (" (kept only if the flight completed)" if added else "")
+            + f"; {len(passes)} node(s) passed matched an existing view well, "
+              f"{sum((s.get('learned_experience') or 0) > 0 for s in passes)} of them a learned one")
+    if frames:
+        views = sorted({s["experience"] for s in learned_view})
+        line += (f"; a learned view matched in {100 * len(learned_view) / len(frames):.0f}% of {len(frames)} "
+                 f"confirmed frames" + (f" (ids {' '.join(map(str, views[:12]))})" if views else ""))
+    return line
+

@@ -66,7 +66,7 @@ def run(args) -> int:
 
 def run_report(args) -> int:
     from tnr_air.flightlog import read_flight_log
-    from tnr_air.report import lateral_summary, log_report
+    from tnr_air.report import experiences_summary, lateral_summary, log_report
 
     data = read_flight_log(args.log)
     if data["ended"]:  # a crash's log: what it holds is the flight up to there
@@ -74,4 +74,5 @@ def run_report(args) -> int:
     for p in log_report(args.log, args.out or args.log.parent, data):
         print(f"wrote {p}")
     print(lateral_summary(data["steps"]))
+    print(experiences_summary(data["steps"]))
     return 0

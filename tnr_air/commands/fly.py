@@ -52,6 +52,9 @@ def register(sub) -> None:
                    help="fly the route back to its start from where the vehicle is (the end, or anywhere along it): "
                         "a multirotor flies tail first with the camera facing the taught way")
     r.add_argument("--log", type=Path, help="flight log (MCAP; default: ROUTE with .repeat-TIME.mcap)")
+    r.add_argument("--no-learn", dest="learn", action="store_false", default=None,
+                   help="add nothing to the route on this flight (by default a flight that completes keeps new "
+                        "views of the nodes it passed; config experiences.learn: false turns it off for good)")
     r.set_defaults(func=run_repeat)
 
 
@@ -189,7 +192,8 @@ def run_repeat(args) -> int:
         side = f"{100 * lat.offset_m:+5.0f}+-{100 * lat.std_m:<3.0f}cm" if known else "     -      "
         _status(f"{'back ' if i.reverse else ''}{i.mode:12s} {i.distance_m:6.1f} m conf {i.confidence:.2f} "
                 f"node {i.node:4d} dx {dx} dy {dy} side {side} fwd {c.forward_m_s:+.2f} right {c.right_m_s:+.2f} "
-                f"yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} {i.action}"
+                f"yaw {c.yaw_rate_rad_s:+.2f} down {c.down_m_s:+.2f} view {i.experience:<3d} {i.action}"
+                + (f" ({i.learned} {i.learned_experience})" if i.learned else "")
                 + (f" (slow computer: side fitted on 1 frame in {i.lateral_every})" if i.lateral_every > 1 else ""))
 
     from tnr_air.commands.console import open_console
@@ -222,7 +226,7 @@ def run_repeat(args) -> int:
                 console.show_route(route)
             result = repeat(vehicle, cfg, route, log_path=log_path, max_seconds=args.max_seconds,
                             backend=args.vehicle, on_step=on_step, requests=requests, reverse=args.reverse,
-                            start_on_switch=args.start_on_switch)
+                            start_on_switch=args.start_on_switch, learn=args.learn)
             if console is not None:
                 console.ended(result.reason)
     finally:
@@ -232,5 +236,10 @@ def run_repeat(args) -> int:
     print(f"\n{'completed' if result.completed else 'stopped'}: {result.reason}; {where}"
           f"{result.where()}, {result.loop_hz:.1f} Hz; log {log_path}",
           flush=True)
+    if result.learning:
+        print(f"learned: {result.experiences_added} new experience(s) kept in {args.route}"
+              + (f", {result.experiences_dropped} dropped (the flight did not end at the route's end, tracking, "
+                 "or its fix was lost)" if result.experiences_dropped else "")
+              + f"; an existing view matched well at {result.experiences_matched} node(s)", flush=True)
     return result.exit_code
 

@@ -1,0 +1,148 @@
+"""Learning in the repeat loop: when a new view of a node is added to the route, and when a flight's views are kept.
+
+At a confirmed fix (TRACKING on a fix that has held over localize.confirm_distance_m, what repeat already steers
+by), the first frame within PASS_WINDOW_M of a node decides for that node, once per flight:
+- its best score against the node's views (similarity / impostor level) at or above experiences.novelty_score:
+  the view that matched is noted (its match count is what the bound keeps useful views by);
+- below it, but at or above experiences.min_score: the frame is added as a new experience, with the shift to the
+  taught view the loop steers by (the match's dx, dy, composed through the matched view), the lateral offset,
+  the brightness and what is known of the conditions; a weaker match is not trusted for its shift, and the next
+  frame within the window is tried instead.
+Nothing is learned while unconfirmed or lost. The flight's experiences are pending (readers do not see them)
+until its end: kept when it reached the end of the route while tracking, deleted otherwise (a wrong-place repeat
+never confirms a fix; a fix that is lost mid-flight drops what the flight learned so far, as the flight was then
+not where it thought). A killed flight's pending rows are deleted by the next writer.
+"""
+
+from __future__ import annotations
+
+import datetime
+import logging
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from tnr_air.config import ExperiencesConfig
+from tnr_air.features.base import Features
+from tnr_air.localize.particle_filter import Estimate, LocalizationMode
+from tnr_air.route.errors import RouteError
+from tnr_air.route.experiences import ExperienceWriter
+from tnr_air.vpr.global_descriptor import pooled_descriptor
+
+log = logging.getLogger(__name__)
+
+PASS_WINDOW_M = 0.3  # a frame decides for a node when the estimate is this close to it
+
+
+@dataclass(frozen=True)
+class LearnEvent:
+    what: str  # "added" (a new experience) or "matched" (an existing view matched well)
+    node: int
+    experience: int  # the id added, or the view matched (0: the taught view)
+    score: float
+
+
+def known_conditions(vehicle, image_rgb: np.ndarray) -> dict:
+    """What is known of the light and the season when a frame is learned: the image's contrast, the UTC hour,
+    and the simulator's lighting and season where the vehicle is simulated."""
+    grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY)
+    out = {"contrast": round(float(grey.std()), 1), "hour_utc": datetime.datetime.now(datetime.timezone.utc).hour}
+    lighting = getattr(getattr(vehicle, "lighting", None), "condition", None)
+    season = getattr(getattr(getattr(vehicle, "scenario", None), "scene", None), "season", None)
+    if isinstance(lighting, str):
+        out["lighting"] = lighting
+    if isinstance(season, str):
+        out["season"] = season
+    return out
+
+
+class Learner:
+    """One flight's learning into its route (see the module's docstring). `open` returns None, with a warning,
+    where the route cannot be written (the flight then flies without learning)."""
+
+    def __init__(self, writer: ExperienceWriter, cfg: ExperiencesConfig, route, recognizer, flight: str):
+        self.writer = writer
+        self.cfg = cfg
+        self.flight = flight
+        self.route = route
+        self.recognizer = recognizer  # its HoS and impostor levels score a frame against the node's other views
+        self._d = np.asarray(route.distances, float)
+        self._views: dict[int, list[int]] = {}  # node -> its learned experiences' ids (from earlier flights)
+        for e in route.experiences():
+            self._views.setdefault(e.node, []).append(e.id)
+        self._decided: set[int] = set()
+        self.added: list[LearnEvent] = []  # of this flight, pending
+        self.matched: list[LearnEvent] = []
+        self.dropped = 0  # added, then dropped when the fix was lost
+
+    @classmethod
+    def open(cls, route, recognizer, cfg: ExperiencesConfig, flight: str) -> Optional["Learner"]:
+        """For an open RouteMap and the localiser's PlaceRecognizer."""
+        try:
+            writer = ExperienceWriter.open(route.path, cfg.max_per_node)
+        except RouteError as exc:
+            log.warning("repeat: not learning on this flight: %s", exc)
+            return None
+        return cls(writer, cfg, route, recognizer, flight)
+
+    def step(self, est: Estimate, match, features: Features, image_rgb: np.ndarray, lateral_m: Optional[float],
+             conditions) -> Optional[LearnEvent]:
+        """This frame's part in learning; `conditions` is called only when a frame is added."""
+        if est.mode is not LocalizationMode.TRACKING or not est.confirmed:
+            if est.mode is LocalizationMode.LOST and self.added:
+                self._drop("the fix was lost")
+            return None
+        node = est.node_index
+        if match is None or match.dx is None or match.node != node or node in self._decided \
+                or abs(est.distance_m - self._d[node]) > PASS_WINDOW_M:
+            return None
+        score, view = float(match.score), int(getattr(match, "experience", 0))
+        if score < self.cfg.novelty_score:  # the localiser compares one or two views: score the node's others
+            score, view = max([(score, view), *self._other_views(node, features, view)])
+        if score >= self.cfg.novelty_score:
+            self._decided.add(node)
+            self.writer.note_match(view)
+            event = LearnEvent("matched", node, view, score)
+            self.matched.append(event)
+            return event
+        if score < self.cfg.min_score:
+            return None
+        self._decided.add(node)
+        exp_id = self.writer.add(node, features, pooled_descriptor(features), image_rgb[:, :, ::-1],
+                                 dx_px=float(match.dx), dy_px=float(match.dy), lateral_m=lateral_m,
+                                 similarity=score, brightness=float(image_rgb.mean()), conditions=conditions(),
+                                 flight=self.flight, pending=True)
+        event = LearnEvent("added", node, exp_id, score)
+        self.added.append(event)
+        return event
+
+    def _other_views(self, node: int, features: Features, matched: int) -> list[tuple[float, int]]:
+        """(score, id) of the frame against each learned view of `node` but `matched`."""
+        ids = [i for i in self._views.get(node, []) if i != matched]
+        if not ids or not len(features):
+            return []
+        level = self.recognizer.impostor_level(node)
+        results = self.recognizer.hos.compare(features, [self.route.experience_features(i) for i in ids])
+        return [(r.similarity / level, i) for r, i in zip(results, ids)]
+
+    def finish(self, keep: bool) -> int:
+        """The flight is over: keep its experiences (it reached the end of the route while tracking) or drop them;
+        returns how many were kept. Closes the writer."""
+        try:
+            kept = self.writer.finish_flight(self.flight, keep)
+        finally:
+            self.writer.close()
+        if self.added:
+            log.info("repeat: %s %d new experience(s) of this flight", "kept" if keep else "dropped", len(self.added))
+        if not keep:
+            self.dropped += len(self.added)
+            self.added = []
+        return kept
+
+    def _drop(self, why: str) -> None:
+        self.writer.finish_flight(self.flight, keep=False)
+        log.info("repeat: %s: dropped the %d experience(s) this flight had learned", why, len(self.added))
+        self.dropped += len(self.added)
+        self.added = []
