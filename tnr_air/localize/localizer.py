@@ -9,7 +9,8 @@ The repeat loop (tnr_air/repeat.py) and `tnr-air eval localize` (tnr_air/eval/lo
   images score against it): similarity / level is about 1 for an image unrelated to the node, far above 1 at its
   own place;
 - the shift to steer by is the one against the estimate's node, compared on its own when the search did not
-  include it.
+  include it; with experiences it is against the node's best view, composed to the taught view
+  (`PlaceMatch.dx`, `.experience` says which view; tnr_air/vpr/recognizer.py).
 """
 
 from __future__ import annotations
@@ -51,8 +52,10 @@ class Localizer:
         from tnr_air.route.upgrade import index_for_repeat
 
         levels, vlad = index_for_repeat(route, cfg)
+        # a route that learned holds experiences of its nodes (tnr_air/route/); an older one holds none
+        experiences = route if callable(getattr(route, "experience_globals", None)) else None
         recognizer = PlaceRecognizer(route, cfg.vpr, cfg.hos.for_extractor(cfg.features.extractor),
-                                     impostor_levels=levels, vlad=vlad)
+                                     impostor_levels=levels, vlad=vlad, experiences=experiences)
         if levels is None:
             recognizer.impostor_levels()
         if cfg.vpr.global_descriptor == "vlad" and vlad is None:

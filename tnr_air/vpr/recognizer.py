@@ -13,6 +13,15 @@ time the node is compared, then cached. Images of generic texture (foliage, grav
 this keeps them from outranking the true place (on grief-seasons recall@1 over all places goes from 0.64 to
 0.70). The score is also what the particle filter takes: about 1 for an image unrelated to the node, well above
 1 for the node's own place, on any route and in any light, so it is absolute evidence, not only a ranking.
+
+Experiences (tnr_air/vpr/views.py): a node may have learned views besides its taught one. Stage 1 then searches
+every view's global descriptor, and a node's stage-1 similarity is its best view's. Stage 2 compares each
+candidate node against one or two of its views: the one whose global descriptor is nearest the
+query's and the one that matched the node last (the same one, mostly: then one comparison), never all of them.
+The node's match is its best view's; its `dx`, `dy` are composed to the taught view (the view's own shift plus
+the view's stored shift to the taught one), `view_dx`, `view_dy` are against the view itself. A learned view is
+scored against the node's impostor level (docs/repeat.md gives the measurement behind it). A route without
+experiences gives exactly the matches it gave before.
 """
 
 from __future__ import annotations
@@ -27,7 +36,9 @@ from tnr_air.features.base import Features
 from tnr_air.vpr.global_descriptor import pooled_descriptor
 from tnr_air.vpr.hos import HistogramOfShifts, PaddedFeatures
 from tnr_air.vpr.index import GlobalIndex
+from tnr_air.vpr.views import TAUGHT, ExperienceSource, ViewCache, compose
 from tnr_air.vpr.vlad import learn_vocabulary, vlad_descriptor
+
 
 
 class PlaceDatabase(Protocol):
@@ -66,16 +77,21 @@ class PlaceMatch:
     n_matches: int
     stage1_similarity: Optional[float]  # cosine of the global descriptors; None when stage 1 was skipped
     score: float = 0.0  # what stage 2 ranks by: similarity / the node's impostor level (raw similarity without levels)
+    experience: int = TAUGHT  # the view matched: 0 the taught view, else the learned experience's id
+    view_dx: Optional[float] = None  # pixels, against the matched view itself (= dx for the taught view)
+    view_dy: Optional[float] = None
 
 
 class PlaceRecognizer:
     def __init__(self, database: PlaceDatabase, vpr: VprConfig | None = None, hos: HosConfig | None = None,
                  device: str = "cpu", impostor_levels: Optional[Sequence[float]] = None,
-                 vlad: Optional[tuple[np.ndarray, np.ndarray]] = None):
+                 vlad: Optional[tuple[np.ndarray, np.ndarray]] = None,
+                 experiences: Optional[ExperienceSource] = None):
         """`impostor_levels`: every node's level, made beforehand with the same settings (a route stores them);
         without them each level is computed the first time its node is compared. `vlad`: the vocabulary and
         every node's VLAD vector, made beforehand (a route stores them); without them they are made from the
-        map's features on the first global search."""
+        map's features on the first global search. `experiences`: the nodes' learned views (a route's, or an
+        ExperienceList); None or empty: every node has its taught view only."""
         self.db = database
         self.cfg = vpr or VprConfig()
         self.hos = HistogramOfShifts(hos or HosConfig(), device=device)
@@ -83,6 +99,10 @@ class PlaceRecognizer:
         self._index: Optional[GlobalIndex] = None
         self._vlad = vlad
         self._impostor: dict[int, float] = {}
+        self.views = ViewCache(experiences, len(database))
+        self._view_rows: Optional[tuple[np.ndarray, np.ndarray]] = None  # stage-1 row -> (node, view id)
+        self._view_vectors: dict[int, np.ndarray] = {}  # learned view id -> its stage-1 vector
+        self._last_view: dict[int, int] = {}  # node -> the view that matched it last
         if impostor_levels is not None:
             if len(impostor_levels) != len(database):
                 raise ValueError(f"{len(impostor_levels)} impostor levels for {len(database)} nodes")
@@ -92,8 +112,28 @@ class PlaceRecognizer:
     def index(self) -> GlobalIndex:
         if self._index is None:  # built on first global search: tracking-only use never pays for it
             nodes = self.vlad()[1] if self.cfg.global_descriptor == "vlad" else self.db.global_descriptors()
+            rows_node, rows_view = np.arange(len(nodes)), np.full(len(nodes), TAUGHT)
+            learned = self._learned_vectors(nodes.shape[1] if nodes.ndim == 2 else 0)
+            if learned:
+                ids = sorted(learned)
+                nodes = np.concatenate([np.asarray(nodes, np.float32), np.stack([learned[i] for i in ids])])
+                rows_node = np.concatenate([rows_node, [int(self.views.info[i].node) for i in ids]])
+                rows_view = np.concatenate([rows_view, ids])
+            self._view_rows = rows_node, rows_view
             self._index = GlobalIndex(nodes, self.cfg.exact_search_max)
         return self._index
+
+    def _learned_vectors(self, dim: int) -> dict[int, np.ndarray]:
+        """Every learned view's stage-1 vector: the stored one where it has the index's dimension (made with
+        the same descriptor), else described from the view's features."""
+        if not self._view_vectors and len(self.views):
+            ids, _, vectors = self.views.source.experience_globals()
+            stored = {int(i): v for i, v in zip(ids, vectors)} if len(ids) and vectors.shape[1] == dim else {}
+            for exp_id in self.views.info:
+                vec = stored.get(exp_id)
+                self._view_vectors[exp_id] = np.asarray(
+                    vec if vec is not None else self.describe(self.views.features(exp_id)), np.float32)
+        return self._view_vectors
 
     def vlad(self) -> tuple[np.ndarray, np.ndarray]:
         """(vocabulary (W, D), every node's VLAD vector (N, W * D)), made from the map's features if not given."""
@@ -116,21 +156,58 @@ class PlaceRecognizer:
         if n == 0:
             return []
         stage1: dict[int, float] = {}
+        described = None
+        k = top_k or self.cfg.top_k
         if candidates is None:
-            idx, sims = self.index.search(self.describe(query), top_k or self.cfg.top_k)
-            nodes = [int(i) for i in idx]
-            stage1 = dict(zip(nodes, map(float, sims)))
+            described = self.describe(query)
+            index = self.index
+            rows_node, rows_view = self._view_rows
+            if len(self.views) == 0:
+                idx, sims = index.search(described, k)
+                nodes = [int(i) for i in idx]
+                stage1 = dict(zip(nodes, map(float, sims)))
+            else:  # rows are views: a node's stage-1 similarity is its best view's, k distinct nodes kept
+                idx, sims = index.search(described, k * (1 + max(map(len, self.views.of_node.values()))))
+                for row, sim in zip(idx, sims):
+                    node = int(rows_node[row])
+                    if node not in stage1 and len(stage1) < k:
+                        stage1[node] = float(sim)
+                nodes = list(stage1)
         else:
             nodes = sorted({int(c) for c in candidates if 0 <= int(c) < n})
         if not nodes:
             return []
-        refs = PaddedFeatures.stack([self.db.features(i) for i in nodes], dim=query.dim if len(query) else None,
+        if described is None and any(node in self.views.of_node for node in nodes):
+            described = self.describe(query)  # picks the views to compare
+        pairs = [(node, view) for node in nodes for view in self._views_to_compare(node, described)]
+        refs = PaddedFeatures.stack([self.db.features(node) if view == TAUGHT else self.views.features(view)
+                                     for node, view in pairs], dim=query.dim if len(query) else None,
                                     device=self.device)
-        results = self.hos.compare(query, refs)
-        matches = [PlaceMatch(node, r.similarity, r.dx, r.dy, r.n_matches, stage1.get(node),
-                              r.similarity / self.impostor_level(node)) for node, r in zip(nodes, results)]
+        best: dict[int, PlaceMatch] = {}
+        for (node, view), r in zip(pairs, self.hos.compare(query, refs)):
+            score = r.similarity / self.impostor_level(node)
+            if node in best and best[node].score >= score:
+                continue
+            to_dx, to_dy = self.views.shift_to_taught(view)
+            best[node] = PlaceMatch(node, r.similarity, compose(r.dx, to_dx), compose(r.dy, to_dy), r.n_matches,
+                                    stage1.get(node), score, view, r.dx, r.dy)
+        matches = [best[node] for node in nodes]
+        if len(self.views):
+            self._last_view.update((m.node, m.experience) for m in matches if m.similarity > 0)
         matches.sort(key=lambda m: (-m.score, -(m.stage1_similarity or 0.0), m.node))
         return matches
+
+    def _views_to_compare(self, node: int, described: Optional[np.ndarray]) -> list[int]:
+        """The node's views stage 2 compares: the one whose global descriptor is nearest the query's and the one
+        that matched the node last (the taught view before any match), one comparison when they are the same."""
+        views = self.views.views(node)
+        if len(views) == 1:
+            return views
+        index = self.index  # builds the learned views' vectors
+        vectors = [index.descriptors[node]] + [self._view_vectors[v] for v in views[1:]]
+        ranked = [views[i] for i in np.argsort(-(np.stack(vectors) @ described), kind="stable")]
+        last = self._last_view.get(node, TAUGHT)
+        return ranked[:1] + ([last] if last in views and last != ranked[0] else [])
 
     def impostor_level(self, node: int) -> float:
         """The node's mean HoS similarity to up to `impostor_samples` map images more than `impostor_gap` nodes
