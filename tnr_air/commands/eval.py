@@ -1,4 +1,5 @@
-"""`tnr-air eval shift|vpr`: shift accuracy and place recognition on teach/repeat image sets."""
+"""`tnr-air eval shift|vpr|localize|experiences`: shift accuracy, place recognition and localisation on teach/repeat
+image sets, and a route that learns on sessions of the same places."""
 
 from __future__ import annotations
 
@@ -76,6 +77,20 @@ def register(sub) -> None:
                     help="the repeat images are not of the route: no truth, and every TRACKING frame is false")
     _common(pl)
     pl.set_defaults(func=run_localize)
+
+    pe = esub.add_parser(
+        "experiences", help="a route that learns, on image sessions of the same places in time order",
+        description="Teaches the first session; evaluates each later one (dx error against the truth relative to "
+                    "the first, place recognition with 10 places or more) and then learns from it, as the repeat "
+                    "does (new views added with the shift the system estimated), side by side with the "
+                    "taught-only route. Sessions are index-aligned (same file name = same place), each later one "
+                    "with displacements.txt relative to the first.")
+    pe.add_argument("--sessions", type=Path, nargs="+", required=True, metavar="DIR",
+                    help="session directories in time order (at least 2; the first is taught)")
+    pe.add_argument("--max-per-node", type=int, metavar="N",
+                    help="learned views kept per node (default: the config's experiences.max_per_node, else 3)")
+    _common(pe)
+    pe.set_defaults(func=run_experiences)
 
 
 def _config(args):
@@ -175,4 +190,29 @@ def run_localize(args) -> int:
             path = args.plot if len(runs) == 1 else args.plot.with_name(f"{args.plot.stem}_{name}{args.plot.suffix}")
             title = f"Localisation: {args.repeat.name} along {args.teach.name} ({name})"
             print(f"wrote {plot_localize(extractor_runs, path, title)}")
+    return 0
+
+
+def run_experiences(args) -> int:
+    from tnr_air.config import ConfigError
+    from tnr_air.eval.experiences_eval import EXPERIENCES_COLUMNS, evaluate_experiences
+    from tnr_air.progress import bar
+
+    cfg = _config(args)
+    if args.extractor and len(args.extractor) > 1:
+        raise ConfigError("eval experiences evaluates one extractor at a time (one --extractor)")
+    if args.extractor:
+        from tnr_air.eval.shift_eval import _config_for
+
+        cfg = _config_for(cfg, args.extractor[0])
+    if args.max_per_node is not None and args.max_per_node < 0:
+        raise ConfigError(f"--max-per-node must be >= 0, got {args.max_per_node}")
+    results: list = []
+    rows = evaluate_experiences(cfg, args.sessions, progress=bar, results=results, max_per_node=args.max_per_node)
+    _emit(rows, EXPERIENCES_COLUMNS, args)
+    if args.plot:
+        from tnr_air.eval.plots import plot_experiences
+
+        title = f"Shift error per session: {args.sessions[0].name} taught, learning vs taught only"
+        print(f"wrote {plot_experiences(results, args.plot, title)}")
     return 0

@@ -89,3 +89,25 @@ def plot_localize(runs: list, path: Path, title: str = "") -> Path:
     axes[-1, 0].set_xlabel("repeat frame")
     fig.suptitle(title or "Localisation along the route")
     return save(fig, path)
+
+
+def plot_experiences(results: list, path: Path, title: str = "") -> Path:
+    """Median (line) and worst (markers) |dx error| per session, the route that learns beside the taught-only
+    one. `results`: tnr_air.eval.experiences_eval.SessionResult, in session order."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for learn, colour, label in ((True, "tab:green", "learns"), (False, "tab:grey", "taught only")):
+        mine = [r for r in results if r.learn == learn]
+        x = np.arange(len(mine))
+        err = [np.where(np.isfinite(r.dx_err), r.dx_err, np.nan) for r in mine]
+        ax.plot(x, [np.nanmedian(e) for e in err], "-o", color=colour, ms=3, label=f"{label}: median")
+        ax.plot(x, [np.nanmax(e) for e in err], "v", color=colour, ms=6, label=f"{label}: worst")
+        ax.set_xticks(x, [r.session for r in mine], rotation=45, ha="right", fontsize=8)
+    for px in SHIFT_LIMITS_PX:
+        ax.axhline(px, color="0.5", ls="--", lw=0.8)
+    ax.set_ylabel("|dx error| (px)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "Shift error per session")
+    fig.tight_layout()
+    return save(fig, path)

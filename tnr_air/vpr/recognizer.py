@@ -83,6 +83,7 @@ class PlaceMatch:
 
 
 class PlaceRecognizer:
+    LEARNED_MARGIN = 1.5  # a learned view is matched when it scores this many times the taught view (docs/repeat.md)
     def __init__(self, database: PlaceDatabase, vpr: VprConfig | None = None, hos: HosConfig | None = None,
                  device: str = "cpu", impostor_levels: Optional[Sequence[float]] = None,
                  vlad: Optional[tuple[np.ndarray, np.ndarray]] = None,
@@ -102,7 +103,6 @@ class PlaceRecognizer:
         self.views = ViewCache(experiences, len(database))
         self._view_rows: Optional[tuple[np.ndarray, np.ndarray]] = None  # stage-1 row -> (node, view id)
         self._view_vectors: dict[int, np.ndarray] = {}  # learned view id -> its stage-1 vector
-        self._last_view: dict[int, int] = {}  # node -> the view that matched it last
         if impostor_levels is not None:
             if len(impostor_levels) != len(database):
                 raise ValueError(f"{len(impostor_levels)} impostor levels for {len(database)} nodes")
@@ -161,7 +161,7 @@ class PlaceRecognizer:
         if candidates is None:
             described = self.describe(query)
             index = self.index
-            rows_node, rows_view = self._view_rows
+            rows_node = self._view_rows[0]
             if len(self.views) == 0:
                 idx, sims = index.search(described, k)
                 nodes = [int(i) for i in idx]
@@ -186,28 +186,26 @@ class PlaceRecognizer:
         best: dict[int, PlaceMatch] = {}
         for (node, view), r in zip(pairs, self.hos.compare(query, refs)):
             score = r.similarity / self.impostor_level(node)
-            if node in best and best[node].score >= score:
+            # a learned view's shift carries its own error to the taught view too: it wins only by a margin
+            if node in best and best[node].score * (self.LEARNED_MARGIN if view != TAUGHT else 1.0) >= score:
                 continue
             to_dx, to_dy = self.views.shift_to_taught(view)
             best[node] = PlaceMatch(node, r.similarity, compose(r.dx, to_dx), compose(r.dy, to_dy), r.n_matches,
                                     stage1.get(node), score, view, r.dx, r.dy)
         matches = [best[node] for node in nodes]
-        if len(self.views):
-            self._last_view.update((m.node, m.experience) for m in matches if m.similarity > 0)
         matches.sort(key=lambda m: (-m.score, -(m.stage1_similarity or 0.0), m.node))
         return matches
 
     def _views_to_compare(self, node: int, described: Optional[np.ndarray]) -> list[int]:
-        """The node's views stage 2 compares: the one whose global descriptor is nearest the query's and the one
-        that matched the node last (the taught view before any match), one comparison when they are the same."""
+        """The node's views stage 2 compares: its taught view and, where it has learned ones, the learned view
+        whose global descriptor is nearest the query's."""
         views = self.views.views(node)
         if len(views) == 1:
             return views
-        index = self.index  # builds the learned views' vectors
-        vectors = [index.descriptors[node]] + [self._view_vectors[v] for v in views[1:]]
-        ranked = [views[i] for i in np.argsort(-(np.stack(vectors) @ described), kind="stable")]
-        last = self._last_view.get(node, TAUGHT)
-        return ranked[:1] + ([last] if last in views and last != ranked[0] else [])
+        self.index  # builds the learned views' vectors
+        learned = views[1:]
+        sims = np.stack([self._view_vectors[v] for v in learned]) @ described
+        return [TAUGHT, learned[int(np.argmax(sims))]]
 
     def impostor_level(self, node: int) -> float:
         """The node's mean HoS similarity to up to `impostor_samples` map images more than `impostor_gap` nodes

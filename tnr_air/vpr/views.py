@@ -58,6 +58,7 @@ class ExperienceList:
 
     def __init__(self, views: Sequence[LearnedView] = ()):
         self._views: list[LearnedView] = []
+        self._next_id = TAUGHT + 1  # ids are never reused, also after a view is removed
         for v in views:
             self._append(v)
 
@@ -65,13 +66,17 @@ class ExperienceList:
         if view.id <= TAUGHT or any(v.id == view.id for v in self._views):
             raise ValueError(f"experience id {view.id}: ids are unique and >= 1 (0 is the taught view)")
         self._views.append(view)
+        self._next_id = max(self._next_id, view.id + 1)
 
     def add(self, node: int, features: Features, dx_px: float, dy_px: float, lateral_m: Optional[float] = None,
             global_vector: Optional[np.ndarray] = None) -> int:
         """Learn a view of `node`; returns its id."""
-        exp_id = max((v.id for v in self._views), default=TAUGHT) + 1
+        exp_id = self._next_id
         self._append(LearnedView(exp_id, int(node), float(dx_px), float(dy_px), lateral_m, features, global_vector))
         return exp_id
+
+    def remove(self, exp_id: int) -> None:
+        self._views = [v for v in self._views if v.id != exp_id]
 
     def __len__(self) -> int:
         return len(self._views)

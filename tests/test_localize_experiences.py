@@ -1,0 +1,169 @@
+"""Localisation over a node's views: learned experiences in stage 1 and 2, the best view chosen, the shift composed
+to the taught view; a route without experiences matches exactly as before. Real photos (scikit-image's) with
+exact shifts, and the real grief-michigan sessions where present."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import skimage.data
+
+from conftest import SHARED_DATA
+from tnr_air.config import Config
+from tnr_air.eval.datasets import read_rgb
+from tnr_air.eval.shift_eval import _config_for
+from tnr_air.features import create_extractor
+from tnr_air.localize.experiences import ExperienceBook, is_new_view
+from tnr_air.localize.localizer import Localizer
+from tnr_air.localize.particle_filter import ParticleFilter
+from tnr_air.vpr.recognizer import FeatureList, PlaceMatch, PlaceRecognizer
+from tnr_air.vpr.views import TAUGHT, ExperienceList
+
+W, H = 320, 224
+PHOTOS = [("astronaut", (100, 120)), ("coffee", (150, 80)), ("chelsea", (90, 40)), ("rocket", (120, 60)),
+          ("hubble_deep_field", (40, 40)), ("immunohistochemistry", (80, 100))]
+MICHIGAN = SHARED_DATA / "grief-michigan"
+
+
+def crop(photo, corner, dx, dy, changed=False):
+    """The crop whose content is the teach crop at `corner` shifted by (dx, dy); `changed`: another appearance
+    (inverted colours in another channel order, as different as night from day for the descriptors)."""
+    x0, y0 = corner
+    img = photo[y0 - dy:y0 - dy + H, x0 - dx:x0 - dx + W]
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    return np.ascontiguousarray(255 - img[:, :, ::-1]) if changed else np.ascontiguousarray(img)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = _config_for(Config(), "xfeat")
+    extractor = create_extractor(cfg.features)
+    photos = [getattr(skimage.data, name)() for name, _ in PHOTOS]
+    taught = [extractor.extract(crop(p, c, 0, 0)) for p, (_, c) in zip(photos, PHOTOS)]
+    return cfg, extractor, photos, taught
+
+
+def recognizer(cfg, taught, experiences=None, levels=None):
+    return PlaceRecognizer(FeatureList(taught), cfg.vpr, cfg.hos, impostor_levels=levels, experiences=experiences)
+
+
+def test_a_route_without_experiences_matches_exactly_as_before(setup):
+    cfg, extractor, photos, taught = setup
+    before = recognizer(cfg, taught)
+    levels = before.impostor_levels()
+    empty = recognizer(cfg, taught, ExperienceList(), levels)
+    for p, (_, c) in zip(photos, PHOTOS):
+        q = extractor.extract(crop(p, c, 13, -7, changed=False))
+        for candidates in (None, [0, 2, 4]):
+            a, b = before.recognize(q, candidates), empty.recognize(q, candidates)
+            assert a == b
+            assert all(m.experience == TAUGHT and m.view_dx == m.dx and m.view_dy == m.dy for m in a)
+
+
+def test_a_learned_view_that_matches_better_is_chosen_and_its_shift_composed_to_the_taught_view(setup):
+    cfg, extractor, photos, taught = setup
+    base = recognizer(cfg, taught)
+    levels = base.impostor_levels()
+    views = ExperienceList()
+    # every place learned in the changed appearance, 20 px right and 6 px up of the taught view (its true shift)
+    ids = {node: views.add(node, extractor.extract(crop(p, c, 20, -6, changed=True)), 20.0, -6.0)
+           for node, (p, (_, c)) in enumerate(zip(photos, PHOTOS))}
+    learned = recognizer(cfg, taught, views, levels)
+    for node, (p, (_, c)) in enumerate(zip(photos, PHOTOS)):
+        q = extractor.extract(crop(p, c, -15, 9, changed=True))  # truth against the taught view: (-15, 9)
+        old = base.recognize(q, [node])[0]
+        (m,) = learned.recognize(q, [node])
+        assert m.experience == ids[node], PHOTOS[node][0]
+        assert m.score > 1.5 * old.score  # the learned view matches far better than the taught one
+        assert m.dx == pytest.approx(m.view_dx + 20.0) and m.dy == pytest.approx(m.view_dy - 6.0)
+        assert abs(m.view_dx - (-35)) <= 3 and abs(m.view_dy - 15) <= 3  # against the view itself
+        assert abs(m.dx - (-15)) <= 3 and abs(m.dy - 9) <= 3  # composed: against the taught view
+        # the same frame in the taught appearance still matches its taught view
+        plain = learned.recognize(extractor.extract(crop(p, c, -15, 9)), [node])[0]
+        assert plain.experience == TAUGHT and abs(plain.dx - (-15)) <= 3
+
+
+def test_stage_one_searches_every_view_and_a_node_ranks_by_its_best(setup):
+    cfg, extractor, photos, taught = setup
+    cfg = dataclasses.replace(cfg, vpr=dataclasses.replace(cfg.vpr, global_descriptor="pooled", top_k=1))
+    views = ExperienceList()
+    target = 3
+    changed = extractor.extract(crop(photos[target], PHOTOS[target][1], 0, 0, changed=True))
+    exp_id = views.add(target, changed, 0.0, 0.0)
+    rec = recognizer(cfg, taught, views)
+    (m,) = rec.recognize(changed)  # top 1 of stage 1: the node whose learned view is this very image
+    assert m.node == target and m.experience == exp_id
+    assert m.stage1_similarity == pytest.approx(1.0, abs=1e-5)
+
+
+def test_the_localiser_steers_by_the_composed_shift(setup):
+    cfg, extractor, photos, taught = setup
+    views = ExperienceList()
+    for node, (p, (_, c)) in enumerate(zip(photos, PHOTOS)):
+        views.add(node, extractor.extract(crop(p, c, -10, 0, changed=True)), -10.0, 0.0)
+    rec = recognizer(cfg, taught, views)
+    loc = Localizer(rec, ParticleFilter(np.arange(len(taught), dtype=float), cfg.localize,
+                                        np.random.default_rng(0), rec.impostor_levels()))
+    target = 2
+    q = extractor.extract(crop(photos[target], PHOTOS[target][1], 25, 0, changed=True))
+    for _ in range(6):
+        step = loc.step(q)
+    assert step.estimate.node_index == target
+    assert step.match.experience != TAUGHT and abs(step.match.dx - 25) <= 3
+
+
+def test_learning_adds_new_views_only_and_keeps_the_useful_ones(setup):
+    cfg, extractor, photos, taught = setup
+    feats = taught[0]
+    book = ExperienceBook(max_per_node=2)
+
+    def match(score, experience=TAUGHT, dx=5.0):
+        return PlaceMatch(0, score, dx, 1.0, 50, None, score, experience, dx, 1.0)
+
+    assert not is_new_view(match(20.0)) and is_new_view(match(5.0))
+    assert not is_new_view(match(2.0))  # too weak: its shift is not to be trusted
+    assert not is_new_view(match(5.0, dx=None))
+    assert book.learn(0, feats, match(20.0), when=1) == 0  # matches well: nothing new
+    first = book.views.experiences(0) or None
+    assert first is None
+    assert book.learn(0, feats, match(5.0, dx=7.0), when=1) == 1
+    (a,) = book.views.experiences(0)
+    assert a.dx_px == 7.0  # the shift the system estimated, composed to the taught view
+    assert book.learn(0, feats, match(5.0), when=2) == 1
+    b = book.views.experiences(0)[1]
+    book.learn(0, feats, match(30.0, experience=a.id), when=3)  # a is matched: it is useful
+    assert book.learn(0, feats, match(5.0), when=4) == 1  # one too many: b (never matched) goes, a stays
+    kept = [v.id for v in book.views.experiences(0)]
+    assert a.id in kept and b.id not in kept and len(kept) == 2
+
+
+@pytest.fixture(scope="module")
+def michigan():
+    if not (MICHIGAN / "session_12" / "displacements.txt").is_file():
+        pytest.skip("grief-michigan evaluation data not present (../shared/data/grief-michigan)")
+    cfg = _config_for(Config(), "xfeat")
+    extractor = create_extractor(cfg.features)
+    sessions = {s: [extractor.extract(read_rgb(p)) for p in sorted((MICHIGAN / f"session_{s:02d}").glob("*.jpg"))]
+                for s in (1, 3, 9)}
+    truth = {s: [float(line.split()[0]) for line in
+                 (MICHIGAN / f"session_{s:02d}" / "displacements.txt").read_text().splitlines() if line.strip()]
+             for s in (1, 3, 9)}
+    return cfg, sessions, truth
+
+
+def test_composition_against_real_truth_across_months(michigan):
+    """A view learned in month 3 with its true shift to month 1; month 9 against it, composed, against month 9's
+    truth relative to month 1 (dx(i -> j) = dx_j - dx_i)."""
+    cfg, sessions, truth = michigan
+    views = ExperienceList()
+    for node, f in enumerate(sessions[3]):
+        views.add(node, f, truth[3][node] - truth[1][node], 0.0)
+    rec = recognizer(cfg, sessions[1], views)
+    for node, q in enumerate(sessions[9]):
+        (m,) = [x for x in rec.recognize(q, [node])]
+        against_view = rec.views.shift_to_taught(m.experience)[0]
+        assert m.dx == pytest.approx(m.view_dx + against_view)
+        assert abs(m.dx - (truth[9][node] - truth[1][node])) <= 20, node
+        if m.experience != TAUGHT:
+            assert abs(m.view_dx - (truth[9][node] - truth[3][node])) <= 20, node
