@@ -73,14 +73,15 @@ def test_a_learned_view_that_matches_better_is_chosen_and_its_shift_composed_to_
     for node, (p, (_, c)) in enumerate(zip(photos, PHOTOS)):
         q = extractor.extract(crop(p, c, -15, 9, changed=True))  # truth against the taught view: (-15, 9)
         old = base.recognize(q, [node])[0]
-        (m,) = learned.recognize(q, [node])
+        (m,) = learned.recognize(q, [node], steer_node=node)
         assert m.experience == ids[node], PHOTOS[node][0]
+        assert learned.recognize(q, [node])[0] == m  # on its own, the node's nearest view is the learned one
         assert m.score > 1.5 * old.score  # the learned view matches far better than the taught one
         assert m.dx == pytest.approx(m.view_dx + 20.0) and m.dy == pytest.approx(m.view_dy - 6.0)
         assert abs(m.view_dx - (-35)) <= 3 and abs(m.view_dy - 15) <= 3  # against the view itself
         assert abs(m.dx - (-15)) <= 3 and abs(m.dy - 9) <= 3  # composed: against the taught view
         # the same frame in the taught appearance still matches its taught view
-        plain = learned.recognize(extractor.extract(crop(p, c, -15, 9)), [node])[0]
+        plain = learned.recognize(extractor.extract(crop(p, c, -15, 9)), [node], steer_node=node)[0]
         assert plain.experience == TAUGHT and abs(plain.dx - (-15)) <= 3
 
 
@@ -95,6 +96,23 @@ def test_stage_one_searches_every_view_and_a_node_ranks_by_its_best(setup):
     (m,) = rec.recognize(changed)  # top 1 of stage 1: the node whose learned view is this very image
     assert m.node == target and m.experience == exp_id
     assert m.stage1_similarity == pytest.approx(1.0, abs=1e-5)
+
+
+def test_stage_two_compares_one_view_per_node_and_two_for_the_node_steered_by(setup):
+    cfg, extractor, photos, taught = setup
+    views = ExperienceList()
+    for node, (p, (_, c)) in enumerate(zip(photos, PHOTOS)):
+        for k in range(3):
+            views.add(node, extractor.extract(crop(p, c, 4 * k, 0, changed=k > 0)), 4.0 * k, 0.0)
+    rec = recognizer(cfg, taught, views)
+    rec.impostor_levels()  # made with the route, before the flight
+    compared = []
+    compare = rec.hos.compare
+    rec.hos.compare = lambda q, refs: compared.append(len(refs.valid)) or compare(q, refs)
+    q = extractor.extract(crop(photos[1], PHOTOS[1][1], 6, 0, changed=True))
+    assert len(rec.recognize(q, [0, 1, 2, 3], steer_node=1)) == 4
+    assert len(rec.recognize(q)) == len(taught)  # stage 1 over every view, then one view per node
+    assert compared == [5, len(taught)]
 
 
 def test_the_localiser_steers_by_the_composed_shift(setup):
@@ -161,9 +179,46 @@ def test_composition_against_real_truth_across_months(michigan):
         views.add(node, f, truth[3][node] - truth[1][node], 0.0)
     rec = recognizer(cfg, sessions[1], views)
     for node, q in enumerate(sessions[9]):
-        (m,) = [x for x in rec.recognize(q, [node])]
+        (m,) = rec.recognize(q, [node], steer_node=node)
         against_view = rec.views.shift_to_taught(m.experience)[0]
         assert m.dx == pytest.approx(m.view_dx + against_view)
         assert abs(m.dx - (truth[9][node] - truth[1][node])) <= 20, node
         if m.experience != TAUGHT:
             assert abs(m.view_dx - (truth[9][node] - truth[3][node])) <= 20, node
+
+
+def test_the_lateral_offset_through_a_learned_view_against_the_simulators_truth(short_taught_route):
+    """A learned view at dusk, 0.25 m right of a taught node (day): dusk frames at known offsets, measured through
+    the view against the node's 3-D points, give their offset from the taught camera."""
+    import math
+
+    from tnr_air.localize.lateral import LateralEstimator, measure_offset
+    from tnr_air.route import RouteMap
+    from tnr_air.values import Pose
+    from tnr_air.vehicles.sim import SimVehicle
+    from tnr_air.vpr.hos import HistogramOfShifts
+
+    scenario, cfg, path, _, _ = short_taught_route
+    dusk = dataclasses.replace(scenario, lighting=dataclasses.replace(scenario.lighting, condition="dusk"))
+    extractor = create_extractor(cfg.features)
+    hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor))
+    with RouteMap.open(path) as route, SimVehicle(dusk) as sim:
+        lateral = LateralEstimator(route, cfg.camera, hos, cfg.lateral)
+        nodes = [i for i, d in enumerate(route.distances) if 3.0 < d < 12.0][::3]
+        assert len(nodes) >= 2
+        for k in nodes:
+            structure = lateral.structure(k)
+            x, y, z, yaw = route.poses()[k]
+            at_node = Pose(x, y, z - scenario.start.altitude_m, yaw)
+            view = extractor.extract(sim.render(at_node.moved(forward_m=0.2, right_m=0.25, yaw_rad=0.04)))
+            to_taught = hos.compare(view, [route.features(k)])[0]  # as estimated when it was learned
+            for offset_m in (-0.2, 0.1):
+                q = extractor.extract(sim.render(at_node.moved(forward_m=0.3, right_m=offset_m, yaw_rad=-0.03)))
+                r = hos.compare(q, [view])[0]
+                dx, dy = r.dx + to_taught.dx, r.dy + to_taught.dy  # composed to the taught view
+                m = measure_offset(q, route.features(k), structure, lateral.K, hos, cfg.lateral,
+                                   -math.atan(dx / lateral.K[0, 0]), (dx, dy),
+                                   view=(view, (to_taught.dx, to_taught.dy)))
+                assert m is not None
+                assert m.lateral_m == pytest.approx(offset_m, abs=0.08), (k, offset_m)
+                assert m.heading_rad == pytest.approx(-0.03, abs=0.015)

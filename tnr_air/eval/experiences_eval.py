@@ -102,7 +102,7 @@ def evaluate_experiences(cfg: Config, session_dirs: Sequence[Path], progress: Pr
             for i, q in enumerate(feats[s]):
                 ranked = [m for m in rec.recognize(q) if m.similarity > 0]
                 r.best_node.append(ranked[0].node if ranked else -1)
-                m = rec.recognize(q, [i])[0]  # against its own place, as the repeat at its fix
+                m = rec.recognize(q, [i], steer_node=i)[0]  # against its own place, as the repeat at its fix
                 own.append(m)
                 r.experience.append(m.experience)
                 if m.dx is not None:

@@ -235,22 +235,39 @@ def guided_matches(query: Features, ref: Features, shift_px: tuple[float, float]
         return q[keep].numpy(), best_r[keep].numpy()
 
 
+def _with_depth(feats: Features, index: np.ndarray) -> Features:
+    return Features(feats.keypoints[index], feats.descriptors[index], feats.scores[index], feats.image_size,
+                    feats.scale)
+
+
 def measure_offset(query: Features, node_feats: Features, structure: NodeStructure, K: np.ndarray, hos,
                    cfg: LateralConfig, heading0_rad: float = 0.0,
-                   shift_px: Optional[tuple[float, float]] = None) -> Optional[OffsetMeasurement]:
+                   shift_px: Optional[tuple[float, float]] = None,
+                   view: Optional[tuple[Features, tuple[float, float]]] = None) -> Optional[OffsetMeasurement]:
     """The query camera's offset from the taught node's, or None with too few correspondences or a failed fit.
-    `shift_px`: the image shift against the node (HoS), which guides the matching when given."""
+    `shift_px`: the image shift against the node (HoS, composed to the taught view), which guides the matching
+    when given. `view`: a learned view of the node (its features, its shift to the taught view) that the query
+    matched better than the taught one: the node's 3-D points are found in the view (matched to the taught
+    keypoints around the view's stored shift) and the query is matched to those, so the offset is still the
+    query's from the taught camera (the offset composed through the view, with no offset of its own to store)."""
     # matched against the node's keypoints that have a depth only: fewer rivals for each, so more mutual matches
-    k = structure.keypoints
-    points3 = Features(node_feats.keypoints[k], node_feats.descriptors[k], node_feats.scores[k],
-                       node_feats.image_size, node_feats.scale)
+    points3 = _with_depth(node_feats, structure.keypoints)
+    depth = structure.points
+    if view is not None:
+        view_feats, (vdx, vdy) = view
+        iv, j = guided_matches(view_feats, points3, (vdx, vdy), cfg.match_radius_px, cfg.min_similarity)
+        if iv.size < cfg.min_points:
+            return None
+        points3, depth = _with_depth(view_feats, iv), depth[j]
+        if shift_px is not None and all(v is not None for v in shift_px):
+            shift_px = (shift_px[0] - vdx, shift_px[1] - vdy)  # against the view itself
     if shift_px is not None and all(v is not None and math.isfinite(v) for v in shift_px):
         iq, j = guided_matches(query, points3, shift_px, cfg.match_radius_px, cfg.min_similarity)
     else:
         iq, j = hos.mutual_matches(query, points3)
     if iq.size < cfg.min_points:
         return None
-    points = structure.points[j]
+    points = depth[j]
     pixels = query.keypoints[iq].astype(np.float64)
     fit = solve_pose(points, pixels, K, heading0_rad, cfg.robust_px)
     if fit is None:
@@ -467,7 +484,8 @@ class LateralEstimator:
 
     def step(self, now_s: float, query: Optional[Features], node: Optional[int], dx_px: Optional[float],
              dy_px: Optional[float], velocity_m_s: tuple[float, float],
-             shifts: Optional[dict] = None, node_features: Optional[dict] = None) -> LateralEstimate:
+             shifts: Optional[dict] = None, node_features: Optional[dict] = None,
+             view: Optional[tuple[Features, tuple[float, float]]] = None) -> LateralEstimate:
         """One loop step. `node`: the taught node to compare with, None while not localised (the estimate is
         reset: the next node may be anywhere); `query`: the new frame's features, None without a new frame (the
         filter coasts); `dx_px`, `dy_px`: the image shift against the node (it guides the matching, and the fit
@@ -475,14 +493,16 @@ class LateralEstimator:
         `velocity_m_s`: (forward, right) body speed as known (`known_velocity`); `shifts`: {node: (dx, dy)} of the
         nodes place recognition compared this frame (a neighbour found there is not compared again);
         `node_features`: {node: Features} for `nodes_needed(node)`, read by the caller (a step in another thread
-        than the route's reads nothing from the route itself)."""
+        than the route's reads nothing from the route itself); `view`: when the node's match was one of its
+        learned views, (its features, its shift to the taught view): the node is measured through it
+        (`measure_offset`), `dx_px`, `dy_px` being the shift composed to the taught view."""
         self._window = node_features
         try:
-            return self._step(now_s, query, node, dx_px, dy_px, velocity_m_s, shifts)
+            return self._step(now_s, query, node, dx_px, dy_px, velocity_m_s, shifts, view)
         finally:
             self._window = None
 
-    def _step(self, now_s, query, node, dx_px, dy_px, velocity_m_s, shifts) -> LateralEstimate:
+    def _step(self, now_s, query, node, dx_px, dy_px, velocity_m_s, shifts, view=None) -> LateralEstimate:
         if node is None:
             self.reset()
             return LateralEstimate.none("not localised")
@@ -490,7 +510,7 @@ class LateralEstimator:
         if query is None:
             return self._estimate(None, "no new frame")
         has_shift = dx_px is not None and dy_px is not None and math.isfinite(dx_px) and math.isfinite(dy_px)
-        m, why = self._measure(query, node, (dx_px, dy_px) if has_shift else None)
+        m, why = self._measure(query, node, (dx_px, dy_px) if has_shift else None, view)
         found = [m] if m is not None else []
         if m is not None and abs(m.along_m) > self.cfg.second_node_along_m:
             # between two nodes (up to 2 m apart, and the filter's estimate lags or leads): the neighbour on that
@@ -515,14 +535,14 @@ class LateralEstimator:
         self._heading = usable[0].heading_rad
         return self._estimate(usable[0], "measured" if accepted else "rejected (inconsistent with the estimate)")
 
-    def _measure(self, query: Features, node: int, shift_px) -> tuple[Optional[OffsetMeasurement], str]:
-        """One measurement against `node`, or None and why not."""
+    def _measure(self, query: Features, node: int, shift_px, view=None) -> tuple[Optional[OffsetMeasurement], str]:
+        """One measurement against `node` (through its learned `view` when given), or None and why not."""
         structure = self.structure(node)
         if structure is None:
             return None, "no depth at this node (a sharp turn or one on the spot, too few matches)"
         heading0 = -math.atan(shift_px[0] / self.K[0, 0]) if shift_px is not None else 0.0
         m = measure_offset(query, self._features(node), structure, self.K, self.hos, self.cfg, heading0,
-                           shift_px)
+                           shift_px, view)
         return m, "" if m is not None else "too few correspondences"
 
     def _predict(self, now_s: float, forward_m_s: float, right_m_s: float) -> None:

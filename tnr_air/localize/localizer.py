@@ -71,13 +71,15 @@ class Localizer:
     def step(self, features: Features) -> LocalizationStep:
         t0 = time.perf_counter()
         candidates = self.pf.candidate_nodes()
-        matches = self.recognizer.recognize(features, candidates)
+        # with experiences the node steered by is compared against two of its views, the others against one
+        steer = self.pf.estimate().node_index if candidates is not None else None
+        matches = self.recognizer.recognize(features, candidates, steer_node=steer)
         t1 = time.perf_counter()
         est = self.pf.update({m.node: m.similarity for m in matches if m.similarity > 0})
         t2 = time.perf_counter()
         match = next((m for m in matches if m.node == est.node_index), None)
         if match is None:  # the nearest node was not compared (stage 1 did not rank it)
-            found = self.recognizer.recognize(features, [est.node_index])
+            found = self.recognizer.recognize(features, [est.node_index], steer_node=est.node_index)
             match = found[0] if found else None
         return LocalizationStep(est, match, matches, 1e3 * (t1 - t0 + time.perf_counter() - t2), 1e3 * (t2 - t1),
                                 candidates is None)

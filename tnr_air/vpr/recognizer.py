@@ -102,7 +102,7 @@ class PlaceRecognizer:
         self._impostor: dict[int, float] = {}
         self.views = ViewCache(experiences, len(database))
         self._view_rows: Optional[tuple[np.ndarray, np.ndarray]] = None  # stage-1 row -> (node, view id)
-        self._view_vectors: dict[int, np.ndarray] = {}  # learned view id -> its stage-1 vector
+        self._pooled: Optional[dict[int, np.ndarray]] = None  # learned view id -> its pooled descriptor
         if impostor_levels is not None:
             if len(impostor_levels) != len(database):
                 raise ValueError(f"{len(impostor_levels)} impostor levels for {len(database)} nodes")
@@ -110,12 +110,14 @@ class PlaceRecognizer:
 
     @property
     def index(self) -> GlobalIndex:
+        """Stage 1's index: one row per view (the nodes' taught views first, then the learned ones)."""
         if self._index is None:  # built on first global search: tracking-only use never pays for it
             nodes = self.vlad()[1] if self.cfg.global_descriptor == "vlad" else self.db.global_descriptors()
             rows_node, rows_view = np.arange(len(nodes)), np.full(len(nodes), TAUGHT)
-            learned = self._learned_vectors(nodes.shape[1] if nodes.ndim == 2 else 0)
-            if learned:
-                ids = sorted(learned)
+            if len(self.views):
+                ids = sorted(self.views.info)
+                learned = (self._learned_pooled() if self.cfg.global_descriptor == "pooled" else
+                           {i: self.describe(self.views.features(i)) for i in ids})
                 nodes = np.concatenate([np.asarray(nodes, np.float32), np.stack([learned[i] for i in ids])])
                 rows_node = np.concatenate([rows_node, [int(self.views.info[i].node) for i in ids]])
                 rows_view = np.concatenate([rows_view, ids])
@@ -123,17 +125,16 @@ class PlaceRecognizer:
             self._index = GlobalIndex(nodes, self.cfg.exact_search_max)
         return self._index
 
-    def _learned_vectors(self, dim: int) -> dict[int, np.ndarray]:
-        """Every learned view's stage-1 vector: the stored one where it has the index's dimension (made with
-        the same descriptor), else described from the view's features."""
-        if not self._view_vectors and len(self.views):
+    def _learned_pooled(self) -> dict[int, np.ndarray]:
+        """Every learned view's pooled grid descriptor (what picks the views stage 2 compares): the stored one
+        where the source has it (a route stores it, as for its nodes), else made from the view's features."""
+        if self._pooled is None:
             ids, _, vectors = self.views.source.experience_globals()
+            dim = self.db.global_descriptors().shape[1]
             stored = {int(i): v for i, v in zip(ids, vectors)} if len(ids) and vectors.shape[1] == dim else {}
-            for exp_id in self.views.info:
-                vec = stored.get(exp_id)
-                self._view_vectors[exp_id] = np.asarray(
-                    vec if vec is not None else self.describe(self.views.features(exp_id)), np.float32)
-        return self._view_vectors
+            self._pooled = {i: np.asarray(stored[i] if i in stored else pooled_descriptor(self.views.features(i)),
+                                          np.float32) for i in self.views.info}
+        return self._pooled
 
     def vlad(self) -> tuple[np.ndarray, np.ndarray]:
         """(vocabulary (W, D), every node's VLAD vector (N, W * D)), made from the map's features if not given."""
@@ -150,36 +151,38 @@ class PlaceRecognizer:
         return pooled_descriptor(query)
 
     def recognize(self, query: Features, candidates: Sequence[int] | None = None,
-                  top_k: int | None = None) -> list[PlaceMatch]:
-        """Ranked matches, best first. `candidates` = node indices to compare (skips stage 1)."""
+                  top_k: int | None = None, steer_node: Optional[int] = None) -> list[PlaceMatch]:
+        """Ranked matches, best first. `candidates` = node indices to compare (skips stage 1). `steer_node`: the
+        node whose shift is to steer by (the filter's estimate): with learned views, compared against two of
+        them (the taught one and the nearest learned one), every other node against its nearest view only."""
         n = len(self.db)
         if n == 0:
             return []
         stage1: dict[int, float] = {}
-        described = None
+        nearest: dict[int, int] = {}  # node -> its view nearest the query by the global descriptor
         k = top_k or self.cfg.top_k
         if candidates is None:
-            described = self.describe(query)
             index = self.index
-            rows_node = self._view_rows[0]
             if len(self.views) == 0:
-                idx, sims = index.search(described, k)
+                idx, sims = index.search(self.describe(query), k)
                 nodes = [int(i) for i in idx]
                 stage1 = dict(zip(nodes, map(float, sims)))
             else:  # rows are views: a node's stage-1 similarity is its best view's, k distinct nodes kept
-                idx, sims = index.search(described, k * (1 + max(map(len, self.views.of_node.values()))))
+                rows_node, rows_view = self._view_rows
+                idx, sims = index.search(self.describe(query), k * (1 + max(map(len, self.views.of_node.values()))))
                 for row, sim in zip(idx, sims):
                     node = int(rows_node[row])
                     if node not in stage1 and len(stage1) < k:
-                        stage1[node] = float(sim)
+                        stage1[node], nearest[node] = float(sim), int(rows_view[row])
                 nodes = list(stage1)
         else:
             nodes = sorted({int(c) for c in candidates if 0 <= int(c) < n})
         if not nodes:
             return []
-        if described is None and any(node in self.views.of_node for node in nodes):
-            described = self.describe(query)  # picks the views to compare
-        pairs = [(node, view) for node in nodes for view in self._views_to_compare(node, described)]
+        if len(self.views):
+            pairs = self._views_to_compare(query, nodes, nearest, steer_node)
+        else:
+            pairs = [(node, TAUGHT) for node in nodes]
         refs = PaddedFeatures.stack([self.db.features(node) if view == TAUGHT else self.views.features(view)
                                      for node, view in pairs], dim=query.dim if len(query) else None,
                                     device=self.device)
@@ -196,16 +199,30 @@ class PlaceRecognizer:
         matches.sort(key=lambda m: (-m.score, -(m.stage1_similarity or 0.0), m.node))
         return matches
 
-    def _views_to_compare(self, node: int, described: Optional[np.ndarray]) -> list[int]:
-        """The node's views stage 2 compares: its taught view and, where it has learned ones, the learned view
-        whose global descriptor is nearest the query's."""
-        views = self.views.views(node)
-        if len(views) == 1:
-            return views
-        self.index  # builds the learned views' vectors
-        learned = views[1:]
-        sims = np.stack([self._view_vectors[v] for v in learned]) @ described
-        return [TAUGHT, learned[int(np.argmax(sims))]]
+    def _views_to_compare(self, query: Features, nodes: list[int], nearest: dict[int, int],
+                          steer_node: Optional[int]) -> list[tuple[int, int]]:
+        """(node, view) pairs for stage 2: each node's view nearest the query (stage 1's, else by the pooled
+        descriptor); the steering node's taught view and nearest learned view."""
+        pooled = None
+        pairs = []
+        for node in nodes:
+            views = self.views.views(node)
+            if len(views) == 1:
+                pairs.append((node, TAUGHT))
+                continue
+            if node in nearest and node != steer_node:
+                pairs.append((node, nearest[node]))
+                continue
+            if pooled is None:
+                pooled = pooled_descriptor(query)
+                learned = self._learned_pooled()
+                taught = self.db.global_descriptors()
+            sims = np.array([taught[node] @ pooled] + [learned[v] @ pooled for v in views[1:]])
+            if node == steer_node:
+                pairs += [(node, TAUGHT), (node, views[1 + int(np.argmax(sims[1:]))])]
+            else:
+                pairs.append((node, views[int(np.argmax(sims))]))
+        return pairs
 
     def impostor_level(self, node: int) -> float:
         """The node's mean HoS similarity to up to `impostor_samples` map images more than `impostor_gap` nodes
