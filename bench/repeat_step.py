@@ -72,7 +72,7 @@ def add_experiences(route_path: Path, per_node: int, seed: int = 0) -> int:
                 d = f.descriptors + rng.normal(0.0, 0.05, f.descriptors.shape).astype(np.float32)
                 d /= np.linalg.norm(d, axis=1, keepdims=True)
                 moved = Features(f.keypoints + np.float32([8.0, 0.0]), d, f.scores, f.image_size, f.scale)
-                writer.add(node, moved, pooled_descriptor(moved), image, -8.0, 0.0, None, 5.0, 100.0, {},
+                writer.add(node, moved, pooled_descriptor(moved), image, 8.0, 0.0, None, 5.0, 100.0, {},
                            "bench")
                 added += 1
     return added

@@ -222,3 +222,35 @@ def test_the_lateral_offset_through_a_learned_view_against_the_simulators_truth(
                 assert m is not None
                 assert m.lateral_m == pytest.approx(offset_m, abs=0.08), (k, offset_m)
                 assert m.heading_rad == pytest.approx(-0.03, abs=0.015)
+
+
+def test_the_repeat_localiser_reads_a_routes_experiences(tmp_path):
+    """Localizer.for_route on a route file with a learned experience (written by the route's ExperienceWriter):
+    the view is matched and its stored shift composed."""
+    import cv2
+
+    from tnr_air.features.base import Features
+    from tnr_air.route import RouteMap
+    from tnr_air.route.experiences import ExperienceWriter
+    from tnr_air.route.synthetic import synthetic_features, write_synthetic_route
+    from tnr_air.vpr.global_descriptor import pooled_descriptor
+
+    path = tmp_path / "route.db"
+    write_synthetic_route(path, nodes=12, keypoints=512, global_dim=512)
+    rng = np.random.default_rng(7)
+    seen = synthetic_features(rng, 512)  # node 6 as it looks now: nothing like its taught view
+    with RouteMap.open(path) as route:
+        thumb = cv2.cvtColor(route.image(6), cv2.COLOR_RGB2BGR)
+    with ExperienceWriter.open(path) as writer:
+        exp_id = writer.add(6, seen, pooled_descriptor(seen), thumb, 30.0, -4.0, None, 5.0, 90.0, {}, "test")
+    cfg = dataclasses.replace(Config(), vpr=dataclasses.replace(Config().vpr, global_descriptor="pooled"))
+    query = Features(seen.keypoints + np.float32([12.0, 3.0]), seen.descriptors, seen.scores, seen.image_size,
+                     seen.scale)
+    with RouteMap.open(path) as route:
+        loc = Localizer.for_route(route, cfg, np.random.default_rng(0))
+        assert len(loc.recognizer.views) == 1
+        (m,) = loc.recognizer.recognize(query, [6], steer_node=6)
+        assert m.experience == exp_id
+        assert m.view_dx == pytest.approx(12.0, abs=1.0) and m.view_dy == pytest.approx(3.0, abs=1.0)
+        assert m.dx == pytest.approx(42.0, abs=1.0) and m.dy == pytest.approx(-1.0, abs=1.0)
+        assert loc.recognizer.recognize(query)[0].node == 6  # stage 1 finds the node by its learned view
