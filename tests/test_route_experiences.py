@@ -361,3 +361,17 @@ def test_route_commands_name_a_missing_route(tmp_path, capsys):
     for action in (["experiences"], ["forget", "--all-learned"]):
         assert main(["route", action[0], str(tmp_path / "nope.db"), *action[1:]]) == 2
         assert "no such route file" in capsys.readouterr().err
+
+
+def test_reserved_ids_are_used_and_never_reused(route_path):
+    rng = np.random.default_rng(14)
+    with ExperienceWriter.open(route_path) as w:
+        first = w.reserve_id()
+        second = w.reserve_id()
+        assert add(w, 1, rng) == second + 1  # ids reserved and not (yet) used are not handed out again
+        assert w.add(2, synthetic_features(rng, 32), rng.standard_normal(global_dim(64)), synthetic_image(rng),
+                     dx_px=0, dy_px=0, lateral_m=None, similarity=2, brightness=9, conditions={}, flight="f",
+                     exp_id=first) == first
+        w.forget(all_learned=True)
+    with ExperienceWriter.open(route_path) as w:
+        assert w.reserve_id() > second + 1

@@ -393,6 +393,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     prev_odo = None
     reason, completed = "", False
     match_sim, dx, dy, n_cand, viewed = 0.0, None, None, 0, 0
+    kept = 0  # experiences this flight added to the route
     true_path = []
     last_action: Optional[SafetyAction] = None
     acted_on = None  # the console request pending when the flight ended
@@ -545,11 +546,11 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
         final = pf.estimate()
         if learner is not None:  # kept only from a flight that reached the end of the route, knowing where it was
             try:
-                learner.finish(keep=completed and final.mode is LocalizationMode.TRACKING)
+                kept = learner.finish(keep=completed and final.mode is LocalizationMode.TRACKING)
             except RouteError as exc:  # the route stays as it was; the pending rows go at the next open
                 log.warning("repeat: could not finish learning: %s", exc)
     return RepeatResult(completed, reason, loop.ticks, loop.elapsed_s(), loop.loop_hz,
                         float(final.distance_m), route_length, true_path, reverse, turned_back_at,
                         stopped_by, last_action is SafetyAction.PILOT, final.mode.value, learner is not None,
-                        len(learner.added) if learner else 0, learner.dropped if learner else 0,
+                        kept, learner.dropped if learner else 0,
                         len(learner.matched) if learner else 0)

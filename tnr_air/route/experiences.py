@@ -113,6 +113,7 @@ class ExperienceWriter:
         self._global_dim = global_dim
         self._storage = storage
         self._matches: dict[int, list] = {}  # id -> [count, last UTC] not yet written
+        self._next_id = 1
         self._flushed = time.monotonic()
 
     @classmethod
@@ -131,12 +132,16 @@ class ExperienceWriter:
             raise RouteError(f"{path}: damaged: stored storage settings: {exc}") from None
         conn = None
         try:
-            conn = sqlite3.connect(str(path), isolation_level=None, timeout=10)
+            # check_same_thread off: a repeat writes from one worker thread (tnr_air/route/learning.py), one call
+            # at a time
+            conn = sqlite3.connect(str(path), isolation_level=None, timeout=10, check_same_thread=False)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=FULL")
             conn.execute("BEGIN IMMEDIATE")
             before = upgrade_schema(conn)
             dropped = conn.execute("DELETE FROM experiences WHERE pending=1").rowcount
+            seq = conn.execute("SELECT seq FROM sqlite_sequence WHERE name='experiences'").fetchone()
+            top = conn.execute("SELECT MAX(id) FROM experiences").fetchone()[0]
             conn.execute("COMMIT")
         except sqlite3.Error as exc:
             if conn is not None:
@@ -148,7 +153,9 @@ class ExperienceWriter:
             log.info("%s: route schema %d upgraded to 3 (experiences)", path, before)
         if dropped:
             log.info("%s: deleted %d pending experience(s) of a flight that did not finish", path, dropped)
-        return cls(path, conn, nodes, metadata.descriptor_dim, global_dim, storage, max_per_node)
+        writer = cls(path, conn, nodes, metadata.descriptor_dim, global_dim, storage, max_per_node)
+        writer._next_id = max(seq[0] if seq else 0, top or 0) + 1
+        return writer
 
     def __enter__(self) -> "ExperienceWriter":
         return self
@@ -158,10 +165,12 @@ class ExperienceWriter:
 
     def add(self, node: int, features: Features, global_vector: np.ndarray, thumbnail_bgr: np.ndarray,
             dx_px: float, dy_px: float, lateral_m: Optional[float], similarity: float, brightness: float,
-            conditions: dict, flight: str, pending: bool = False) -> int:
+            conditions: dict, flight: str, pending: bool = False, exp_id: Optional[int] = None) -> int:
         """Store one experience of `node` in one transaction and return its id. `pending`: it belongs to a
-        flight whose outcome is not known yet (see finish_flight); otherwise the bound applies at once."""
+        flight whose outcome is not known yet (see finish_flight); otherwise the bound applies at once.
+        `exp_id`: an id from reserve_id(), so that a caller writing in another thread knows it beforehand."""
         self._require_open()
+        exp_id = self.reserve_id() if exp_id is None else int(exp_id)
         where = f"{self.path}: experience of node {node}"
         if not 0 <= int(node) < self._nodes:
             raise RouteError(f"{where}: no such node (route has {self._nodes})")
@@ -173,22 +182,27 @@ class ExperienceWriter:
         g = encode_global(np.asarray(global_vector, np.float32).reshape(-1), self._global_dim, where)
         feats = self._fit_budget(features, len(thumb) + len(g[1]), where)
         n, dim, enc, w, h, sx, sy, kp_b, d_b, s_b, _ = feats
-        row = (int(node), utc_now(), str(flight), float(dx_px), float(dy_px),
+        row = (exp_id, int(node), utc_now(), str(flight), float(dx_px), float(dy_px),
                None if lateral_m is None else float(lateral_m), float(similarity), float(brightness),
                json.dumps(conditions), int(bool(pending)), n, dim, enc, w, h, sx, sy, kp_b, d_b, s_b, g[0], g[1],
                thumb, _crc(kp_b, d_b, s_b, g[1], thumb))
 
         def write():
             cur = self._conn.execute(
-                "INSERT INTO experiences (node, added_utc, flight, dx_px, dy_px, lateral_m, similarity, brightness, "
-                "conditions, pending, count, dim, encoding, image_width, image_height, scale_x, scale_y, keypoints, "
-                "descriptors, scores, global_dim, global, thumb_jpeg, crc32) "
-                "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)
+                "INSERT INTO experiences (id, node, added_utc, flight, dx_px, dy_px, lateral_m, similarity, "
+                "brightness, conditions, pending, count, dim, encoding, image_width, image_height, scale_x, scale_y, "
+                "keypoints, descriptors, scores, global_dim, global, thumb_jpeg, crc32) "
+                "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)
             if not pending:
                 self._apply_bound(int(node), keep=cur.lastrowid)
             return cur.lastrowid
 
         return int(self._transaction(write))
+
+    def reserve_id(self) -> int:
+        """The id the next experience gets (ids are never reused: one writer learns into a route at a time)."""
+        exp_id, self._next_id = self._next_id, self._next_id + 1
+        return exp_id
 
     def finish_flight(self, flight: str, keep: bool) -> int:
         """A flight's outcome is known: commit its pending experiences (`keep`, then the bound applies) or delete

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import datetime
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Optional
 
@@ -76,6 +77,10 @@ class Learner:
         self.added: list[LearnEvent] = []  # of this flight, pending
         self.matched: list[LearnEvent] = []
         self.dropped = 0  # added, then dropped when the fix was lost
+        # every write goes through one worker thread, in order: the loop never waits for the disk (an add is one
+        # fsync'd transaction, 5-45 ms on a busy machine)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="learn")
+        self.failed = 0  # writes that failed (logged); the flight goes on
 
     @classmethod
     def open(cls, route, recognizer, cfg: ExperiencesConfig, flight: str) -> Optional["Learner"]:
@@ -103,17 +108,17 @@ class Learner:
             score, view = max([(score, view), *self._other_views(node, features, view)])
         if score >= self.cfg.novelty_score:
             self._decided.add(node)
-            self.writer.note_match(view)
+            self._write(self.writer.note_match, view)
             event = LearnEvent("matched", node, view, score)
             self.matched.append(event)
             return event
         if score < self.cfg.min_score:
             return None
         self._decided.add(node)
-        exp_id = self.writer.add(node, features, pooled_descriptor(features), image_rgb[:, :, ::-1],
-                                 dx_px=float(match.dx), dy_px=float(match.dy), lateral_m=lateral_m,
-                                 similarity=score, brightness=float(image_rgb.mean()), conditions=conditions(),
-                                 flight=self.flight, pending=True)
+        exp_id = self.writer.reserve_id()
+        # a copy of the frame: a vehicle may reuse its buffer before the worker has read it
+        self._write(self._add, node, features, np.ascontiguousarray(image_rgb[:, :, ::-1]), exp_id,
+                    float(match.dx), float(match.dy), lateral_m, score, conditions())
         event = LearnEvent("added", node, exp_id, score)
         self.added.append(event)
         return event
@@ -127,13 +132,31 @@ class Learner:
         results = self.recognizer.hos.compare(features, [self.route.experience_features(i) for i in ids])
         return [(r.similarity / level, i) for r, i in zip(results, ids)]
 
+    def _add(self, node, features, image_bgr, exp_id, dx, dy, lateral_m, score, conditions) -> None:
+        self.writer.add(node, features, pooled_descriptor(features), image_bgr, dx_px=dx, dy_px=dy,
+                        lateral_m=lateral_m, similarity=score, brightness=float(image_bgr.mean()),
+                        conditions=conditions, flight=self.flight, pending=True, exp_id=exp_id)
+
+    def _write(self, fn, *args):
+        """Run a write in the worker; a failure is logged and counted, and the flight goes on."""
+        def run():
+            try:
+                return fn(*args)
+            except Exception:
+                self.failed += 1
+                log.exception("repeat: learning: a write to the route failed")
+                return None
+
+        return self._pool.submit(run)
+
     def finish(self, keep: bool) -> int:
         """The flight is over: keep its experiences (it reached the end of the route while tracking) or drop them;
-        returns how many were kept. Closes the writer."""
+        returns how many were kept. Waits for the writes still queued and closes the writer."""
         try:
-            kept = self.writer.finish_flight(self.flight, keep)
+            kept = self._pool.submit(self.writer.finish_flight, self.flight, keep).result()
         finally:
-            self.writer.close()
+            self._pool.submit(self.writer.close).result()
+            self._pool.shutdown(wait=True)
         if self.added:
             log.info("repeat: %s %d new experience(s) of this flight", "kept" if keep else "dropped", len(self.added))
         if not keep:
@@ -142,7 +165,7 @@ class Learner:
         return kept
 
     def _drop(self, why: str) -> None:
-        self.writer.finish_flight(self.flight, keep=False)
+        self._write(self.writer.finish_flight, self.flight, False)
         log.info("repeat: %s: dropped the %d experience(s) this flight had learned", why, len(self.added))
         self.dropped += len(self.added)
         self.added = []
