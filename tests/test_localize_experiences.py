@@ -9,11 +9,11 @@ import pytest
 import skimage.data
 
 from conftest import SHARED_DATA
-from tnr_air.config import Config
+from tnr_air.config import Config, ExperiencesConfig
 from tnr_air.eval.datasets import read_rgb
 from tnr_air.eval.shift_eval import _config_for
 from tnr_air.features import create_extractor
-from tnr_air.localize.experiences import ExperienceBook, is_new_view
+from tnr_air.localize.experiences import ExperienceBook
 from tnr_air.localize.localizer import Localizer
 from tnr_air.localize.particle_filter import ParticleFilter
 from tnr_air.vpr.recognizer import FeatureList, PlaceMatch, PlaceRecognizer
@@ -133,25 +133,32 @@ def test_the_localiser_steers_by_the_composed_shift(setup):
 
 def test_learning_adds_new_views_only_and_keeps_the_useful_ones(setup):
     cfg, extractor, photos, taught = setup
-    feats = taught[0]
-    book = ExperienceBook(max_per_node=2)
+    rec = recognizer(cfg, taught)
+    level = rec.impostor_level(0)
+    book = ExperienceBook(ExperiencesConfig(max_per_node=2, novelty_score=3.0, min_score=1.6))
+    frame = extractor.extract(crop(photos[0], PHOTOS[0][1], 5, 1, changed=True))  # the taught view scores low
 
     def match(score, experience=TAUGHT, dx=5.0):
-        return PlaceMatch(0, score, dx, 1.0, 50, None, score, experience, dx, 1.0)
+        return PlaceMatch(0, score * level, dx, 1.0, 50, None, score, experience, dx, 1.0)
 
-    assert not is_new_view(match(20.0)) and is_new_view(match(5.0))
-    assert not is_new_view(match(2.0))  # too weak: its shift is not to be trusted
-    assert not is_new_view(match(5.0, dx=None))
-    assert book.learn(0, feats, match(20.0), when=1) == 0  # matches well: nothing new
-    first = book.views.experiences(0) or None
-    assert first is None
-    assert book.learn(0, feats, match(5.0, dx=7.0), when=1) == 1
+    low = book.score(0, frame, match(2.0), rec)[0]
+    assert low < 3.0  # no learned view yet: the frame's best is the match's own score
+    assert book.learn(0, frame, match(20.0), rec, when=1) == 0  # matches well: nothing new
+    assert book.views.experiences(0) == []
+    assert book.learn(0, frame, match(1.2), rec, when=1) == 0  # too weak: its shift is not to be trusted
+    assert book.learn(0, frame, match(2.0, dx=None), rec, when=1) == 0  # no shift to the taught view
+    assert book.learn(0, frame, match(2.0, dx=7.0), rec, when=1) == 1
     (a,) = book.views.experiences(0)
     assert a.dx_px == 7.0  # the shift the system estimated, composed to the taught view
-    assert book.learn(0, feats, match(5.0), when=2) == 1
+    # the same frame again: the localiser's match was the taught view, but the learned one (the frame itself)
+    # is scored too and matches far above the novelty score: noted, not added
+    assert book.score(0, frame, match(2.0), rec)[1] == a.id
+    assert book.learn(0, frame, match(2.0), rec, when=2) == 0 and book.matched == {a.id: 1}
+    other = extractor.extract(crop(photos[0], PHOTOS[0][1], -9, 0))
+    assert book.learn(0, other, match(2.0), rec, when=3) == 1
     b = book.views.experiences(0)[1]
-    book.learn(0, feats, match(30.0, experience=a.id), when=3)  # a is matched: it is useful
-    assert book.learn(0, feats, match(5.0), when=4) == 1  # one too many: b (never matched) goes, a stays
+    third = extractor.extract(np.ascontiguousarray(crop(photos[0], PHOTOS[0][1], 0, 0)[::-1]))  # upside down
+    assert book.learn(0, third, match(2.0), rec, when=4) == 1  # one too many: b (never matched) goes, a stays
     kept = [v.id for v in book.views.experiences(0)]
     assert a.id in kept and b.id not in kept and len(kept) == 2
 

@@ -10,10 +10,10 @@ the taught-only route:
   to the taught view, as the repeat steers by it) against the truth relative to the taught session;
 - place recognition (with at least `MIN_PLACES_FOR_RECALL` places): is the two-stage recogniser's best node
   the image's own place;
-- learning, as the repeat learns (tnr_air/localize/experiences.py's rule): at its own place (where a repeat has
-  its confirmed fix), a view that matches the node's views weakly is added with the composed shift the system
-  estimated (never the truth), at most `max_per_node` learned views per node; otherwise the view that matched
-  is noted.
+- learning, by the rule the repeat learns by (tnr_air/localize/experiences.py, the config's `experiences:`
+  thresholds): at its own place (where a repeat has its confirmed fix), a view that matches the node's views
+  weakly is added with the composed shift the system estimated (never the truth), at most `max_per_node`
+  learned views per node; otherwise the view that matched is noted.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from tnr_air.config import Config
+from tnr_air.config import Config, replace
 from tnr_air.eval.datasets import DatasetError, list_images, read_rgb, read_shift_pairs
 from tnr_air.eval.shift_eval import Progress, _config_for, no_progress
 from tnr_air.features import create_extractor
@@ -86,9 +86,9 @@ def evaluate_experiences(cfg: Config, session_dirs: Sequence[Path], progress: Pr
     taught = PlaceRecognizer(FeatureList(feats[0]), c.vpr, c.hos)
     levels = taught.impostor_levels()
     vlad = taught.vlad() if c.vpr.global_descriptor == "vlad" else None
-    if max_per_node is None:  # the repeat's bound (config experiences.max_per_node) where the config has one
-        max_per_node = getattr(getattr(cfg, "experiences", None), "max_per_node", None)
-    book = book if book is not None else ExperienceBook(max_per_node)
+    if book is None:
+        xcfg = cfg.experiences if max_per_node is None else replace(cfg.experiences, max_per_node=max_per_node)
+        book = ExperienceBook(xcfg)
     done: list[SessionResult] = []
     for s in progress(range(1, n_sessions), "sessions", n_sessions - 1):
         name = session_dirs[s].name
@@ -109,7 +109,7 @@ def evaluate_experiences(cfg: Config, session_dirs: Sequence[Path], progress: Pr
                     err[i] = abs(m.dx - target[i])
             if learn:  # after the evaluation: what this session teaches the next ones
                 for i, (q, m) in enumerate(zip(feats[s], own)):
-                    r.added += book.learn(i, q, m, when=s)
+                    r.added += book.learn(i, q, m, rec, when=s)
             done.append(r)
     if results is not None:
         results.extend(done)
