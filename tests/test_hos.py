@@ -187,3 +187,28 @@ def test_the_default_matching_does_not_depend_on_the_cpu(monkeypatch, cpu_has_bf
     # "auto" follows the CPU: this is what the default no longer does
     auto = HistogramOfShifts(HosConfig(precision="auto"))
     assert auto.dtype == (torch.bfloat16 if cpu_has_bf16 else torch.float32)
+
+
+def test_onnx_runtime_and_torch_give_the_same_matches(monkeypatch):
+    """The default float32 nearest neighbours on a CPU run in ONNX Runtime (`hos.runtime: auto`); torch computes
+    the same votes, in blocks of references or in one."""
+    pytest.importorskip("onnxruntime")
+    rng = np.random.default_rng(8)
+    refs = [random_features(rng, n=int(rng.integers(150, 400))) for _ in range(9)]
+    query = shifted(refs[6], 23.0, -7.5, keep=0.6, rng=rng)
+    onnx = HistogramOfShifts(HosConfig())
+    torch_only = HistogramOfShifts(HosConfig(runtime="torch"))
+    assert (onnx.runtime, torch_only.runtime) == ("onnxruntime", "torch")
+    padded = PaddedFeatures.stack(refs)
+    want = torch_only.compare(query, padded)
+    for refs_per_block in (2, 9):
+        monkeypatch.setattr(hos_module, "_BLOCK_BYTES", refs_per_block * len(query) * padded.valid.shape[1] * 4)
+        got = onnx.compare(query, padded)
+        assert [g.similarity for g in got] == pytest.approx([w.similarity for w in want], rel=1e-6)
+        assert [g.n_matches for g in got] == [w.n_matches for w in want]
+        for g, w in zip(got, want):
+            assert (g.dx is None) == (w.dx is None)
+            if w.dx is not None:
+                assert (g.dx, g.dy) == pytest.approx((w.dx, w.dy), abs=1e-3)
+    assert int(np.argmax([w.similarity for w in want])) == 6
+    assert want[6].dx == pytest.approx(23.0, abs=0.5)

@@ -145,6 +145,9 @@ class HosConfig:
     # descriptor matmul. float32 (default) gives the same votes on every CPU; auto takes bfloat16 where the CPU
     # or GPU has it natively (faster there, a few pairs of 101 differ on grief-seasons); bfloat16 forces it
     precision: Literal["auto", "float32", "bfloat16"] = "float32"
+    # who computes the float32 product and its nearest neighbours on a CPU: auto takes ONNX Runtime where it is
+    # installed (its matmul is 2-3x faster than torch's on an AMD CPU, docs/vpr.md), torch otherwise
+    runtime: Literal["auto", "torch"] = "auto"
 
     def for_extractor(self, extractor: str) -> "HosConfig":
         """This config with the unset matching keys filled in with `extractor`'s defaults."""

@@ -130,6 +130,37 @@ def _matmul_dtype(precision: str, device: str) -> torch.dtype:
     return torch.bfloat16 if native else torch.float32
 
 
+def _onnx_nearest(threads: int):
+    """An ONNX Runtime session that gives, for a query (N, D) and a block of references (B*M, D), each query
+    point's `count` most similar reference points in every one of the B references: outputs (N, B, count)
+    cosines and indices. Its matmul (MLAS) is 2-3x faster than torch's on an AMD CPU, and the similarities
+    never leave it. None where ONNX Runtime is not installed."""
+    try:
+        import onnxruntime as ort
+        from onnx import TensorProto, helper
+    except ImportError:
+        return None
+    f32, i64 = TensorProto.FLOAT, TensorProto.INT64
+    graph = helper.make_graph(
+        [helper.make_node("Gemm", ["query", "refs"], ["sim"], transB=1),
+         helper.make_node("Reshape", ["sim", "shape"], ["sim3"]),
+         helper.make_node("TopK", ["sim3", "count"], ["value", "index"], axis=-1, largest=1, sorted=0)],
+        "nearest",
+        [helper.make_tensor_value_info("query", f32, ["n", "d"]),
+         helper.make_tensor_value_info("refs", f32, ["bm", "d"]),
+         helper.make_tensor_value_info("shape", i64, [3]), helper.make_tensor_value_info("count", i64, [1])],
+        [helper.make_tensor_value_info("value", f32, ["n", "b", "c"]),
+         helper.make_tensor_value_info("index", i64, ["n", "b", "c"])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # the keep-alive shares the cores
+    so.log_severity_level = 3
+    return ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+
+
 class HistogramOfShifts:
     """Batched HoS with fixed parameters. Call `compare(query, refs)`; refs are Features or PaddedFeatures."""
 
@@ -141,6 +172,10 @@ class HistogramOfShifts:
         s = cfg.sigma_px / cfg.bin_px
         self._kernel = _gaussian_kernel(s).to(device) if s > 0.05 else None
         self.dtype = _matmul_dtype(cfg.precision, device)
+        # ONNX Runtime for the float32 nearest neighbours on a CPU (torch's threads: the caller's setting)
+        self._onnx = _onnx_nearest(torch.get_num_threads()) if cfg.runtime == "auto" and device == "cpu" \
+            and self.dtype == torch.float32 else None
+        self.runtime = "onnxruntime" if self._onnx is not None else "torch"
         self._blur_cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
 
     def _blur_matrices(self, ny: int, nx: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -235,6 +270,26 @@ class HistogramOfShifts:
             mutual &= claim >= torch.gather(best_claim, 1, q2r)
         return q_idx, q2r, mutual
 
+    def _nearest_blocks(self, qdesc: torch.Tensor, ref: PaddedFeatures, count: int):
+        """(k0, k1, cosines (N, k1 - k0, count), indices) of each query point's `count` nearest points in each
+        reference of consecutive blocks: in ONNX Runtime where it runs, else from torch's blocks of similarities."""
+        if self._onnx is None:
+            for k0, k1, sim in self._similarity_blocks(qdesc, ref):
+                yield k0, k1, *sim.topk(count, dim=2, sorted=False)
+                del sim  # freed before the next block is made, so its memory is reused
+            return
+        n = qdesc.shape[0]
+        k, m = ref.valid.shape
+        query = np.ascontiguousarray(qdesc.numpy())
+        flat = np.ascontiguousarray(ref.desc.reshape(k * m, -1).numpy())
+        step = max(1, _BLOCK_BYTES // max(1, n * m * 4))
+        for k0 in range(0, k, step):
+            k1 = min(k, k0 + step)
+            v, i = self._onnx.run(None, {"query": query, "refs": flat[k0 * m:k1 * m],
+                                         "shape": np.array([n, k1 - k0, m], np.int64),
+                                         "count": np.array([count], np.int64)})
+            yield k0, k1, torch.from_numpy(v), torch.from_numpy(i)
+
     def _nearest_matches(self, qdesc: torch.Tensor, ref: PaddedFeatures, count: int):
         """Each query point with its `count` nearest reference points (no mutual check): (K, N*count) each."""
         n = qdesc.shape[0]
@@ -242,10 +297,8 @@ class HistogramOfShifts:
         count = min(count, m)
         r_idx = torch.empty(k, n, count, dtype=torch.long, device=self.device)
         value = torch.empty(k, n, count, dtype=self.dtype, device=self.device)
-        for k0, k1, sim in self._similarity_blocks(qdesc, ref):
-            v, i = sim.topk(count, dim=2, sorted=False)  # (N, k1 - k0, count)
+        for k0, k1, v, i in self._nearest_blocks(qdesc, ref, count):  # v, i: (N, k1 - k0, count)
             value[k0:k1], r_idx[k0:k1] = v.permute(1, 0, 2), i.permute(1, 0, 2)
-            del sim  # freed before the next block is made, so its memory is reused
         r_idx = r_idx.view(k, n * count)
         q_idx = torch.arange(n, device=self.device).repeat_interleave(count).expand(k, n * count)
         # float32: the matmul's own values are the cosines (gathering every chosen pair's descriptors again, 125 MB
