@@ -79,6 +79,20 @@ def test_candidates_skip_stage_one(places):
     assert rec._index is None  # stage 1 never built while only candidates were compared
 
 
+def test_a_global_search_compares_its_finalists_with_every_keypoint(places):
+    """Stage 1's candidates are ranked on the query's strongest keypoints first; only the best `finalists` are
+    compared with all of them and returned, with the same similarity and shift as a comparison of all."""
+    _, feats, query = places
+    every = PlaceRecognizer(FeatureList(feats), VprConfig(top_k=8, finalists=0), HosConfig()).recognize(query)
+    rec = PlaceRecognizer(FeatureList(feats), VprConfig(top_k=8, finalists=3, coarse_keypoints=128), HosConfig())
+    matches = rec.recognize(query)
+    assert len(every) == 8 and len(matches) == 3
+    assert matches[0].node == every[0].node == 5
+    assert (matches[0].similarity, matches[0].dx, matches[0].dy) == (every[0].similarity, every[0].dx, every[0].dy)
+    # a tracking window (candidates given) is compared whole, whatever its size
+    assert len(rec.recognize(query, candidates=range(8))) == 8
+
+
 def test_global_descriptor_shape_and_empty(places):
     _, feats, _ = places
     g = pooled_descriptor(feats[0])

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from typing import Optional, Protocol, Sequence
 
 import numpy as np
+import torch
 
 from tnr_air.config import HosConfig, VprConfig
 from tnr_air.features.base import Features
@@ -186,6 +187,10 @@ class PlaceRecognizer:
         refs = PaddedFeatures.stack([self.db.features(node) if view == TAUGHT else self.views.features(view)
                                      for node, view in pairs], dim=query.dim if len(query) else None,
                                     device=self.device)
+        if candidates is None and 0 < self.cfg.finalists < len(pairs) and self.cfg.coarse_keypoints < len(query):
+            pairs, refs = self._finalists(query, pairs, refs)
+            kept = {node for node, _ in pairs}
+            nodes = [node for node in nodes if node in kept]
         best: dict[int, PlaceMatch] = {}
         for (node, view), r in zip(pairs, self.hos.compare(query, refs)):
             score = r.similarity / self.impostor_level(node)
@@ -223,6 +228,21 @@ class PlaceRecognizer:
             else:
                 pairs.append((node, views[int(np.argmax(sims))]))
         return pairs
+
+    def _finalists(self, query: Features, pairs: list[tuple[int, int]],
+                   refs: PaddedFeatures) -> tuple[list[tuple[int, int]], PaddedFeatures]:
+        """The `finalists` of stage 1's (node, view) pairs that score best against the query's `coarse_keypoints`
+        strongest keypoints, and their references: a global search compares only those with every keypoint (the
+        similarity of a fraction of the keypoints ranks the candidates nearly as the whole does, at that fraction
+        of the cost)."""
+        strongest = np.argsort(-query.scores, kind="stable")[:self.cfg.coarse_keypoints]
+        coarse = Features(query.keypoints[strongest], query.descriptors[strongest], query.scores[strongest],
+                          query.image_size, query.scale)
+        scores = [r.similarity / self.impostor_level(node)
+                  for (node, _), r in zip(pairs, self.hos.compare(coarse, refs))]
+        keep = sorted(sorted(range(len(pairs)), key=lambda i: (-scores[i], pairs[i]))[:self.cfg.finalists])
+        idx = torch.tensor(keep, dtype=torch.long, device=refs.xy.device)
+        return [pairs[i] for i in keep], PaddedFeatures(refs.xy[idx], refs.desc[idx], refs.score[idx], refs.valid[idx])
 
     def impostor_level(self, node: int) -> float:
         """The node's mean HoS similarity to up to `impostor_samples` map images more than `impostor_gap` nodes
