@@ -32,6 +32,7 @@ CANDIDATES = {
     "stage 1 K=25": {"vpr": {"top_k": 25}},
     "stage 1 K=50": {"vpr": {"top_k": 50}},
     "stage 1 K=75": {"vpr": {"top_k": 75}},
+    "every candidate with every keypoint": {"vpr": {"finalists": 0}},
     "raw ranking (no impostor levels)": {"vpr": {"impostor_samples": 0}},
     "mutual matching": {"hos": {"neighbours": 1, "min_similarity": 0.6}},
     "working 384x144 budget": {"features": {"working_pixels": 384 * 144}},

@@ -1,7 +1,7 @@
 """Time per stage of one repeat step (extraction, recognition, filter, lateral offset, control) in a simulated
 repeat, and of a step while not yet tracking (stage 1 over the whole route).
 
-    python bench/repeat_step.py [--threads N] [--load N] [--experiences N]
+    python bench/repeat_step.py [--threads N] [--load N] [--experiences N] [--before-rounds N]
 Runs the short demo route at the default working resolution and at the paper's 336 x 336. `--experiences N`:
 instead, the default resolution twice in one run, on the taught route and on the same route with N learned
 experiences per node (the node's own features moved 8 px and their descriptors perturbed: as many keypoints as
@@ -9,6 +9,8 @@ a real view, so the cost is a real one; the shift to the taught view is known). 
 network's and torch's CPU threads (1: a proxy for a small board's core); `--load N`: N busy processes beside it
 (started and ended by the bench). `total` is the loop's own time per frame: the lateral fit runs beside it in a
 worker thread (`lateral` is the wait for it, `lateral fit (beside)` its own time, not in the total).
+`--before-rounds N`: then N rounds of the default size and of the same with the recognition before the finalists
+and ONNX Runtime's histogram of shifts (`BEFORE`), one after the other, pooled: both see the same load.
 """
 
 import argparse
@@ -20,7 +22,7 @@ import _common  # noqa: F401
 import cv2
 import numpy as np
 
-from tnr_air.config import replace
+from tnr_air.config import load_config, replace
 from tnr_air.demo import RepeatCase, repeat_case, sim_config, teach_route
 from tnr_air.features import create_extractor
 from tnr_air.repeat import repeat
@@ -78,6 +80,11 @@ def add_experiences(route_path: Path, per_node: int, seed: int = 0) -> int:
     return added
 
 
+# the recognition before the camera-rate work's second round: torch's histogram of shifts, every candidate of a
+# global search with every keypoint
+BEFORE = {"hos": {"runtime": "torch"}, "vpr": {"finalists": 0}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="default")
@@ -86,6 +93,8 @@ def main() -> None:
     ap.add_argument("--stage1-seconds", type=float, default=8.0, help="simulated seconds of never-tracking repeat")
     ap.add_argument("--experiences", type=int, default=0, metavar="N",
                     help="compare the taught route with the route holding N learned experiences per node")
+    ap.add_argument("--before-rounds", type=int, default=0, metavar="N",
+                    help="then N rounds of the default size against BEFORE, in turn")
     args = ap.parse_args()
     _common.set_threads(args.threads)
     sc = load_scenario(args.scenario)
@@ -101,9 +110,12 @@ def main() -> None:
         if args.experiences:  # in the order 0, N, N, 0 and pooled: a load that drifts over the run cancels
             order = (0, args.experiences, args.experiences, 0)
             runs = [(f"default, {n} experiences/node", base.features, n) for n in order]
+        runs = [(label, replace(base, features=feats), n) for label, feats, n in runs]
+        old = load_config(overrides=BEFORE)
+        old = replace(base, hos=old.hos, vpr=old.vpr)
+        runs += [("default, rounds", base, 0), ("default, rounds, before", old, 0)] * args.before_rounds
         pooled: dict[str, dict[str, list]] = {}
-        for label, feats, per_node in runs:
-            cfg = replace(base, features=feats)
+        for label, cfg, per_node in runs:
             with tempfile.TemporaryDirectory() as d:
                 route = Path(d) / "route.db"
                 xy, _ = teach_route(sc, cfg, route)
