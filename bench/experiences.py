@@ -12,7 +12,7 @@ the repeat's first step to its first confirmed fix; `added` the experiences the 
 A build whose repeat cannot learn yet flies the learning route with learning off: every repeat then matches the
 summer teach only (the `learn` column says what was flown).
 
-    python bench/experiences.py [--routes default curved] [--seeds 3] [--json FILE]
+    python bench/experiences.py [--routes default curved] [--seeds 3] [--config PLATFORM.yaml] [--json FILE]
 
 One repeat takes 1.5-3 minutes of wall time on the 2-core machine with other work beside it (load average about 7;
 a repeat that never finds a fix ends sooner), so the default run (2 routes x 3 seeds x 4 repeats, 2 teach flights)
@@ -32,7 +32,7 @@ import _common
 import numpy as np
 
 from closed_loop import disturbed
-from tnr_air.config import replace
+from tnr_air.config import load_config, replace
 from tnr_air.demo import RepeatCase, repeat_case, sim_config, teach_route
 from tnr_air.route import RouteMap
 from tnr_air.sim.scenario import load_scenario
@@ -107,6 +107,7 @@ def main() -> None:
     ap.add_argument("--routes", nargs="+", default=["default", "curved"])
     ap.add_argument("--seeds", type=int, default=3, help="seeds per route (default 3)")
     ap.add_argument("--out", type=Path, default=Path("out/experiences"))
+    ap.add_argument("--config", type=Path, help="the platform config to fly with (default: the built-in defaults)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     if args.seeds < 1:
@@ -116,7 +117,7 @@ def main() -> None:
     t_start = time.monotonic()
     for name in args.routes:
         scenario = dataclasses.replace(load_scenario(name), control_period_s=0.1)
-        cfg = sim_config(scenario)
+        cfg = sim_config(scenario, load_config(args.config) if args.config else None)
         learns = can_learn(cfg)
         if not learns:
             print("this build's repeat does not learn: the learning route flies with learning off", flush=True)
