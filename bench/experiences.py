@@ -76,8 +76,9 @@ def fly(scenario, cfg, route_path: Path, taught_xy, world, season: str, lighting
     after = experience_count(route_path)
     added = r.get("experiences_added", max(0, after - before))
     fix = first["fix"] - first["t0"] if first["fix"] is not None else None
+    finite = {k: r[k] if np.isfinite(r[k]) else None for k in ("mean_dev_cm", "max_dev_cm")}  # None: never tracked
     return {"route": scenario.name, "season": season, "lighting": lighting, "learn": learn, "seed": seed,
-            "completed": r["completed"], "mean_dev_cm": r["mean_dev_cm"], "max_dev_cm": r["max_dev_cm"],
+            "completed": r["completed"], **finite,
             "final_error_cm": r["final_error_cm"], "seconds_to_first_fix": fix, "experiences_added": int(added),
             "experiences": after, "reason": r["reason"], "loop_hz": r["loop_hz"], "wall_s": wall}
 
@@ -90,7 +91,7 @@ def summary(rows: list[dict]) -> list[dict]:
     out = []
     for (route, season, lighting, learn), rs in groups.items():
         done = [r for r in rs if r["completed"]]
-        maxes = [r["max_dev_cm"] for r in rs if np.isfinite(r["max_dev_cm"])]
+        maxes = [r["max_dev_cm"] for r in rs if r["max_dev_cm"] is not None]
         fixes = [r["seconds_to_first_fix"] for r in rs if r["seconds_to_first_fix"] is not None]
         out.append({"route": route, "season": season, "lighting": lighting, "learn": learn,
                     "completed": f"{len(done)}/{len(rs)}",
@@ -137,8 +138,10 @@ def main() -> None:
                     r = fly(scenario, cfg, route_path, taught_xy, worlds[season], season, lighting, learn, seed)
                     rows.append(r)
                     fix = f"{r['seconds_to_first_fix']:.1f} s" if r["seconds_to_first_fix"] is not None else "never"
+                    dev = (f"mean {r['mean_dev_cm']:.0f} cm max {r['max_dev_cm']:.0f} cm" if r["max_dev_cm"] is not None
+                           else "never tracked")
                     print(f"  seed {seed} {season:6s} {lighting:5s} learn={str(learn):5s} completed={r['completed']} "
-                          f"mean {r['mean_dev_cm']:.0f} cm max {r['max_dev_cm']:.0f} cm first fix {fix}, "
+                          f"{dev}, first fix {fix}, "
                           f"+{r['experiences_added']} experiences ({r['wall_s']:.0f} s)", flush=True)
             if args.json:  # after every seed: a long run cut short keeps what it measured
                 args.json.write_text(json.dumps(rows, indent=2))
