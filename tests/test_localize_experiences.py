@@ -13,7 +13,7 @@ from tnr_air.config import Config, ExperiencesConfig
 from tnr_air.eval.datasets import read_rgb
 from tnr_air.eval.shift_eval import _config_for
 from tnr_air.features import create_extractor
-from tnr_air.localize.experiences import ExperienceBook
+from tnr_air.localize.experiences import ADD, MATCHED, SKIP, ExperienceBook, best_view_score, decide
 from tnr_air.localize.localizer import Localizer
 from tnr_air.localize.particle_filter import ParticleFilter
 from tnr_air.vpr.recognizer import FeatureList, PlaceMatch, PlaceRecognizer
@@ -161,6 +161,22 @@ def test_learning_adds_new_views_only_and_keeps_the_useful_ones(setup):
     assert book.learn(0, third, match(2.0), rec, when=4) == 1  # one too many: b (never matched) goes, a stays
     kept = [v.id for v in book.views.experiences(0)]
     assert a.id in kept and b.id not in kept and len(kept) == 2
+
+
+def test_a_learned_match_scores_the_taught_view_too(setup):
+    """Where the localiser matched a learned view weakly, the node's taught view is scored as well (the repeat's
+    Learner and ExperienceBook decide by this one rule)."""
+    cfg, extractor, photos, taught = setup
+    rec = recognizer(cfg, taught)
+    level = rec.impostor_level(0)
+    views = ExperienceList()
+    learned = views.add(0, extractor.extract(crop(photos[0], PHOTOS[0][1], 5, 1, changed=True)), 5.0, 1.0)
+    frame = extractor.extract(crop(photos[0], PHOTOS[0][1], 0, 0))  # the taught appearance itself
+    weak = PlaceMatch(0, 2.0 * level, 0.0, 0.0, 50, None, 2.0, learned, -5.0, -1.0)
+    score, view = best_view_score(0, frame, weak, rec, views, novelty_score=3.0)
+    assert view == TAUGHT and score >= 3.0
+    exp_cfg = ExperiencesConfig(novelty_score=3.0, min_score=1.6)
+    assert [decide(s, exp_cfg) for s in (3.0, 2.0, 1.6, 1.5)] == [MATCHED, ADD, ADD, SKIP]
 
 
 @pytest.fixture(scope="module")

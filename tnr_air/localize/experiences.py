@@ -1,5 +1,6 @@
-"""Learning views of an in-memory route, by the rule the repeat learns by (tnr_air/route/learning.py; the
-thresholds are the config's `experiences:` keys), for `tnr-air eval experiences`.
+"""The learning rule (`best_view_score`, `decide`; the thresholds are the config's `experiences:` keys), which the
+repeat's Learner (tnr_air/route/learning.py) learns into the route by, and ExperienceBook, which learns views of an
+in-memory route by it for `tnr-air eval experiences`.
 
 At a node where the localiser has its confirmed fix, the frame's best score against the node's views
 (similarity / the node's impostor level; the localiser compares one or two views, the others are scored when that
@@ -17,7 +18,35 @@ from typing import Optional
 from tnr_air.config import ExperiencesConfig
 from tnr_air.features.base import Features
 from tnr_air.vpr.recognizer import PlaceMatch, PlaceRecognizer
-from tnr_air.vpr.views import TAUGHT, ExperienceList
+from tnr_air.vpr.views import TAUGHT, ExperienceList, ExperienceSource
+
+MATCHED, ADD, SKIP = "matched", "add", "skip"  # what a frame at a node does: note its view, become one, or neither
+
+
+def best_view_score(node: int, features: Features, match: PlaceMatch, recognizer: PlaceRecognizer,
+                    views: ExperienceSource, novelty_score: float) -> tuple[float, int]:
+    """(best score, view id) of the frame against the node's views (the taught one and those `views` holds,
+    a route or an ExperienceList). The match's own score stands where it reaches `novelty_score`; below it the
+    node's other views are scored too, as the localiser compares only one or two of them."""
+    best = (float(match.score), int(match.experience))
+    if best[0] >= novelty_score:
+        return best
+    others = [int(v.id) for v in views.experiences(node) if v.id != match.experience]
+    if match.experience != TAUGHT:
+        others.append(TAUGHT)
+    if not others or not len(features):
+        return best
+    refs = [recognizer.db.features(node) if i == TAUGHT else views.experience_features(i) for i in others]
+    level = recognizer.impostor_level(node)
+    return max([best, *((r.similarity / level, i) for r, i in zip(recognizer.hos.compare(features, refs), others))])
+
+
+def decide(score: float, cfg: ExperiencesConfig) -> str:
+    """MATCHED at or above the novelty score; ADD below it but at least min_score (a weaker match's shift is not
+    trusted); SKIP below that."""
+    if score >= cfg.novelty_score:
+        return MATCHED
+    return ADD if score >= cfg.min_score else SKIP
 
 
 class ExperienceBook:
@@ -31,18 +60,7 @@ class ExperienceBook:
 
     def score(self, node: int, features: Features, match: PlaceMatch, recognizer: PlaceRecognizer) -> tuple:
         """(best score, view) of the frame against the node's views."""
-        best = (float(match.score), int(match.experience))
-        if best[0] >= self.cfg.novelty_score:
-            return best
-        others = [v.id for v in self.views.experiences(node) if v.id != match.experience]
-        if match.experience != TAUGHT:
-            others.append(TAUGHT)
-        if not others or not len(features):
-            return best
-        refs = [recognizer.db.features(node) if i == TAUGHT else self.views.experience_features(i) for i in others]
-        level = recognizer.impostor_level(node)
-        return max([best, *((r.similarity / level, i) for r, i in zip(recognizer.hos.compare(features, refs),
-                                                                       others))])
+        return best_view_score(node, features, match, recognizer, self.views, self.cfg.novelty_score)
 
     def learn(self, node: int, features: Features, match: Optional[PlaceMatch], recognizer: PlaceRecognizer,
               when: float) -> int:
@@ -52,11 +70,12 @@ class ExperienceBook:
         if match.node != node:
             raise ValueError(f"the match is of node {match.node}, not {node}")
         score, view = self.score(node, features, match, recognizer)
-        if score >= self.cfg.novelty_score:
+        what = decide(score, self.cfg)
+        if what == MATCHED:
             if view != TAUGHT:
                 self.matched[view] = self.matched.get(view, 0) + 1
             return 0
-        if score < self.cfg.min_score or self.cfg.max_per_node <= 0:
+        if what == SKIP or self.cfg.max_per_node <= 0:
             return 0
         exp_id = self.views.add(node, features, match.dx, match.dy)
         self.added_at[exp_id] = when

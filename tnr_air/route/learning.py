@@ -2,7 +2,9 @@
 
 At a confirmed fix (TRACKING on a fix that has held over localize.confirm_distance_m, what repeat already steers
 by), the first frame within PASS_WINDOW_M of a node decides for that node, once per flight:
-- its best score against the node's views (similarity / impostor level) at or above experiences.novelty_score:
+- its best score against the node's views (similarity / impostor level; best_view_score and decide in
+  tnr_air/localize/experiences.py, the rule `tnr-air eval experiences` learns by too) at or above
+  experiences.novelty_score:
   the view that matched is noted (its match count is what the bound keeps useful views by);
 - below it, but at or above experiences.min_score: the frame is added as a new experience, with the shift to the
   taught view the loop steers by (the match's dx, dy, composed through the matched view), the lateral offset,
@@ -27,6 +29,7 @@ import numpy as np
 
 from tnr_air.config import ExperiencesConfig
 from tnr_air.features.base import Features
+from tnr_air.localize.experiences import MATCHED, SKIP, best_view_score, decide
 from tnr_air.localize.particle_filter import Estimate, LocalizationMode
 from tnr_air.route.errors import RouteError
 from tnr_air.route.experiences import ExperienceWriter
@@ -68,11 +71,8 @@ class Learner:
         self.cfg = cfg
         self.flight = flight
         self.route = route
-        self.recognizer = recognizer  # its HoS and impostor levels score a frame against the node's other views
+        self.recognizer = recognizer  # its HoS and impostor levels score a frame against the node's views
         self._d = np.asarray(route.distances, float)
-        self._views: dict[int, list[int]] = {}  # node -> its learned experiences' ids (from earlier flights)
-        for e in route.experiences():
-            self._views.setdefault(e.node, []).append(e.id)
         self._decided: set[int] = set()
         self.added: list[LearnEvent] = []  # of this flight, pending
         self.matched: list[LearnEvent] = []
@@ -103,16 +103,15 @@ class Learner:
         if match is None or match.dx is None or match.node != node or node in self._decided \
                 or abs(est.distance_m - self._d[node]) > PASS_WINDOW_M:
             return None
-        score, view = float(match.score), int(getattr(match, "experience", 0))
-        if score < self.cfg.novelty_score:  # the localiser compares one or two views: score the node's others
-            score, view = max([(score, view), *self._other_views(node, features, view)])
-        if score >= self.cfg.novelty_score:
+        score, view = best_view_score(node, features, match, self.recognizer, self.route, self.cfg.novelty_score)
+        what = decide(score, self.cfg)
+        if what == MATCHED:
             self._decided.add(node)
             self._write(self.writer.note_match, view)
             event = LearnEvent("matched", node, view, score)
             self.matched.append(event)
             return event
-        if score < self.cfg.min_score:
+        if what == SKIP:
             return None
         self._decided.add(node)
         exp_id = self.writer.reserve_id()
@@ -122,15 +121,6 @@ class Learner:
         event = LearnEvent("added", node, exp_id, score)
         self.added.append(event)
         return event
-
-    def _other_views(self, node: int, features: Features, matched: int) -> list[tuple[float, int]]:
-        """(score, id) of the frame against each learned view of `node` but `matched`."""
-        ids = [i for i in self._views.get(node, []) if i != matched]
-        if not ids or not len(features):
-            return []
-        level = self.recognizer.impostor_level(node)
-        results = self.recognizer.hos.compare(features, [self.route.experience_features(i) for i in ids])
-        return [(r.similarity / level, i) for r, i in zip(results, ids)]
 
     def _add(self, node, features, image_bgr, exp_id, dx, dy, lateral_m, score, conditions) -> None:
         self.writer.add(node, features, pooled_descriptor(features), image_bgr, dx_px=dx, dy_px=dy,
