@@ -245,6 +245,32 @@ def test_the_lateral_offset_through_a_learned_view_against_the_simulators_truth(
                 assert m is not None
                 assert m.lateral_m == pytest.approx(offset_m, abs=0.08), (k, offset_m)
                 assert m.heading_rad == pytest.approx(-0.03, abs=0.015)
+                if offset_m == 0.1:  # the repeat's fit beside the loop, given the matched view's id
+                    assert fitted_through(route, cfg, hos, k, q, view, to_taught, dx, dy) == \
+                        pytest.approx(m.lateral_m, abs=1e-9)
+                    # and through the taught view (what the fit measured before it was given the view)
+                    day = fitted_through(route, cfg, hos, k, q, None, to_taught, dx, dy)
+                    assert day is None or abs(day - m.lateral_m) > 1e-6
+
+
+def fitted_through(route, cfg, hos, node, q, view, to_taught, dx, dy):
+    """The lateral offset measured by repeat's LateralFit for frame `q` at `node`, matched to `view` (a learned
+    view with its shift to the taught view) or, with `view` None, to the taught view."""
+    from tnr_air.localize.lateral import LateralEstimator
+    from tnr_air.repeat import LateralFit
+    from tnr_air.vpr.views import ViewCache
+
+    views = ExperienceList()
+    exp = views.add(node, view, to_taught.dx, to_taught.dy) if view is not None else TAUGHT
+    fit = LateralFit(LateralEstimator(route, cfg.camera, hos, cfg.lateral), route, max_age_s=10.0, period_s=0.1,
+                     adapt=False, views=ViewCache(views, len(route)))
+    try:
+        fit.submit(0.0, q, node, dx, dy, (0.0, 0.0), None, 0.0, exp)
+        fit.collect()
+        lat = fit.current(0.0, tracking=True)
+    finally:
+        fit.close()
+    return lat.measurement.lateral_m if lat.measurement is not None else None
 
 
 def test_the_repeat_localiser_reads_a_routes_experiences(tmp_path):

@@ -41,6 +41,7 @@ from tnr_air.route.learning import Learner, known_conditions
 from tnr_air.route.metadata import utc_now
 from tnr_air.signals import signal_number
 from tnr_air.values import VelocityCommand
+from tnr_air.vpr.views import TAUGHT, ViewCache
 from tnr_air.vehicles.base import Vehicle
 
 log = logging.getLogger(__name__)
@@ -192,10 +193,11 @@ class LateralFit:
     MAX_EVERY = 4
 
     def __init__(self, estimator: LateralEstimator, route: RouteMap, max_age_s: float, period_s: float,
-                 adapt: bool = True):
+                 adapt: bool = True, views: Optional[ViewCache] = None):
         self.adapt = adapt
         self.estimator = estimator
         self.route = route
+        self.views = views  # the recogniser's learned views: a node matched through one is measured through it
         self.max_age_s = max_age_s
         self.period_s = period_s
         self.every = 1
@@ -239,8 +241,9 @@ class LateralFit:
         return now_s - stamp if stamp is not None else None
 
     def submit(self, now_s: float, feats, node: Optional[int], dx, dy, velocity, shifts,
-               frame_stamp: Optional[float]) -> None:
-        """This step's fit (`feats` None without a new frame), started in the worker."""
+               frame_stamp: Optional[float], experience: int = TAUGHT) -> None:
+        """This step's fit (`feats` None without a new frame), started in the worker. `experience`: the view of
+        `node` the frame matched (dx, dy composed to the taught view), measured through where it is a learned one."""
         if feats is not None:
             self._frames += 1
             if self._frames < self.every:
@@ -251,7 +254,10 @@ class LateralFit:
             frame_stamp = self._result[1] if self._result is not None else None
         window = {i: self.route.features(i) for i in self.estimator.nodes_needed(node)} \
             if node is not None and feats is not None else None
-        future = self._pool.submit(self._fit, now_s, feats, node, dx, dy, velocity, shifts, window)
+        # read here, like the window: the worker never reads the route from its thread
+        view = (self.views.features(experience), self.views.shift_to_taught(experience)) \
+            if window is not None and experience != TAUGHT and self.views is not None else None
+        future = self._pool.submit(self._fit, now_s, feats, node, dx, dy, velocity, shifts, window, view)
         self._pending = (future, frame_stamp)
 
     def note_step(self, step_s: float) -> None:
@@ -370,7 +376,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                             min_turn_radius_m=getattr(vehicle, "min_turn_radius_m", None))  # a car's (ground/)
     loop = FlightClock(vehicle, period_s, max_seconds)
     lateral = LateralFit(LateralEstimator(route, cfg.camera, localizer.recognizer.hos, cfg.lateral), route,
-                         cfg.safety.frame_timeout_s, period_s, adapt=not loop.simulated) \
+                         cfg.safety.frame_timeout_s, period_s, adapt=not loop.simulated,
+                         views=localizer.recognizer.views) \
         if controller.lateral_mode != "off" else None
     lat: Optional[LateralEstimate] = None
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
@@ -446,7 +453,9 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 lateral.submit(now, feats if new_frame else None, est.node_index if tracking else None, dx, dy,
                                known_velocity(tel, last_cmd),
                                {m.node: (m.dx, m.dy) for m in located.matches} if new_frame else None,
-                               frame.stamp if new_frame else None)
+                               frame.stamp if new_frame else None,
+                               viewed if new_frame and m is not None and tracking and m.node == est.node_index
+                               else TAUGHT)
             t4 = time.perf_counter()
             position_xy = frame_align.position(tracking, est.distance_m, (odo.pose.x_m, odo.pose.y_m)) \
                 if cfg.safety.geofence_m else None
