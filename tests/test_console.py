@@ -245,6 +245,32 @@ def test_return_flies_the_route_back_to_its_start(short_route):
     assert math.hypot(x, y) < 1.0  # the taught route starts at the origin
 
 
+def test_the_console_state_says_which_view_matched():
+    """The state the page reads names the view of the node that matched (0: taught) and what learning did."""
+    from tnr_air.repeat import StepInfo
+    from tnr_air.values import VelocityCommand
+
+    console = LiveConsole("127.0.0.1:0")
+
+    def state(**kw):
+        console.publish(StepInfo(1.0, "tracking", 3.0, 0.9, 4, 2.5, 10.0, 1.0, VelocityCommand.zero(), "fly", [],
+                                 False, 3, {}, **kw))
+        return json.loads(json.dumps(console.snapshot()[1]))  # as sent: JSON-safe
+
+    s = state()
+    assert (s["experience"], s["learned"], s["learned_experience"]) == (0, None, None)
+    s = state(experience=7, learned="matched", learned_experience=7)
+    assert (s["node"], s["experience"], s["learned"], s["learned_experience"]) == (4, 7, "matched", 7)
+    # a replayed flight log shows the same fields
+    from tnr_air.console.replay import record_state
+
+    record = StepInfo(1.0, "tracking", 3.0, 0.9, 4, 2.5, 10.0, 1.0, VelocityCommand.zero(), "fly", [], False, 3,
+                      {}, experience=7, learned="added", learned_experience=9).record()
+    r = record_state(json.loads(json.dumps(record)))
+    assert (r["experience"], r["learned"], r["learned_experience"]) == (7, "added", 9)
+    assert record_state({})["experience"] == 0  # a log from before experiences
+
+
 def test_requests_rank_take_over_then_land_then_return():
     r = PilotRequests()
     assert r.request("return") is PilotRequest.RETURN

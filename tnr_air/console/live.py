@@ -205,7 +205,10 @@ def step_state(info) -> dict:
             "link_ok": bool(info.link_ok),
             "true_xy_m": [_num(truth[0]), _num(truth[1])] if truth is not None else None,
             "reverse": bool(getattr(info, "reverse", False)), "confirmed": bool(getattr(info, "confirmed", False)),
-            "lateral": lateral_state(getattr(info, "lateral", None))}
+            "lateral": lateral_state(getattr(info, "lateral", None)),
+            # the view of the node that matched (0: the taught one) and what learning did with this frame
+            "experience": int(getattr(info, "experience", 0)), "learned": getattr(info, "learned", None),
+            "learned_experience": getattr(info, "learned_experience", None)}
 
 
 def lateral_state(lat) -> Optional[dict]:

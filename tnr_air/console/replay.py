@@ -41,7 +41,9 @@ def record_state(r: dict) -> dict:
             "reverse": bool(r.get("reverse")),
             "lateral": {"offset_m": _num(r.get("lateral_m")), "std_m": _num(r.get("lateral_std_m")),
                         "usable": bool(r.get("lateral_usable")), "status": r.get("lateral_status") or "-"}
-            if "lateral_status" in r else None}
+            if "lateral_status" in r else None,
+            "experience": int(r.get("experience") or 0), "learned": r.get("learned"),
+            "learned_experience": r.get("learned_experience")}
 
 
 class LogReplay:

@@ -158,7 +158,9 @@ function showState(state) {
   $("cmd-action").textContent = state.action || (state.mode === "teaching" ? "pilot" : "-");
   $("cmd-clamped").textContent = state.clamped ? "yes: limited by the safety layer" : "no";
   $("cmd-clamped").className = state.clamped ? "clamped" : "";
-  $("match").textContent = state.node === undefined ? "-" : `${state.node} / ${fmt(state.similarity, 2)}`;
+  $("match").textContent = state.node === undefined ? "-" : `${state.node} / ${fmt(state.similarity, 2)}` +
+    (state.experience ? ` / learned view ${state.experience}` : " / taught view") +
+    (state.learned ? ` (${state.learned} ${state.learned_experience})` : "");
   $("reasons").textContent = (state.reasons || []).join("; ");
   if (state.teach) {
     $("teach-nodes").textContent = state.teach.nodes;
