@@ -17,7 +17,7 @@ this keeps them from outranking the true place (on grief-seasons recall@1 over a
 Experiences (tnr_air/vpr/views.py): a node may have learned views besides its taught one. Stage 1 then searches
 every view's global descriptor, and a node's stage-1 similarity is its best view's. Stage 2 compares each
 candidate node against one or two of its views: the one whose global descriptor is nearest the
-query's and the one that matched the node last (the same one, mostly: then one comparison), never all of them.
+query's, and for the node steered by also its taught view, never all of them.
 The node's match is its best view's; its `dx`, `dy` are composed to the taught view (the view's own shift plus
 the view's stored shift to the taught one), `view_dx`, `view_dy` are against the view itself. A learned view is
 scored against the node's impostor level (docs/repeat.md gives the measurement behind it). A route without
