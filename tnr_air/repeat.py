@@ -441,7 +441,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 est, m = located.estimate, located.match
                 n_cand = len(located.matches)
                 match_sim, dx, dy = (m.similarity, m.dx, m.dy) if m is not None else (0.0, None, None)
-                viewed = int(getattr(m, "experience", 0)) if m is not None else 0
+                viewed = m.experience if m is not None else TAUGHT
                 stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": located.recognize_ms,
                             "filter": located.filter_ms}
             else:

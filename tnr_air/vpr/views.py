@@ -3,7 +3,8 @@
 An experience stores its shift to the taught view (dx, dy px; a feature at x in the taught image is near x + dx in
 the experience's image) and its lateral offset from the taught camera (m, right positive). A query's shift against
 the experience composes with it to the shift against the taught view, which is what steers:
-dx_qt = dx_et + dx_qe (likewise dy and the lateral offset).
+dx_qt = dx_et + dx_qe (likewise dy). The lateral offset is not composed: it is measured through the view against the
+taught node's 3-D points (tnr_air/localize/lateral.py), so it is relative to the taught camera already.
 
 `ExperienceSource` is what the recogniser reads: a route file (RouteMap, tnr_air/route/) or `ExperienceList`, an
 in-memory one (evaluation, tests).
@@ -125,12 +126,6 @@ class ViewCache:
             return 0.0, 0.0
         e = self.info[exp_id]
         return float(e.dx_px), float(e.dy_px)
-
-    def lateral_to_taught(self, exp_id: int) -> Optional[float]:
-        if exp_id == TAUGHT:
-            return 0.0
-        v = self.info[exp_id].lateral_m
-        return float(v) if v is not None else None
 
     def features(self, exp_id: int) -> Features:
         if exp_id in self._features:
