@@ -10,7 +10,10 @@ by), the first frame within PASS_WINDOW_M of a node decides for that node, once 
   taught view the loop steers by (the match's dx, dy, composed through the matched view), the lateral offset,
   the brightness and what is known of the conditions; a weaker match is not trusted for its shift, and the next
   frame within the window is tried instead.
-Nothing is learned while unconfirmed or lost. The flight's experiences are pending (readers do not see them)
+While the fix is provisional (TRACKING, not yet confirmed), the first such frame of each node is held, and
+decided as above once the fix confirms (the confirmation vouches for where the vehicle was), or forgotten when the
+fix breaks: a flight's first fix is earned hovering at its start, so without this the start, the one place every
+later flight must find in its own light, would never be learned. Nothing is learned while lost. The flight's experiences are pending (readers do not see them)
 until its end: kept when it reached the end of the route while tracking, deleted otherwise (a wrong-place repeat
 never confirms a fix; a fix that is lost mid-flight drops what the flight learned so far, as the flight was then
 not where it thought). A killed flight's pending rows are deleted by the next writer.
@@ -74,6 +77,7 @@ class Learner:
         self.recognizer = recognizer  # its HoS and impostor levels score a frame against the node's views
         self._d = np.asarray(route.distances, float)
         self._decided: set[int] = set()
+        self._held: dict[int, tuple] = {}  # node -> a frame seen there while the fix was provisional
         self.added: list[LearnEvent] = []  # of this flight, pending
         self.matched: list[LearnEvent] = []
         self.dropped = 0  # added, then dropped when the fix was lost
@@ -94,15 +98,33 @@ class Learner:
 
     def step(self, est: Estimate, match, features: Features, image_rgb: np.ndarray, lateral_m: Optional[float],
              conditions) -> Optional[LearnEvent]:
-        """This frame's part in learning; `conditions` is called only when a frame is added."""
-        if est.mode is not LocalizationMode.TRACKING or not est.confirmed:
+        """This frame's part in learning; `conditions` is called only when a frame is added or held."""
+        if est.mode is not LocalizationMode.TRACKING:
+            self._held.clear()  # a provisional fix that broke vouches for nothing
             if est.mode is LocalizationMode.LOST and self.added:
                 self._drop("the fix was lost")
             return None
         node = est.node_index
-        if match is None or match.dx is None or match.node != node or node in self._decided \
-                or abs(est.distance_m - self._d[node]) > PASS_WINDOW_M:
+        here = not (match is None or match.dx is None or match.node != node or node in self._decided
+                    or abs(est.distance_m - self._d[node]) > PASS_WINDOW_M)
+        if not est.confirmed:
+            if here and node not in self._held:  # copies: a vehicle may reuse its buffers
+                self._held[node] = (match, features, np.array(image_rgb), lateral_m, conditions())
             return None
+        event = None
+        for held_node, (held_match, held_features, held_image, held_lateral, held_conditions) in \
+                sorted(self._held.items()):
+            if held_node not in self._decided:
+                event = self._decide(held_node, held_match, held_features, held_image, held_lateral,
+                                     lambda c=held_conditions: c) or event
+        self._held.clear()
+        if here and node not in self._decided:
+            event = self._decide(node, match, features, image_rgb, lateral_m, conditions) or event
+        return event
+
+    def _decide(self, node: int, match, features: Features, image_rgb: np.ndarray, lateral_m: Optional[float],
+                conditions) -> Optional[LearnEvent]:
+        """The frame's decision for `node` (at a confirmed fix): note the view that matched, add it, or neither."""
         score, view = best_view_score(node, features, match, self.recognizer, self.route, self.cfg.novelty_score)
         what = decide(score, self.cfg)
         if what == MATCHED:
