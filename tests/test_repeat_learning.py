@@ -52,16 +52,26 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert row["completed"], row["reason"]
     steps = read_flight_log(log)["steps"]
     added = {s["learned_experience"]: s for s in steps if s["learned"] == "added"}
+    first_confirmed = next(i for i, s in enumerate(steps) if s["confirmed"])
     with RouteMap.open(path) as r:
         learned = r.experiences()
         assert len(learned) == row["experiences_added"] == len(added) >= 3
         for e in learned:
             s = added[e.id]
-            assert s["confirmed"] and s["mode"] == "tracking" and e.node == s["node"]
-            assert (e.dx_px, e.dy_px) == (s["dx_px"], s["dy_px"])  # the shift the loop steered by
+            assert s["confirmed"] and s["mode"] == "tracking"
+            if e.node != s["node"] or abs(r.distances[e.node] - s["distance_m"]) > 0.3:
+                # a frame seen while the fix was provisional, decided once it confirmed: that frame was at the node
+                seen = [p for p in steps[:first_confirmed] if p["mode"] == "tracking" and p["node"] == e.node
+                        and abs(r.distances[e.node] - p["distance_m"]) <= 0.3
+                        and (p["dx_px"], p["dy_px"]) == (e.dx_px, e.dy_px)]
+                assert seen, f"experience {e.id} of node {e.node} matches no frame seen at it"
+            else:
+                assert (e.dx_px, e.dy_px) == (s["dx_px"], s["dy_px"])  # the shift the loop steered by
             assert e.flight == "night-1.mcap" and e.conditions["lighting"] == "night" and e.brightness < 80
-            assert abs(r.distances[e.node] - s["distance_m"]) <= 0.3
             assert len(r.experience_features(e.id)) > 100
+        # the start, where the first fix was earned while hovering (provisional), is learned too: every later
+        # flight must find its first fix there, in its own light
+        assert 0 in {e.node for e in learned}, sorted(e.node for e in learned)
         assert len({e.node for e in learned}) == len(learned)  # one per node and flight
     assert verify(path).ok
     capsys.readouterr()

@@ -10,8 +10,8 @@ by), the first frame within PASS_WINDOW_M of a node decides for that node, once 
   taught view the loop steers by (the match's dx, dy, composed through the matched view), the lateral offset,
   the brightness and what is known of the conditions; a weaker match is not trusted for its shift, and the next
   frame within the window is tried instead.
-While the fix is provisional (TRACKING, not yet confirmed), the first such frame of each node is held, and
-decided as above once the fix confirms (the confirmation vouches for where the vehicle was), or forgotten when the
+While the fix is provisional (TRACKING, not yet confirmed), the frame that matched each node best is held, and
+decided as above once the fix confirms (one per frame) (the confirmation vouches for where the vehicle was), or forgotten when the
 fix breaks: a flight's first fix is earned hovering at its start, so without this the start, the one place every
 later flight must find in its own light, would never be learned. Nothing is learned while lost. The flight's experiences are pending (readers do not see them)
 until its end: kept when it reached the end of the route while tracking, deleted otherwise (a wrong-place repeat
@@ -108,19 +108,23 @@ class Learner:
         here = not (match is None or match.dx is None or match.node != node or node in self._decided
                     or abs(est.distance_m - self._d[node]) > PASS_WINDOW_M)
         if not est.confirmed:
-            if here and node not in self._held:  # copies: a vehicle may reuse its buffers
-                self._held[node] = (match, features, np.array(image_rgb), lateral_m, conditions())
-            return None
-        event = None
-        for held_node, (held_match, held_features, held_image, held_lateral, held_conditions) in \
-                sorted(self._held.items()):
+            # of each node the frame that matched it best (the estimate is not yet to be trusted to PASS_WINDOW_M:
+            # hovering at the route's start it lies about half a metre ahead, the cloud cut off behind the start)
+            if match is not None and match.dx is not None and match.node == node and node not in self._decided \
+                    and (node not in self._held or match.score > self._held[node][0].score):
+                self._held[node] = (match, features, np.array(image_rgb), lateral_m, conditions())  # copies: a
+            return None  # vehicle may reuse its buffers
+        while self._held:  # one decision per frame (the log notes one); this frame's node can wait for the next
+            held_node = min(self._held)
+            held_match, held_features, held_image, held_lateral, held_conditions = self._held.pop(held_node)
             if held_node not in self._decided:
                 event = self._decide(held_node, held_match, held_features, held_image, held_lateral,
-                                     lambda c=held_conditions: c) or event
-        self._held.clear()
-        if here and node not in self._decided:
-            event = self._decide(node, match, features, image_rgb, lateral_m, conditions) or event
-        return event
+                                     lambda: held_conditions)
+                if event is not None:
+                    return event
+        if not here:
+            return None
+        return self._decide(node, match, features, image_rgb, lateral_m, conditions)
 
     def _decide(self, node: int, match, features: Features, image_rgb: np.ndarray, lateral_m: Optional[float],
                 conditions) -> Optional[LearnEvent]:
