@@ -69,9 +69,6 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
                 assert (e.dx_px, e.dy_px) == (s["dx_px"], s["dy_px"])  # the shift the loop steered by
             assert e.flight == "night-1.mcap" and e.conditions["lighting"] == "night" and e.brightness < 80
             assert len(r.experience_features(e.id)) > 100
-        # the start, where the first fix was earned while hovering (provisional), is learned too: every later
-        # flight must find its first fix there, in its own light
-        assert 0 in {e.node for e in learned}, sorted(e.node for e in learned)
         assert len({e.node for e in learned}) == len(learned)  # one per node and flight
     assert verify(path).ok
     capsys.readouterr()
@@ -95,6 +92,28 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     out = capsys.readouterr().out
     assert "a learned view matched in" in out
     assert f"of them a learned one" in out and f", {sum(m in added for m in matched)} of them a learned one" in out
+
+
+def test_the_start_seen_while_the_fix_was_provisional_is_learned_once_it_confirms(route, tmp_path):
+    """The first fix is earned hovering at the start, and confirmed only a metre on: the start was never learned,
+    so a later flight in other light had no view of the one place it must find first. (Novelty score 8: the
+    night start scores about 6 against the day teach, new by that rule, not by the default 3.)"""
+    scenario, cfg, path, xy = route
+    cfg = replace(cfg, experiences=replace(cfg.experiences, novelty_score=8.0))
+    log = tmp_path / "night.mcap"
+    row = repeat_case(scenario, cfg, path, xy, RepeatCase("night", lighting="night"), log_path=log)
+    assert row["completed"], row["reason"]
+    steps = read_flight_log(log)["steps"]
+    first_confirmed = next(i for i, s in enumerate(steps) if s["confirmed"])
+    provisional = [s for s in steps[:first_confirmed] if s["mode"] == "tracking"]
+    assert provisional and all(s["learned"] is None for s in provisional)  # nothing decided while provisional
+    with RouteMap.open(path) as r:
+        start = [e for e in r.experiences() if e.node == 0]
+        assert len(start) == 1, [e.node for e in r.experiences()]
+        # its shift is the one of a frame seen at the start while the fix was provisional
+        assert any(s["node"] == 0 and (s["dx_px"], s["dy_px"]) == (start[0].dx_px, start[0].dy_px)
+                   for s in provisional)
+        assert start[0].conditions["lighting"] == "night"
 
 
 @pytest.mark.parametrize("switch", ["--no-learn", "experiences.learn: false"])
