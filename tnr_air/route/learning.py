@@ -11,12 +11,12 @@ by), the first frame within PASS_WINDOW_M of a node decides for that node, once 
   the brightness and what is known of the conditions; a weaker match is not trusted for its shift, and the next
   frame within the window is tried instead.
 While the fix is provisional (TRACKING, not yet confirmed), the frame that matched each node best is held, and
-decided as above once the fix confirms (one per frame) (the confirmation vouches for where the vehicle was), or forgotten when the
-fix breaks: a flight's first fix is earned hovering at its start, so without this the start, the one place every
-later flight must find in its own light, would never be learned. Nothing is learned while lost. The flight's experiences are pending (readers do not see them)
-until its end: kept when it reached the end of the route while tracking, deleted otherwise (a wrong-place repeat
-never confirms a fix; a fix that is lost mid-flight drops what the flight learned so far, as the flight was then
-not where it thought). A killed flight's pending rows are deleted by the next writer.
+decided as above, one per frame, once the fix confirms (the confirmation vouches for where the vehicle was), or
+forgotten when the fix breaks: a flight's first fix is earned hovering at its start, so without this the start,
+the one place every later flight must find in its own light, would never be learned. Nothing is learned while
+lost. The flight's experiences are pending (readers do not see them) until its end: kept when it reached the end
+of the route while tracking, deleted otherwise (a wrong-place repeat never confirms a fix; a fix that is lost
+mid-flight drops what the flight learned so far, as the flight was then not where it thought). A killed flight's pending rows are deleted by the next writer.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ class Learner:
             held_match, held_features, held_image, held_lateral, held_conditions = self._held.pop(held_node)
             if held_node not in self._decided:
                 event = self._decide(held_node, held_match, held_features, held_image, held_lateral,
-                                     lambda: held_conditions)
+                                     lambda c=held_conditions: c)
                 if event is not None:
                     return event
         if not here:
