@@ -100,6 +100,9 @@ class FeaturesConfig:
     threads: int = 2  # CPU threads of the network's inference
     # xfeat on a CPU: ONNX Runtime where installed (auto), else torch; docs/repeat.md has the measurements
     runtime: Literal["auto", "onnxruntime", "torch"] = "auto"
+    # repeat: extract the next frame in a worker while the loop acts on the one before (tnr_air/extract_ahead.py);
+    # auto: while not tracking, where threads >= 2 (stage 1's search beside it); always; off
+    extract_ahead: Literal["auto", "always", "off"] = "auto"
 
     def validate(self, key: str) -> None:
         _check(self.max_keypoints >= 8, f"{key}.max_keypoints", "must be at least 8")

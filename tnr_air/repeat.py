@@ -28,6 +28,7 @@ from tnr_air.control.controller import Controller
 from tnr_air.control.profile import TaughtProfile
 from tnr_air.control.safety import SafetyAction, SafetyDecision, SafetyInputs, SafetyLayer
 from tnr_air.exit_codes import Exit, for_signal
+from tnr_air.extract_ahead import ExtractAhead
 from tnr_air.features import create_extractor
 from tnr_air.flight import FlightClock, bring_to_rest, first_frame, go_to_height, interrupted_reason, vehicle_state
 from tnr_air.flightlog import FlightLogWriter
@@ -115,6 +116,9 @@ class StepInfo:
     experience: int = 0  # the view of the node that matched (0: the taught view; tnr_air/route/experiences.py)
     learned: Optional[str] = None  # "added" (a new experience of the node) or "matched" (a view matched well)
     learned_experience: Optional[int] = None  # the experience added, or the view matched
+    # wall time from handing this step's frame to the extractor to the command (with features.extract_ahead,
+    # a step of the loop more than the work itself)
+    frame_to_command_ms: Optional[float] = None
 
     def record(self) -> dict:
         c = self.command
@@ -125,7 +129,8 @@ class StepInfo:
                 "clamped": self.clamped, "candidates": self.n_candidates, "stage_ms": self.stage_ms,
                 "battery_pct": self.battery_pct, "altitude_m": self.altitude_m, "link_ok": self.link_ok,
                 "true_pose": self.true_pose, "reverse": self.reverse, "confirmed": self.confirmed,
-                "frame_age_s": self.frame_age_s, "lateral_frame_age_s": self.lateral_frame_age_s,
+                "frame_age_s": self.frame_age_s, "frame_to_command_ms": self.frame_to_command_ms,
+                "lateral_frame_age_s": self.lateral_frame_age_s,
                 "lateral_every": self.lateral_every,
                 "global_search": self.global_search, "beside_ms": self.beside_ms,
                 "experience": self.experience, "learned": self.learned,
@@ -380,6 +385,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                          views=localizer.recognizer.views) \
         if controller.lateral_mode != "off" else None
     lat: Optional[LateralEstimate] = None
+    ahead = ExtractAhead(extractor, cfg.features.extract_ahead, cfg.features.threads)
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
     safety.set_reverse(reverse)
     turned_back_at = None
@@ -397,6 +403,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     frame_align = OdometryAlignment(route.distances, route.poses())
     last_cmd = VelocityCommand.zero()
     last_seq = None
+    frame = None  # the frame the loop acts on (extracting ahead, the one before the newest)
+    tracking = False  # as of the step before
     prev_odo = None
     reason, completed = "", False
     match_sim, dx, dy, n_cand, viewed = 0.0, None, None, 0, 0
@@ -430,19 +438,24 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             if prev_odo is not None:  # flying back, the vehicle moves towards the start
                 localizer.predict((odo.distance_m - prev_odo) * (-1.0 if reverse else 1.0))
             prev_odo = odo.distance_m
-            frame = vehicle.latest_frame()
-            new_frame = frame is not None and frame.seq != last_seq
+            newest = vehicle.latest_frame()
+            fresh = newest is not None and newest.seq != last_seq
+            if fresh:
+                last_seq = newest.seq
+            # ahead while the last estimate was not tracking: stage 1's long search beside the next extraction
+            acted, feats, waited_ms = ahead.step(newest if fresh else None, ahead.wanted(tracking))
+            new_frame = acted is not None
             if new_frame:
-                last_seq = frame.seq
-                t0 = time.perf_counter()
-                feats = extractor.extract(frame.image)
-                t1 = time.perf_counter()
+                frame = acted
+            elif newest is None:
+                frame = None  # no camera: the safety layer sees none
+            if new_frame:
                 located = localizer.step(feats)
                 est, m = located.estimate, located.match
                 n_cand = len(located.matches)
                 match_sim, dx, dy = (m.similarity, m.dx, m.dy) if m is not None else (0.0, None, None)
                 viewed = m.experience if m is not None else TAUGHT
-                stage_ms = {"extract": 1e3 * (t1 - t0), "recognize": located.recognize_ms,
+                stage_ms = {"extract": waited_ms, "recognize": located.recognize_ms,
                             "filter": located.filter_ms}
             else:
                 est = localizer.estimate()
@@ -486,6 +499,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                 last_cmd = decision.command
             else:
                 last_cmd = VelocityCommand.zero()
+            frame_to_command_ms = 1e3 * (time.perf_counter() - ahead.handed_at) if new_frame else None
             truth = getattr(vehicle, "true_pose", None)
             true_pose = (truth.x_m, truth.y_m, truth.z_m, truth.yaw_rad) if truth is not None else None
             if true_pose is not None:
@@ -503,8 +517,10 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                             est.confirmed, now - frame.stamp if frame is not None else None,
                             lateral.age_s(now) if lateral is not None and lat is not None and lat.usable else None,
                             lateral.every if lateral is not None else 1, new_frame and located.global_search,
-                            {"lateral fit": lateral.fit_ms} if lateral is not None and lateral.fit_ms else {},
+                            {**({"lateral fit": lateral.fit_ms} if lateral is not None and lateral.fit_ms else {}),
+                             **({"extract": ahead.extract_ms} if ahead.ahead_last and new_frame else {})},
                             experience=viewed, learned=event.what if event else None,
+                            frame_to_command_ms=frame_to_command_ms,
                             learned_experience=event.experience if event else None)
             loop.count_tick()
             if flight_log:
@@ -552,6 +568,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             flight_log.close()
         if lateral is not None:
             lateral.close()
+        ahead.close()
         final = pf.estimate()
         if learner is not None:  # kept only from a flight that reached the end of the route, knowing where it was
             try:
