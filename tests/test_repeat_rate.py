@@ -31,8 +31,8 @@ def test_a_step_never_acts_on_a_frame_older_than_the_safety_layer_allows(short_t
     acting = [i for i in steps if i.frame is not None]  # steps that acted on a frame new to them
     if extract_ahead == "always":
         assert min(i.frame_age_s for i in acting) >= scenario.control_period_s - 1e-6
-    else:  # in the loop while tracking: the frame rendered this step
-        assert min(i.frame_age_s for i in acting if i.mode == "tracking") == 0
+    else:  # in a simulation auto extracts in the loop: the frame rendered this step
+        assert min(i.frame_age_s for i in acting) == 0
     # extracting ahead, the very first step has no frame to act on yet
     assert all(i.frame_age_s is not None for i in steps[1:])
     stale = [i for i in steps if i.frame_age_s is not None and i.frame_age_s > limit]
@@ -116,15 +116,19 @@ def test_extracting_ahead_acts_on_every_frame_whole_and_in_order():
         ahead.close()
 
 
-def test_auto_extracts_ahead_only_while_not_tracking_and_never_on_one_thread():
+def test_auto_extracts_ahead_only_in_real_time_while_not_tracking_and_never_on_one_thread():
     extractor = create_extractor(FeaturesConfig(extractor="orb", max_keypoints=50))
     two, one = ExtractAhead(extractor, "auto", threads=2), ExtractAhead(extractor, "auto", threads=1)
     off = ExtractAhead(extractor, "off", threads=2)
+    simulated = ExtractAhead(extractor, "auto", threads=2, real_time=False)
+    forced = ExtractAhead(extractor, "always", threads=1, real_time=False)
     try:
         assert two.wanted(tracking=False) and not two.wanted(tracking=True)
         assert not one.wanted(tracking=False) and not off.wanted(tracking=False)
+        assert not simulated.wanted(tracking=False)
+        assert forced.wanted(tracking=True)
     finally:
-        for a in (two, one, off):
+        for a in (two, one, off, simulated, forced):
             a.close()
 
 

@@ -101,7 +101,7 @@ class FeaturesConfig:
     # xfeat on a CPU: ONNX Runtime where installed (auto), else torch; docs/repeat.md has the measurements
     runtime: Literal["auto", "onnxruntime", "torch"] = "auto"
     # repeat: extract the next frame in a worker while the loop acts on the one before (tnr_air/extract_ahead.py);
-    # auto: while not tracking, where threads >= 2 (stage 1's search beside it); always; off
+    # auto: in real time while not tracking, where threads >= 2 (stage 1's search beside it); always; off
     extract_ahead: Literal["auto", "always", "off"] = "auto"
 
     def validate(self, key: str) -> None:

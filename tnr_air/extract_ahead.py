@@ -6,9 +6,10 @@ three times the extraction; one after the other the loop then acts on about one 
 when it needs the most. Extracting the next frame beside that search, on the other core, doubles the frames
 acted on at the same frame age at the command (docs/repeat.md, measured in real time). While tracking, the
 recognition is short and the lateral fit already runs beside the loop: extracting ahead then gains no frames and
-costs a step of latency, so `auto` extracts in the loop there. Each frame is acted on whole, in the order the
-frames came, and the safety layer sees the stamp of the frame the step acts on: its frame timeout stays in
-charge of staleness.
+costs a step of latency, so `auto` extracts in the loop there. A simulated world waits for the loop, so there
+it gains no frames either and would only act a step late: `auto` extracts in the loop in a simulation
+(`always` extracts ahead there too). Each frame is acted on whole, in the order the frames came, and the safety
+layer sees the stamp of the frame the step acts on: its frame timeout stays in charge of staleness.
 """
 
 from __future__ import annotations
@@ -28,10 +29,10 @@ class ExtractAhead:
     and the new one dropped (the next step takes the newest); from the loop to ahead the first step has nothing
     to act on yet."""
 
-    def __init__(self, extractor: Extractor, setting: str, threads: int):
+    def __init__(self, extractor: Extractor, setting: str, threads: int, real_time: bool = True):
         self.extractor = extractor
-        # auto: only where a second core can take the extraction, and only while not tracking (the loop decides)
-        self.setting = setting if setting != "auto" or threads >= 2 else "off"
+        # auto: only in real time, where a second core can take the extraction, and only while not tracking
+        self.setting = setting if setting != "auto" or (threads >= 2 and real_time) else "off"
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="extract-ahead") \
             if self.setting != "off" else None
         self._pending: Optional[tuple[Future, Frame, float]] = None  # with its frame and when it was handed over

@@ -380,12 +380,12 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
     controller = Controller(profile, cfg.camera.focal_x, cfg.camera.focal_y, cfg.control, kind=cfg.platform.kind,
                             min_turn_radius_m=getattr(vehicle, "min_turn_radius_m", None))  # a car's (ground/)
     loop = FlightClock(vehicle, period_s, max_seconds)
+    ahead = ExtractAhead(extractor, cfg.features.extract_ahead, cfg.features.threads, real_time=not loop.simulated)
     lateral = LateralFit(LateralEstimator(route, cfg.camera, localizer.recognizer.hos, cfg.lateral), route,
                          cfg.safety.frame_timeout_s, period_s, adapt=not loop.simulated,
                          views=localizer.recognizer.views) \
         if controller.lateral_mode != "off" else None
     lat: Optional[LateralEstimate] = None
-    ahead = ExtractAhead(extractor, cfg.features.extract_ahead, cfg.features.threads)
     safety = SafetyLayer.for_route(cfg.safety, route, kind=cfg.platform.kind, backend=backend)
     safety.set_reverse(reverse)
     turned_back_at = None
