@@ -112,8 +112,9 @@ class Learner:
             # hovering at the route's start it lies about half a metre ahead, the cloud cut off behind the start)
             if match is not None and match.dx is not None and match.node == node and node not in self._decided \
                     and (node not in self._held or match.score > self._held[node][0].score):
-                self._held[node] = (match, features, np.array(image_rgb), lateral_m, conditions())  # copies: a
-            return None  # vehicle may reuse its buffers
+                # the image copied: a vehicle may reuse its buffers
+                self._held[node] = (match, features, np.array(image_rgb), lateral_m, conditions())
+            return None
         while self._held:  # one decision per frame (the log notes one); this frame's node can wait for the next
             held_node = min(self._held)
             held_match, held_features, held_image, held_lateral, held_conditions = self._held.pop(held_node)
