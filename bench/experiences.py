@@ -70,6 +70,8 @@ def fly(scenario, cfg, route_path: Path, taught_xy, world, season: str, lighting
 
     before = experience_count(route_path)
     t0 = time.monotonic()
+    # the scenario says the season too, so that a learned view's conditions name the world flown (it is passed built)
+    scenario = dataclasses.replace(scenario, scene=dataclasses.replace(scenario.scene, season=season))
     r = repeat_case(disturbed(scenario, seed), with_learning(cfg, learn), route_path, taught_xy,
                     RepeatCase(f"{season} {lighting}", lighting=lighting), world=world, seed=seed, on_step=on_step)
     wall = time.monotonic() - t0
