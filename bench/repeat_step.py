@@ -12,12 +12,12 @@ worker thread (`lateral` is the wait for it, `lateral fit (beside)` its own time
 The simulator renders a frame in the loop's thread (about 45 ms here), and work beside the loop gets that time
 on the other core for free, which a real camera does not give it. The simulated flights therefore extract in the
 loop (`features.extract_ahead: off`): their rows are each stage's work, one after the other. `--replay-rounds N`
-replays one
-recorded flight's frames in real time, as a camera delivers them (30 fps, stamped on arrival), through the same
-repeat loop on a vehicle that costs nothing: N rounds of the default, of extracting ahead always and of
-extracting in the loop, in turn, tracking and never tracking. Its rows: the loop's stages as above (extracting ahead, `extract` is the wait for it and
-`extract (beside)` its own time), `frames acted on` (of those the camera delivered, %),
-`frame age at command` (from the frame's arrival to its command, wall ms) and `period` (between frames acted on).
+replays one recorded flight's frames in real time, as a camera delivers them (30 fps, stamped on arrival), through
+the same repeat loop on a vehicle that costs nothing: N rounds of the default, of extracting ahead always and of
+extracting in the loop, in turn, tracking and never tracking. Its rows: the loop's stages as above (extracting
+ahead, `extract` is the wait for it and `extract (beside)` its own time), `frame age at command` (from the frame's
+arrival to its command, wall ms) and `period` (between frames acted on); the lines after the table give the share
+of the camera's frames acted on.
 `--before-rounds N`: then N rounds of the default size and of the same with the recognition before the finalists
 and ONNX Runtime's histogram of shifts (`BEFORE`), one after the other, pooled: both see the same load.
 """
@@ -215,7 +215,7 @@ def main() -> None:
         if args.experiences:  # in the order 0, N, N, 0 and pooled: a load that drifts over the run cancels
             order = (0, args.experiences, args.experiences, 0)
             runs = [(f"default, {n} experiences/node", base.features, n) for n in order]
-        runs = [(label, replace(in_loop, features=replace(feats, extract_ahead="off")), n) for label, feats, n in runs]
+        runs = [(label, replace(base, features=replace(feats, extract_ahead="off")), n) for label, feats, n in runs]
         old = load_config(overrides=BEFORE)
         old = replace(in_loop, hos=old.hos, vpr=old.vpr)
         runs += [("default, rounds", in_loop, 0), ("default, rounds, before", old, 0)] * args.before_rounds
@@ -264,7 +264,8 @@ def main() -> None:
             rows.append({"config": label, "stage": k, "median_ms": float(np.median(a)),
                          "p95_ms": float(np.percentile(a, 95)), "frames": len(a)})
     print(f"Repeat step, ms per frame (stage 1 runs only while not tracking); {args.threads} threads, xfeat on "
-          f"{runtime}, replays with features.extract_ahead {base.features.extract_ahead}, {args.load} busy processes beside it; load average before: {load_before}; "
+          f"{runtime}, replays with features.extract_ahead {base.features.extract_ahead}, {args.load} busy processes "
+          f"beside it; load average before: {load_before}; "
           f"{_common.machine()}")
     print(format_table(rows, [("config", "working size", None), ("stage", "stage", None),
                               ("median_ms", "median ms", ".1f"), ("p95_ms", "p95 ms", ".1f"),

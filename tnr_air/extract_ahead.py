@@ -2,9 +2,10 @@
 (`features.extract_ahead`).
 
 While the repeat is not tracking, each frame's recognition searches the whole route (stage 1) and takes two to
-three times the extraction; one after the other the loop then acts on about one camera frame in four, exactly
-when it needs the most. Extracting the next frame beside that search, on the other core, doubles the frames
-acted on at the same frame age at the command (docs/repeat.md, measured in real time). While tracking, the
+three times the extraction; one after the other the loop then acts on half the camera's frames or fewer, exactly
+when it needs the most. Extracting the next frame beside that search, on the other core, acts on more of them
+(measured in real time, docs/measured.md: 60% against 56% quiet, 65% against 50% with a busy process beside it),
+each acted on 43-51 ms later after its arrival; a vehicle not yet tracking holds or creeps. While tracking, the
 recognition is short and the lateral fit already runs beside the loop: extracting ahead then gains no frames and
 costs a step of latency, so `auto` extracts in the loop there. A simulated world waits for the loop, so there
 it gains no frames either and would only act a step late: `auto` extracts in the loop in a simulation

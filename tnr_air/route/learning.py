@@ -16,7 +16,8 @@ forgotten when the fix breaks: a flight's first fix is earned hovering at its st
 the one place every later flight must find in its own light, would never be learned. Nothing is learned while
 lost. The flight's experiences are pending (readers do not see them) until its end: kept when it reached the end
 of the route while tracking, deleted otherwise (a wrong-place repeat never confirms a fix; a fix that is lost
-mid-flight drops what the flight learned so far, as the flight was then not where it thought). A killed flight's pending rows are deleted by the next writer.
+mid-flight drops what the flight learned so far, as the flight was then not where it thought). A killed flight's
+pending rows are deleted by the next writer.
 """
 
 from __future__ import annotations
