@@ -133,10 +133,11 @@ def _sorted(f):
     return f.keypoints[order], f.descriptors[order], f.scores[order]
 
 
-@pytest.mark.parametrize("size", [(352, 288), (640, 480)])
+@pytest.mark.parametrize("size", [(352, 288), (640, 480), (330, 250)])
 def test_xfeat_in_onnx_runtime_gives_what_torch_gives(size, tmp_path, monkeypatch):
-    """The network exported to ONNX and run by ONNX Runtime: the same keypoints, descriptors and scores as torch
-    (float rounding only; equal scores may come out in another order)."""
+    """The network exported to ONNX and run by ONNX Runtime, from the one-channel image, its heatmap laid out and
+    its peaks found in NumPy: the same keypoints, descriptors and scores as torch (float rounding only; equal
+    scores may come out in another order), also at a size that is not a multiple of 32 (resized first)."""
     monkeypatch.setenv("TNR_AIR_CACHE", str(tmp_path))
     cfg = FeaturesConfig(extractor="xfeat", keep_aspect=False, working_width=size[0], working_height=size[1])
     ort_ext = create_extractor(cfg)
