@@ -207,10 +207,10 @@ def test_sigterm_lands_a_teach_and_keeps_the_route(sigterm_teach):
 
     proc, peer = sigterm_teach["proc"], sigterm_teach["peer"]
     assert proc.returncode == 143, sigterm_teach["out"]
-    # the stop line says why it stopped and where the vehicle is
-    # (the altitude is the Tello's own last report, which can still read 0.1 m just after touchdown)
-    assert re.search(r"\(interrupted \(SIGTERM\)\); landed: on the ground, altitude 0\.[01] m",
-                     sigterm_teach["out"]), sigterm_teach["out"]
+    # the stop line says why it stopped and where the vehicle is (the altitude is the Tello's own last report,
+    # which can lag touchdown by a report or two: 0.1-0.2 m has been read on the ground)
+    stop = re.search(r"\(interrupted \(SIGTERM\)\); landed: on the ground, altitude (\d+\.\d) m", sigterm_teach["out"])
+    assert stop and float(stop.group(1)) <= 0.3, sigterm_teach["out"]
     assert not peer.flying and "land" in peer.commands  # it landed before it exited
     with RouteMap.open(sigterm_teach["route"]) as route:  # closed cleanly: complete and readable
         assert len(route) >= 4 and route.distances[-1] > 5.0
