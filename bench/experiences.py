@@ -7,7 +7,9 @@ order, each repeat learning from what it sees (experiences.learn) and so flying 
 added; and another fresh copy, which never learns, is flown in winter at night. Every repeat flies in the
 closed-loop bench's wind and noisy response (bench/closed_loop.py, the seed's), with the same filter seed.
 Deviation is from the true taught path, from the first tracking step on; `first fix s` is the simulated time from
-the repeat's first step to its first confirmed fix; `added` the experiences the flight added to the route.
+the repeat's first step to its first confirmed fix; `added` the experiences the flight added to the route;
+`median score` the median of its nodes' best scores against their views, which judges the flight as a whole
+(experiences.flight_novelty_score).
 
 A build whose repeat cannot learn yet flies the learning route with learning off: every repeat then matches the
 summer teach only (the `learn` column says what was flown).
@@ -82,7 +84,8 @@ def fly(scenario, cfg, route_path: Path, taught_xy, world, season: str, lighting
     return {"route": scenario.name, "season": season, "lighting": lighting, "learn": learn, "seed": seed,
             "completed": r["completed"], **finite,
             "final_error_cm": r["final_error_cm"], "seconds_to_first_fix": fix, "experiences_added": int(added),
-            "experiences": after, "reason": r["reason"], "loop_hz": r["loop_hz"], "wall_s": wall}
+            "experiences": after, "median_score": r.get("learn_median_score"), "reason": r["reason"],
+            "loop_hz": r["loop_hz"], "wall_s": wall}
 
 
 def summary(rows: list[dict]) -> list[dict]:
@@ -144,7 +147,9 @@ def main() -> None:
                            else "never tracked")
                     print(f"  seed {seed} {season:6s} {lighting:5s} learn={str(learn):5s} completed={r['completed']} "
                           f"{dev}, first fix {fix}, "
-                          f"+{r['experiences_added']} experiences ({r['wall_s']:.0f} s)", flush=True)
+                          f"+{r['experiences_added']} experiences"
+                          + (f", median score {r['median_score']:.1f}" if r["median_score"] is not None else "")
+                          + f" ({r['wall_s']:.0f} s)", flush=True)
             if args.json:  # after every seed: a long run cut short keeps what it measured
                 args.json.write_text(json.dumps(rows, indent=2))
     print(f"\nTaught in summer by day, repeated in autumn and winter in light wind ({time.monotonic() - t_start:.0f} s "
@@ -153,7 +158,8 @@ def main() -> None:
                               ("learn", "learn", None), ("seed", "seed", None), ("completed", "completed", None),
                               ("mean_dev_cm", "mean dev cm", ".0f"), ("max_dev_cm", "max dev cm", ".0f"),
                               ("seconds_to_first_fix", "first fix s", ".1f"),
-                              ("experiences_added", "added", None), ("experiences", "in route", None)]))
+                              ("experiences_added", "added", None), ("experiences", "in route", None),
+                              ("median_score", "median score", ".1f")]))
     print(f"\nOver {args.seeds} seeds (mean dev: over the completed flights; worst max: over the flights that tracked)")
     print(format_table(summary(rows), [
         ("route", "route", None), ("season", "season", None), ("lighting", "lighting", None),

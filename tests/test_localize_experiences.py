@@ -13,7 +13,8 @@ from tnr_air.config import Config, ExperiencesConfig
 from tnr_air.eval.datasets import read_rgb
 from tnr_air.eval.shift_eval import _config_for
 from tnr_air.features import create_extractor
-from tnr_air.localize.experiences import ADD, MATCHED, SKIP, ExperienceBook, best_view_score, decide
+from tnr_air.localize.experiences import (ADD, MATCHED, MIN_FLIGHT_NODES, SKIP, ExperienceBook, best_view_score,
+                                         decide, flight_is_new, held)
 from tnr_air.localize.localizer import Localizer
 from tnr_air.localize.particle_filter import ParticleFilter
 from tnr_air.vpr.recognizer import FeatureList, PlaceMatch, PlaceRecognizer
@@ -177,6 +178,37 @@ def test_a_learned_match_scores_the_taught_view_too(setup):
     assert view == TAUGHT and score >= 3.0
     exp_cfg = ExperiencesConfig(novelty_score=3.0, min_score=1.6)
     assert [decide(s, exp_cfg) for s in (3.0, 2.0, 1.6, 1.5)] == [MATCHED, ADD, ADD, SKIP]
+
+
+def test_a_session_new_as_a_whole_is_learned_at_every_place_it_decided(setup):
+    """A flight (a session) whose places score a median below flight_novelty_score is a new light everywhere:
+    its frames that matched above the novelty score are learned too; a flight in a familiar light learns only
+    its frames that are new by themselves."""
+    cfg, extractor, photos, taught = setup
+    rec = recognizer(cfg, taught)
+    frames = [extractor.extract(crop(p, c, 4, 2, changed=True)) for p, (_, c) in zip(photos, PHOTOS)]
+
+    def session(scores):  # matches of the taught views with the given scores (no learned view to score yet)
+        return [(n, frames[n], PlaceMatch(n, s * rec.impostor_level(n), 4.0, 2.0, 50, None, s, TAUGHT, 4.0, 2.0))
+                for n, s in enumerate(scores)]
+
+    exp_cfg = ExperiencesConfig(novelty_score=3.0, min_score=1.6, flight_novelty_score=4.5)
+    dusk = [3.5, 3.8, 4.0, 2.5, 6.0, 1.2]  # median 3.65; the last one too weak to decide
+    book = ExperienceBook(exp_cfg)
+    assert book.learn_session(session(dusk), rec, when=1) == 5 and book.last_median == pytest.approx(3.8)
+    assert sorted(v.node for v in book.views.experiences()) == [0, 1, 2, 3, 4]
+    autumn = [5.0, 6.0, 2.5, 5.5, 7.0, 9.0]
+    book = ExperienceBook(exp_cfg)
+    assert book.learn_session(session(autumn), rec, when=1) == 1
+    assert [v.node for v in book.views.experiences()] == [2]
+    off = ExperienceBook(dataclasses.replace(exp_cfg, flight_novelty_score=0.0))
+    assert off.learn_session(session(dusk), rec, when=1) == 1  # the rule off: only the 2.5
+    few = ExperienceBook(exp_cfg)
+    assert few.learn_session(session(dusk[:MIN_FLIGHT_NODES - 1]), rec, when=1) == 0  # too few to judge a flight
+    assert flight_is_new([], exp_cfg) == (False, None)
+    assert flight_is_new([4.4, 4.4, 4.6], exp_cfg) == (True, pytest.approx(4.4))
+    assert flight_is_new([4.5, 4.5, 4.5], exp_cfg)[0] is False
+    assert held(MATCHED, exp_cfg) and not held(ADD, exp_cfg) and not held(SKIP, exp_cfg)
 
 
 @pytest.fixture(scope="module")

@@ -52,12 +52,17 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert row["completed"], row["reason"]
     steps = read_flight_log(log)["steps"]
     added = {s["learned_experience"]: s for s in steps if s["learned"] == "added"}
+    held = {s["learned_held"]: s for s in steps if s["learned"] == "matched" and s["learned_held"] is not None}
+    scores = [s["learned_score"] for s in steps if s["learned"]]
+    # the night as a whole is new against the day (its median score is low): what matched well is kept too
+    assert row["learn_median_score"] == pytest.approx(np.median(scores))
+    assert row["learn_median_score"] < cfg.experiences.flight_novelty_score, scores
     first_confirmed = next(i for i, s in enumerate(steps) if s["confirmed"])
     with RouteMap.open(path) as r:
         learned = r.experiences()
-        assert len(learned) == row["experiences_added"] == len(added) >= 3
+        assert len(learned) == row["experiences_added"] == len(added) + len(held) >= 3
         for e in learned:
-            s = added[e.id]
+            s = added.get(e.id) or held[e.id]
             assert s["confirmed"] and s["mode"] == "tracking"
             if e.node != s["node"] or abs(r.distances[e.node] - s["distance_m"]) > 0.3:
                 # a frame seen while the fix was provisional, decided once it confirmed: that frame was at the node
@@ -70,10 +75,13 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
             assert e.flight == "night-1.mcap" and e.conditions["lighting"] == "night" and e.brightness < 80
             assert len(r.experience_features(e.id)) > 100
         assert len({e.node for e in learned}) == len(learned)  # one per node and flight
+    learned_ids = {e.id for e in learned}
     assert verify(path).ok
     capsys.readouterr()
     assert main(["report", str(log), "--out", str(tmp_path)]) == 0
-    assert f"experiences: {len(learned)} added while flying at " in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"experiences: {len(added)} added while flying" in out
+    assert f"{len(held)} of them held as views too" in out and f"median score {np.median(scores):.1f}" in out
     assert main(["route", "experiences", str(path)]) == 0
     assert f"{len(learned)} learned experience(s) at {len(learned)} of " in capsys.readouterr().out
 
@@ -84,14 +92,14 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     matched = [s["learned_experience"] for s in steps2 if s["learned"] == "matched"]
     # the same night again: the views it learned match it; few or no new ones
     assert row2["experiences_added"] <= max(1, len(learned) // 3), row2["experiences_added"]
-    assert sum(m in added for m in matched) >= len(learned) - 1
+    assert sum(m in learned_ids for m in matched) >= len(learned) - 1
     with RouteMap.open(path) as r:
         counts = {e.id: e.matched for e in r.experiences()}
-        assert sum(counts[i] for i in added) >= len(learned) - 1
+        assert sum(counts[i] for i in learned_ids) >= len(learned) - 1
     assert main(["report", str(log2), "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "a learned view matched in" in out
-    assert f"of them a learned one" in out and f", {sum(m in added for m in matched)} of them a learned one" in out
+    assert f"of them a learned one" in out and f", {sum(m in learned_ids for m in matched)} of them a learned one" in out
 
 
 def test_the_start_seen_while_the_fix_was_provisional_is_learned_once_it_confirms(route, tmp_path):

@@ -755,8 +755,13 @@ class ExperiencesConfig:
     max_per_node: int = 3  # learned views kept per node besides the taught one (the least useful go first)
     novelty_score: float = 3.0  # a frame is a new view when its best score against the node's views is below this
     min_score: float = 1.6  # ... but not below this: a weaker match's shift to the taught view is not trusted
+    # a flight whose nodes score a median below this against their views shows the whole route in a new light
+    # (dusk, snow): every node it passed at a confirmed fix is learned, not only those below novelty_score; 0: off
+    flight_novelty_score: float = 4.5
 
     def validate(self, key: str) -> None:
         _check(0 <= self.max_per_node <= 32, f"{key}.max_per_node", "must be in [0, 32]")
         _check(self.min_score >= 1.0, f"{key}.min_score", "must be >= 1 (what unrelated images score)")
         _check(self.novelty_score > self.min_score, f"{key}.novelty_score", "must exceed min_score")
+        _check(self.flight_novelty_score == 0 or self.flight_novelty_score > self.min_score,
+               f"{key}.flight_novelty_score", "must exceed min_score (or be 0: off)")

@@ -145,7 +145,7 @@ def repeat_case(scenario: Scenario, cfg: Config, route_path: Path, taught_xy: np
             "mean_dev_cm": float(np.mean(dev) * 100), "max_dev_cm": float(np.max(dev) * 100),
             "final_error_cm": end_err * 100, "loop_hz": result.steps / max(wall, 1e-9),
             "converge_m": converge_m, "reason": result.reason, "series": series, "final_pose": final,
-            "experiences_added": result.experiences_added}
+            "experiences_added": result.experiences_added, "learn_median_score": result.learn_median_score}
 
 
 def run_demo(out_dir: Path, scenario_name: str = "default", quick: bool = False,

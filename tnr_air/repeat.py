@@ -116,6 +116,8 @@ class StepInfo:
     experience: int = 0  # the view of the node that matched (0: the taught view; tnr_air/route/experiences.py)
     learned: Optional[str] = None  # "added" (a new experience of the node) or "matched" (a view matched well)
     learned_experience: Optional[int] = None  # the experience added, or the view matched
+    learned_score: Optional[float] = None  # the frame's best score against the node's views, which decided it
+    learned_held: Optional[int] = None  # "matched": the frame's id, kept where the flight turns out new as a whole
     # wall time from handing this step's frame to the extractor to the command (with features.extract_ahead,
     # a step of the loop more than the work itself)
     frame_to_command_ms: Optional[float] = None
@@ -134,7 +136,8 @@ class StepInfo:
                 "lateral_every": self.lateral_every,
                 "global_search": self.global_search, "beside_ms": self.beside_ms,
                 "experience": self.experience, "learned": self.learned,
-                "learned_experience": self.learned_experience,
+                "learned_experience": self.learned_experience, "learned_score": self.learned_score,
+                "learned_held": self.learned_held,
                 **lateral_record(self.lateral)}
 
 
@@ -168,6 +171,8 @@ class RepeatResult:
     experiences_added: int = 0  # new experiences kept in the route (0 when the flight's outcome dropped them)
     experiences_dropped: int = 0  # added while flying, then dropped (a lost fix, or the flight did not complete)
     experiences_matched: int = 0  # nodes passed where an existing view matched well
+    learn_median_score: Optional[float] = None  # the median of the scores of the nodes decided (flight_is_new)
+    learned_whole_flight: bool = False  # the flight was new as a whole: its well-matched frames were kept too
 
     def where(self) -> str:
         """Where on the route the flight ended, as the stop line says it."""
@@ -521,7 +526,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                              **({"extract": ahead.extract_ms} if ahead.ahead_last and new_frame else {})},
                             experience=viewed, learned=event.what if event else None,
                             frame_to_command_ms=frame_to_command_ms,
-                            learned_experience=event.experience if event else None)
+                            learned_experience=event.experience if event else None,
+                            learned_score=event.score if event else None, learned_held=event.held if event else None)
             loop.count_tick()
             if flight_log:
                 jpeg = None
@@ -579,4 +585,5 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                         float(final.distance_m), route_length, true_path, reverse, turned_back_at,
                         stopped_by, last_action is SafetyAction.PILOT, final.mode.value, learner is not None,
                         kept, learner.dropped if learner else 0,
-                        len(learner.matched) if learner else 0)
+                        len(learner.matched) if learner else 0, learner.verdict[1] if learner else None,
+                        bool(learner and learner.verdict[0] and kept))

@@ -240,6 +240,9 @@ def run_repeat(args) -> int:
         print(f"learned: {result.experiences_added} new experience(s) kept in {args.route}"
               + (f", {result.experiences_dropped} dropped (the flight did not end at the route's end, tracking, "
                  "or its fix was lost)" if result.experiences_dropped else "")
-              + f"; an existing view matched well at {result.experiences_matched} node(s)", flush=True)
+              + f"; an existing view matched well at {result.experiences_matched} node(s)"
+              + (f"; median score {result.learn_median_score:.1f}" if result.learn_median_score is not None else "")
+              + (" (a new light as a whole: every node passed was learned)" if result.learned_whole_flight else ""),
+              flush=True)
     return result.exit_code
 

@@ -13,7 +13,8 @@ the taught-only route:
 - learning, by the rule the repeat learns by (tnr_air/localize/experiences.py, the config's `experiences:`
   thresholds): at its own place (where a repeat has its confirmed fix), a view that matches the node's views
   weakly is added with the composed shift the system estimated (never the truth), at most `max_per_node`
-  learned views per node; otherwise the view that matched is noted.
+  learned views per node; otherwise the view that matched is noted. A session whose places' median score is
+  below `flight_novelty_score` is new as a whole, and every place it decided is learned (as a repeat's flight).
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ EXPERIENCES_COLUMNS = [("session", "session", None), ("learn", "learns", None), 
                        ("dx_within_20", "dx<=20px", ".1%"), ("dx_within_35", "dx<=35px", ".1%"),
                        ("dx_median_err", "dx med err px", ".1f"), ("dx_max_err", "dx max err px", ".1f"),
                        ("recall_at_1", "recall@1", ".1%"), ("matched_learned", "matched learned", ".1%"),
-                       ("experiences", "views learned before", None), ("added", "added", None)]
+                       ("experiences", "views learned before", None), ("added", "added", None),
+                       ("median_score", "median score", ".1f")]
 
 
 @dataclass
@@ -50,6 +52,7 @@ class SessionResult:
     best_node: list[int] = field(default_factory=list)
     experiences: int = 0  # learned views in the route when the session was evaluated
     added: int = 0  # learned from this session (after its evaluation)
+    median_score: Optional[float] = None  # its places' median best score, which judges the session as a whole
 
 
 def read_sessions(dirs: Sequence[Path]) -> tuple[list[list[Path]], np.ndarray]:
@@ -107,9 +110,9 @@ def evaluate_experiences(cfg: Config, session_dirs: Sequence[Path], progress: Pr
                 r.experience.append(m.experience)
                 if m.dx is not None:
                     err[i] = abs(m.dx - target[i])
-            if learn:  # after the evaluation: what this session teaches the next ones
-                for i, (q, m) in enumerate(zip(feats[s], own)):
-                    r.added += book.learn(i, q, m, rec, when=s)
+            if learn:  # after the evaluation: what this session teaches the next ones (as one flight)
+                r.added = book.learn_session([(i, q, m) for i, (q, m) in enumerate(zip(feats[s], own))], rec, when=s)
+                r.median_score = book.last_median
             done.append(r)
     if results is not None:
         results.extend(done)
@@ -131,4 +134,5 @@ def _row(session: str, learn: bool, runs: list[SessionResult]) -> dict:
             "recall_at_1": float(np.mean(best == places)) if n_places >= MIN_PLACES_FOR_RECALL else None,
             "matched_learned": float(np.mean(views > 0)) if learn else None,
             "experiences": sum(r.experiences for r in runs) if len(runs) == 1 else None,
-            "added": sum(r.added for r in runs) if learn else None}
+            "added": sum(r.added for r in runs) if learn else None,
+            "median_score": runs[0].median_score if learn and len(runs) == 1 else None}

@@ -9,11 +9,19 @@ least `min_score`, the frame is a new view of the node, added with the shift the
 taught view (the match's composed dx, dy); a weaker match's shift is not trusted. A node keeps at most
 `max_per_node` learned views; when one more comes, the one matched least (then the oldest) goes, never the newest.
 The taught view always stays.
+
+A flight (for `tnr-air eval experiences`, a session) is also judged as a whole (`flight_is_new`): where the median
+of its nodes' best scores is below `flight_novelty_score`, the route is seen in a new light everywhere (dusk, snow),
+and every node it decided is learned, also those whose frame matched above the novelty score. A single frame's
+score cannot tell that: a winter dusk scores 3.5-3.8 against a summer teach node by node, an autumn day about 5,
+and a second flight in the light of the first one far above both (docs/measured.md).
 """
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Optional, Sequence
+
+import numpy as np
 
 from tnr_air.config import ExperiencesConfig
 from tnr_air.features.base import Features
@@ -21,6 +29,7 @@ from tnr_air.vpr.recognizer import PlaceMatch, PlaceRecognizer
 from tnr_air.vpr.views import TAUGHT, ExperienceList, ExperienceSource
 
 MATCHED, ADD, SKIP = "matched", "add", "skip"  # what a frame at a node does: note its view, become one, or neither
+MIN_FLIGHT_NODES = 3  # a flight that decided fewer nodes is judged frame by frame only
 
 
 def best_view_score(node: int, features: Features, match: PlaceMatch, recognizer: PlaceRecognizer,
@@ -49,6 +58,22 @@ def decide(score: float, cfg: ExperiencesConfig) -> str:
     return ADD if score >= cfg.min_score else SKIP
 
 
+def held(what: str, cfg: ExperiencesConfig) -> bool:
+    """Whether a frame decided `what` waits for its flight's verdict: a MATCHED frame is learned after all where
+    the flight as a whole turns out new (flight_is_new)."""
+    return what == MATCHED and cfg.flight_novelty_score > 0
+
+
+def flight_is_new(scores: Sequence[float], cfg: ExperiencesConfig) -> tuple[bool, Optional[float]]:
+    """(new, median) of a flight's decided nodes' best scores: new where the median is below
+    `flight_novelty_score`, judged over at least MIN_FLIGHT_NODES nodes (median None: no node decided)."""
+    if not len(scores):
+        return False, None
+    median = float(np.median(scores))
+    return (cfg.flight_novelty_score > 0 and len(scores) >= MIN_FLIGHT_NODES
+            and median < cfg.flight_novelty_score), median
+
+
 class ExperienceBook:
     """An in-memory route's learned views (`views`, an ExperienceList) with the learning rule and match counts."""
 
@@ -57,6 +82,7 @@ class ExperienceBook:
         self.views = ExperienceList()
         self.matched: dict[int, int] = {}
         self.added_at: dict[int, float] = {}
+        self.last_median: Optional[float] = None  # the last session's median score (learn_session)
 
     def score(self, node: int, features: Features, match: PlaceMatch, recognizer: PlaceRecognizer) -> tuple:
         """(best score, view) of the frame against the node's views."""
@@ -64,19 +90,36 @@ class ExperienceBook:
 
     def learn(self, node: int, features: Features, match: Optional[PlaceMatch], recognizer: PlaceRecognizer,
               when: float) -> int:
-        """Add the frame as a view of `node` where it is new (returns 1), else note the view that matched (0)."""
-        if match is None or match.dx is None or match.dy is None:
-            return 0
-        if match.node != node:
-            raise ValueError(f"the match is of node {match.node}, not {node}")
-        score, view = self.score(node, features, match, recognizer)
-        what = decide(score, self.cfg)
-        if what == MATCHED:
-            if view != TAUGHT:
+        """One frame alone, judged by its own score: added as a view of `node` where it is new (returns 1), else
+        the view that matched is noted (0)."""
+        return self.learn_session([(node, features, match)], recognizer, when)
+
+    def learn_session(self, frames: Sequence[tuple], recognizer: PlaceRecognizer, when: float) -> int:
+        """A session's frames, (node, features, match) each at its own node: a frame becomes a view where it is
+        new, or where the session as a whole is (`flight_is_new`); otherwise the view that matched is noted.
+        Returns how many were added; `last_median` is the session's median score."""
+        decided = []
+        for node, features, match in frames:
+            if match is None or match.dx is None or match.dy is None:
+                continue
+            if match.node != node:
+                raise ValueError(f"the match is of node {match.node}, not {node}")
+            score, view = self.score(node, features, match, recognizer)
+            what = decide(score, self.cfg)
+            if what != SKIP:
+                decided.append((node, features, match, score, view, what))
+        new, self.last_median = flight_is_new([d[3] for d in decided], self.cfg)
+        added = 0
+        for node, features, match, _, view, what in decided:
+            if what == MATCHED and view != TAUGHT:
                 self.matched[view] = self.matched.get(view, 0) + 1
-            return 0
-        if what == SKIP or self.cfg.max_per_node <= 0:
-            return 0
+            if (what == ADD or (new and held(what, self.cfg))) and self.cfg.max_per_node > 0:
+                self._add(node, features, match, when)
+                added += 1
+        return added
+
+    def _add(self, node: int, features: Features, match: PlaceMatch, when: float) -> None:
+        """`features` as a new view of `node`, the least useful one beyond the bound dropped (never the new one)."""
         exp_id = self.views.add(node, features, match.dx, match.dy)
         self.added_at[exp_id] = when
         learned = self.views.experiences(node)
@@ -84,4 +127,3 @@ class ExperienceBook:
             drop = min((v for v in learned if v.id != exp_id),
                        key=lambda v: (self.matched.get(v.id, 0), self.added_at[v.id], v.id))
             self.views.remove(drop.id)
-        return 1

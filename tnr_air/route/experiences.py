@@ -28,7 +28,7 @@ import sqlite3
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import cv2
 import numpy as np
@@ -204,13 +204,14 @@ class ExperienceWriter:
         exp_id, self._next_id = self._next_id, self._next_id + 1
         return exp_id
 
-    def finish_flight(self, flight: str, keep: bool) -> int:
-        """A flight's outcome is known: commit its pending experiences (`keep`, then the bound applies) or delete
-        them. Returns how many were kept (0 when deleted)."""
+    def finish_flight(self, flight: str, keep: bool, drop: Sequence[int] = ()) -> int:
+        """A flight's outcome is known: commit its pending experiences (`keep`, then the bound applies), less the
+        ids in `drop`, or delete them. One transaction. Returns how many were kept (0 when deleted)."""
         self._require_open()
 
         def write():
-            rows = self._conn.execute("SELECT id, node FROM experiences WHERE pending=1 AND flight=?",
+            self._conn.executemany("DELETE FROM experiences WHERE id=? AND pending=1", [(int(i),) for i in drop])
+            rows = self._conn.execute("SELECT id, node FROM experiences WHERE pending=1 AND flight=? ORDER BY id",
                                       (flight,)).fetchall()
             if not keep:
                 self._conn.execute("DELETE FROM experiences WHERE pending=1 AND flight=?", (flight,))

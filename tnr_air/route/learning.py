@@ -10,6 +10,10 @@ by), the first frame within PASS_WINDOW_M of a node decides for that node, once 
   taught view the loop steers by (the match's dx, dy, composed through the matched view), the lateral offset,
   the brightness and what is known of the conditions; a weaker match is not trusted for its shift, and the next
   frame within the window is tried instead.
+Where experiences.flight_novelty_score is on, a frame that matched well is also written (pending, `held`) and
+waits for the flight's verdict: the flight as a whole is new where its decided nodes' median score is below it
+(flight_is_new: a dusk, snow), and its held frames are then kept too, as views of every node it passed; otherwise
+they are deleted at the flight's end and the flight has learned only its frames that were new by themselves.
 While the fix is provisional (TRACKING, not yet confirmed), the frame that matched each node best is held, and
 decided as above, one per frame, once the fix confirms (the confirmation vouches for where the vehicle was), or
 forgotten when the fix breaks: a flight's first fix is earned hovering at its start, so without this the start,
@@ -33,7 +37,7 @@ import numpy as np
 
 from tnr_air.config import ExperiencesConfig
 from tnr_air.features.base import Features
-from tnr_air.localize.experiences import MATCHED, SKIP, best_view_score, decide
+from tnr_air.localize.experiences import MATCHED, SKIP, best_view_score, decide, flight_is_new, held
 from tnr_air.localize.particle_filter import Estimate, LocalizationMode
 from tnr_air.route.errors import RouteError
 from tnr_air.route.experiences import ExperienceWriter
@@ -50,6 +54,7 @@ class LearnEvent:
     node: int
     experience: int  # the id added, or the view matched (0: the taught view)
     score: float
+    held: Optional[int] = None  # "matched": the frame's id, written to be kept where the flight turns out new
 
 
 def known_conditions(vehicle, image_rgb: np.ndarray) -> dict:
@@ -82,6 +87,9 @@ class Learner:
         self.added: list[LearnEvent] = []  # of this flight, pending
         self.matched: list[LearnEvent] = []
         self.dropped = 0  # added, then dropped when the fix was lost
+        self.scores: list[float] = []  # of every node decided: what judges the flight as a whole (flight_is_new)
+        self.held: list[int] = []  # ids of the frames that matched well, written pending for the flight's verdict
+        self.verdict: tuple[bool, Optional[float]] = (False, None)  # (new as a whole, median score) at the end
         # every write goes through one worker thread, in order: the loop never waits for the disk (an add is one
         # fsync'd transaction, 5-45 ms on a busy machine)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="learn")
@@ -102,7 +110,7 @@ class Learner:
         """This frame's part in learning; `conditions` is called only when a frame is added or held."""
         if est.mode is not LocalizationMode.TRACKING:
             self._held.clear()  # a provisional fix that broke vouches for nothing
-            if est.mode is LocalizationMode.LOST and self.added:
+            if est.mode is LocalizationMode.LOST and (self.added or self.held):
                 self._drop("the fix was lost")
             return None
         node = est.node_index
@@ -133,19 +141,23 @@ class Learner:
         """The frame's decision for `node` (at a confirmed fix): note the view that matched, add it, or neither."""
         score, view = best_view_score(node, features, match, self.recognizer, self.route, self.cfg.novelty_score)
         what = decide(score, self.cfg)
-        if what == MATCHED:
-            self._decided.add(node)
-            self._write(self.writer.note_match, view)
-            event = LearnEvent("matched", node, view, score)
-            self.matched.append(event)
-            return event
         if what == SKIP:
             return None
         self._decided.add(node)
-        exp_id = self.writer.reserve_id()
-        # a copy of the frame: a vehicle may reuse its buffer before the worker has read it
-        self._write(self._add, node, features, np.ascontiguousarray(image_rgb[:, :, ::-1]), exp_id,
-                    float(match.dx), float(match.dy), lateral_m, score, conditions())
+        self.scores.append(score)
+        exp_id = None
+        if what != MATCHED or held(what, self.cfg):
+            exp_id = self.writer.reserve_id()
+            # a copy of the frame: a vehicle may reuse its buffer before the worker has read it
+            self._write(self._add, node, features, np.ascontiguousarray(image_rgb[:, :, ::-1]), exp_id,
+                        float(match.dx), float(match.dy), lateral_m, score, conditions())
+        if what == MATCHED:
+            self._write(self.writer.note_match, view)
+            event = LearnEvent("matched", node, view, score, held=exp_id)
+            self.matched.append(event)
+            if exp_id is not None:
+                self.held.append(exp_id)
+            return event
         event = LearnEvent("added", node, exp_id, score)
         self.added.append(event)
         return event
@@ -168,10 +180,17 @@ class Learner:
         return self._pool.submit(run)
 
     def finish(self, keep: bool) -> int:
-        """The flight is over: keep its experiences (it reached the end of the route while tracking) or drop them;
-        returns how many were kept. Waits for the writes still queued and closes the writer."""
+        """The flight is over: keep its experiences (it reached the end of the route while tracking) or drop them,
+        and its held frames only where the flight as a whole was new; returns how many were kept. Waits for the
+        writes still queued and closes the writer."""
+        self.verdict = flight_is_new(self.scores, self.cfg)
+        new, median = self.verdict
         try:
-            kept = self._pool.submit(self.writer.finish_flight, self.flight, keep).result()
+            if keep and self.held and new:
+                log.info("repeat: this flight saw the route in a new light (median score %.1f, below %.1f): "
+                         "keeping its %d frame(s) that matched well too", median, self.cfg.flight_novelty_score,
+                         len(self.held))
+            kept = self._pool.submit(self.writer.finish_flight, self.flight, keep, () if new else self.held).result()
         finally:
             self._pool.submit(self.writer.close).result()
             self._pool.shutdown(wait=True)
@@ -180,10 +199,11 @@ class Learner:
         if not keep:
             self.dropped += len(self.added)
             self.added = []
+        self.held = []
         return kept
 
     def _drop(self, why: str) -> None:
         self._write(self.writer.finish_flight, self.flight, False)
         log.info("repeat: %s: dropped the %d experience(s) this flight had learned", why, len(self.added))
         self.dropped += len(self.added)
-        self.added = []
+        self.added, self.held, self.scores = [], [], []  # the flight is judged by what it learns from here on
