@@ -90,8 +90,18 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert row2["completed"], row2["reason"]
     steps2 = read_flight_log(log2)["steps"]
     matched = [s["learned_experience"] for s in steps2 if s["learned"] == "matched"]
-    # the same night again: the views it learned match it; few or no new ones
+    # the same night again: the views it learned match it; few or no new ones. Its frames that matched were held
+    # (written pending) for the flight's verdict; in a light the route knows, the flight is not new as a whole,
+    # and they are gone from the route
     assert row2["experiences_added"] <= max(1, len(learned) // 3), row2["experiences_added"]
+    assert row2["learn_median_score"] >= cfg.experiences.flight_novelty_score
+    held2 = [s["learned_held"] for s in steps2 if s["learned"] == "matched" and s["learned_held"] is not None]
+    assert len(held2) >= len(learned) - 1
+    conn = sqlite3.connect(path)
+    still = conn.execute(f"SELECT COUNT(*) FROM experiences WHERE id IN ({','.join(map(str, held2))})").fetchone()
+    assert still[0] == 0
+    assert conn.execute("SELECT COUNT(*) FROM experiences WHERE pending=1").fetchone()[0] == 0
+    conn.close()
     assert sum(m in learned_ids for m in matched) >= len(learned) - 1
     with RouteMap.open(path) as r:
         counts = {e.id: e.matched for e in r.experiences()}

@@ -756,8 +756,9 @@ class ExperiencesConfig:
     novelty_score: float = 3.0  # a frame is a new view when its best score against the node's views is below this
     min_score: float = 1.6  # ... but not below this: a weaker match's shift to the taught view is not trusted
     # a flight whose nodes score a median below this against their views shows the whole route in a new light
-    # (dusk, snow): every node it passed at a confirmed fix is learned, not only those below novelty_score; 0: off
-    flight_novelty_score: float = 4.5
+    # (dusk, snow): every node it passed at a confirmed fix is learned, not only those below novelty_score; 0: off.
+    # Measured medians: winter dusk after a summer teach 4.0-5.3, autumn by day 9.1-10.8, day repeats 7.9-9.7
+    flight_novelty_score: float = 7.0
 
     def validate(self, key: str) -> None:
         _check(0 <= self.max_per_node <= 32, f"{key}.max_per_node", "must be in [0, 32]")
