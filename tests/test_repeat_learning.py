@@ -52,7 +52,8 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert row["completed"], row["reason"]
     steps = read_flight_log(log)["steps"]
     added = {s["learned_experience"]: s for s in steps if s["learned"] == "added"}
-    held = {s["learned_held"]: s for s in steps if s["learned"] == "matched" and s["learned_held"] is not None}
+    tentative = {s["learned_tentative"]: s for s in steps
+                 if s["learned"] == "matched" and s["learned_tentative"] is not None}
     scores = [s["learned_score"] for s in steps if s["learned"]]
     # the night as a whole is new against the day (its median score is low): what matched well is kept too
     assert row["learn_median_score"] == pytest.approx(np.median(scores))
@@ -60,9 +61,9 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     first_confirmed = next(i for i, s in enumerate(steps) if s["confirmed"])
     with RouteMap.open(path) as r:
         learned = r.experiences()
-        assert len(learned) == row["experiences_added"] == len(added) + len(held) >= 3
+        assert len(learned) == row["experiences_added"] == len(added) + len(tentative) >= 3
         for e in learned:
-            s = added.get(e.id) or held[e.id]
+            s = added.get(e.id) or tentative[e.id]
             assert s["confirmed"] and s["mode"] == "tracking"
             if e.node != s["node"] or abs(r.distances[e.node] - s["distance_m"]) > 0.3:
                 # a frame seen while the fix was provisional, decided once it confirmed: that frame was at the node
@@ -81,7 +82,8 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert main(["report", str(log), "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert f"experiences: {len(added)} added while flying" in out
-    assert f"{len(held)} of them held as views too" in out and f"median score {np.median(scores):.1f}" in out
+    assert f"{len(tentative)} of them written as tentative views" in out
+    assert f"median score {np.median(scores):.1f}" in out
     assert main(["route", "experiences", str(path)]) == 0
     assert f"{len(learned)} learned experience(s) at {len(learned)} of " in capsys.readouterr().out
 
@@ -90,15 +92,16 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert row2["completed"], row2["reason"]
     steps2 = read_flight_log(log2)["steps"]
     matched = [s["learned_experience"] for s in steps2 if s["learned"] == "matched"]
-    # the same night again: the views it learned match it; few or no new ones. Its frames that matched were held
-    # (written pending) for the flight's verdict; in a light the route knows, the flight is not new as a whole,
+    # the same night again: the views it learned match it; few or no new ones. Its frames that matched were written
+    # as tentative views for the flight's verdict; in a light the route knows, the flight is not new as a whole,
     # and they are gone from the route
     assert row2["experiences_added"] <= max(1, len(learned) // 3), row2["experiences_added"]
     assert row2["learn_median_score"] >= cfg.experiences.flight_novelty_score
-    held2 = [s["learned_held"] for s in steps2 if s["learned"] == "matched" and s["learned_held"] is not None]
-    assert len(held2) >= len(learned) - 1
+    tentative2 = [s["learned_tentative"] for s in steps2
+                  if s["learned"] == "matched" and s["learned_tentative"] is not None]
+    assert len(tentative2) >= len(learned) - 1
     conn = sqlite3.connect(path)
-    still = conn.execute(f"SELECT COUNT(*) FROM experiences WHERE id IN ({','.join(map(str, held2))})").fetchone()
+    still = conn.execute(f"SELECT COUNT(*) FROM experiences WHERE id IN ({','.join(map(str, tentative2))})").fetchone()
     assert still[0] == 0
     assert conn.execute("SELECT COUNT(*) FROM experiences WHERE pending=1").fetchone()[0] == 0
     conn.close()

@@ -117,7 +117,7 @@ class StepInfo:
     learned: Optional[str] = None  # "added" (a new experience of the node) or "matched" (a view matched well)
     learned_experience: Optional[int] = None  # the experience added, or the view matched
     learned_score: Optional[float] = None  # the frame's best score against the node's views, which decided it
-    learned_held: Optional[int] = None  # "matched": the frame's id, kept where the flight turns out new as a whole
+    learned_tentative: Optional[int] = None  # "matched": the frame's id, kept where the flight turns out new as a whole
     # wall time from handing this step's frame to the extractor to the command (with features.extract_ahead,
     # a step of the loop more than the work itself)
     frame_to_command_ms: Optional[float] = None
@@ -137,7 +137,7 @@ class StepInfo:
                 "global_search": self.global_search, "beside_ms": self.beside_ms,
                 "experience": self.experience, "learned": self.learned,
                 "learned_experience": self.learned_experience, "learned_score": self.learned_score,
-                "learned_held": self.learned_held,
+                "learned_tentative": self.learned_tentative,
                 **lateral_record(self.lateral)}
 
 
@@ -513,7 +513,7 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
             if learner is not None and new_frame:
                 t5 = time.perf_counter()
                 event = learner.step(est, m, feats, frame.image, lat.offset_m if lat is not None and lat.usable
-                                     else None, lambda: known_conditions(vehicle, frame.image))
+                                     else None, lambda: known_conditions(vehicle, frame.image), located.matches)
                 stage_ms["learn"] = 1e3 * (time.perf_counter() - t5)
             info = StepInfo(now - t_start, est.mode.value, est.distance_m, est.confidence, est.node_index,
                             match_sim, dx, dy, decision.command, decision.action.value, decision.reasons,
@@ -527,7 +527,8 @@ def repeat(vehicle: Vehicle, cfg: Config, route: RouteMap, *, log_path: Optional
                             experience=viewed, learned=event.what if event else None,
                             frame_to_command_ms=frame_to_command_ms,
                             learned_experience=event.experience if event else None,
-                            learned_score=event.score if event else None, learned_held=event.held if event else None)
+                            learned_score=event.score if event else None,
+                            learned_tentative=event.tentative if event else None)
             loop.count_tick()
             if flight_log:
                 jpeg = None

@@ -162,13 +162,14 @@ def experiences_summary(steps: list[dict]) -> str:
     learned_view = [s for s in frames if (s.get("experience") or 0) > 0]
     where = ", ".join(f"{s['distance_m']:.1f}" for s in added[:12]) + (" ..." if len(added) > 12 else "")
     passes = [s for s in steps if s.get("learned") == "matched"]
-    held = [s for s in passes if s.get("learned_held") is not None]
+    tentative = [s for s in passes if s.get("learned_tentative") is not None]
     scores = [s["learned_score"] for s in added + passes if s.get("learned_score") is not None]
     line = (f"experiences: {len(added)} added while flying" + (f" at {where} m" if added else "")
             + (" (kept only if the flight completed)" if added else "")
             + f"; {len(passes)} node(s) passed matched an existing view well, "
               f"{sum((s.get('learned_experience') or 0) > 0 for s in passes)} of them a learned one"
-            + (f", {len(held)} of them held as views too (kept where the flight was new as a whole)" if held else "")
+            + (f", {len(tentative)} of them written as tentative views (kept where the flight was new as a whole)"
+               if tentative else "")
             + (f"; median score {np.median(scores):.1f}" if scores else ""))
     if frames:
         views = sorted({s["experience"] for s in learned_view})

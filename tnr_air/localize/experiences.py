@@ -58,9 +58,9 @@ def decide(score: float, cfg: ExperiencesConfig) -> str:
     return ADD if score >= cfg.min_score else SKIP
 
 
-def held(what: str, cfg: ExperiencesConfig) -> bool:
-    """Whether a frame decided `what` waits for its flight's verdict: a MATCHED frame is learned after all where
-    the flight as a whole turns out new (flight_is_new)."""
+def tentative(what: str, cfg: ExperiencesConfig) -> bool:
+    """Whether a frame decided `what` is a tentative view, waiting for its flight's verdict: a MATCHED frame is
+    learned after all where the flight as a whole turns out new (flight_is_new)."""
     return what == MATCHED and cfg.flight_novelty_score > 0
 
 
@@ -113,7 +113,7 @@ class ExperienceBook:
         for node, features, match, _, view, what in decided:
             if what == MATCHED and view != TAUGHT:
                 self.matched[view] = self.matched.get(view, 0) + 1
-            if (what == ADD or (new and held(what, self.cfg))) and self.cfg.max_per_node > 0:
+            if (what == ADD or (new and tentative(what, self.cfg))) and self.cfg.max_per_node > 0:
                 self._add(node, features, match, when)
                 added += 1
         return added

@@ -10,11 +10,12 @@ by), the first frame within PASS_WINDOW_M of a node decides for that node, once 
   taught view the loop steers by (the match's dx, dy, composed through the matched view), the lateral offset,
   the brightness and what is known of the conditions; a weaker match is not trusted for its shift, and the next
   frame within the window is tried instead.
-Where experiences.flight_novelty_score is on, a frame that matched well is also written (pending, `held`) and
+Where experiences.flight_novelty_score is on, a frame that matched well is also written (pending, *tentative*) and
 waits for the flight's verdict: the flight as a whole is new where its decided nodes' median score is below it
-(flight_is_new: a dusk, snow), and its held frames are then kept too, as views of every node it passed; otherwise
+(flight_is_new: a dusk, snow), and its tentative views are then kept too, as views of every node it passed; otherwise
 they are deleted at the flight's end and the flight has learned only its frames that were new by themselves.
-While the fix is provisional (TRACKING, not yet confirmed), the frame that matched each node best is held, and
+While the fix is provisional (TRACKING, not yet confirmed), each frame is held for the node it matched best among
+those the localiser compared (next to the estimate's), the best-matching frame of each node, and
 decided as above, one per frame, once the fix confirms (the confirmation vouches for where the vehicle was), or
 forgotten when the fix breaks: a flight's first fix is earned hovering at its start, so without this the start,
 the one place every later flight must find in its own light, would never be learned. Nothing is learned while
@@ -30,14 +31,14 @@ import datetime
 import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Sequence
 
 import cv2
 import numpy as np
 
 from tnr_air.config import ExperiencesConfig
 from tnr_air.features.base import Features
-from tnr_air.localize.experiences import MATCHED, SKIP, best_view_score, decide, flight_is_new, held
+from tnr_air.localize.experiences import MATCHED, SKIP, best_view_score, decide, flight_is_new, tentative
 from tnr_air.localize.particle_filter import Estimate, LocalizationMode
 from tnr_air.route.errors import RouteError
 from tnr_air.route.experiences import ExperienceWriter
@@ -54,7 +55,7 @@ class LearnEvent:
     node: int
     experience: int  # the id added, or the view matched (0: the taught view)
     score: float
-    held: Optional[int] = None  # "matched": the frame's id, written to be kept where the flight turns out new
+    tentative: Optional[int] = None  # "matched": the frame's id, written to be kept where the flight turns out new
 
 
 def known_conditions(vehicle, image_rgb: np.ndarray) -> dict:
@@ -88,7 +89,7 @@ class Learner:
         self.matched: list[LearnEvent] = []
         self.dropped = 0  # added, then dropped when the fix was lost
         self.scores: list[float] = []  # of every node decided: what judges the flight as a whole (flight_is_new)
-        self.held: list[int] = []  # ids of the frames that matched well, written pending for the flight's verdict
+        self.tentative: list[int] = []  # ids of the frames that matched well, written pending for the verdict
         self.verdict: tuple[bool, Optional[float]] = (False, None)  # (new as a whole, median score) at the end
         # every write goes through one worker thread, in order: the loop never waits for the disk (an add is one
         # fsync'd transaction, 5-45 ms on a busy machine)
@@ -106,23 +107,28 @@ class Learner:
         return cls(writer, cfg, route, recognizer, flight)
 
     def step(self, est: Estimate, match, features: Features, image_rgb: np.ndarray, lateral_m: Optional[float],
-             conditions) -> Optional[LearnEvent]:
-        """This frame's part in learning; `conditions` is called only when a frame is added or held."""
+             conditions, matches: Sequence = ()) -> Optional[LearnEvent]:
+        """This frame's part in learning; `conditions` is called only when a frame is added or held. `match`: the
+        estimate's node against the frame; `matches`: every node the localiser compared, best score first."""
         if est.mode is not LocalizationMode.TRACKING:
             self._held.clear()  # a provisional fix that broke vouches for nothing
-            if est.mode is LocalizationMode.LOST and (self.added or self.held):
+            if est.mode is LocalizationMode.LOST and (self.added or self.tentative):
                 self._drop("the fix was lost")
             return None
         node = est.node_index
         here = not (match is None or match.dx is None or match.node != node or node in self._decided
                     or abs(est.distance_m - self._d[node]) > PASS_WINDOW_M)
         if not est.confirmed:
-            # of each node the frame that matched it best (the estimate is not yet to be trusted to PASS_WINDOW_M:
-            # hovering at the route's start it lies about half a metre ahead, the cloud cut off behind the start)
-            if match is not None and match.dx is not None and match.node == node and node not in self._decided \
-                    and (node not in self._held or match.score > self._held[node][0].score):
+            # the frame is held for the node it matched best, next to the estimate's, and of each node the frame
+            # that matched it best: the estimate is not yet to be trusted to PASS_WINDOW_M (hovering at the route's
+            # start it lies about half a metre ahead, the cloud cut off behind the start, and its node may be the
+            # second while the frames are of the first)
+            best = matches[0] if matches else match
+            if best is not None and best.dx is not None and abs(best.node - node) <= 1 \
+                    and best.node not in self._decided \
+                    and (best.node not in self._held or best.score > self._held[best.node][0].score):
                 # the image copied: a vehicle may reuse its buffers
-                self._held[node] = (match, features, np.array(image_rgb), lateral_m, conditions())
+                self._held[best.node] = (best, features, np.array(image_rgb), lateral_m, conditions())
             return None
         while self._held:  # one decision per frame (the log notes one); this frame's node can wait for the next
             held_node = min(self._held)
@@ -146,17 +152,17 @@ class Learner:
         self._decided.add(node)
         self.scores.append(score)
         exp_id = None
-        if what != MATCHED or held(what, self.cfg):
+        if what != MATCHED or tentative(what, self.cfg):
             exp_id = self.writer.reserve_id()
             # a copy of the frame: a vehicle may reuse its buffer before the worker has read it
             self._write(self._add, node, features, np.ascontiguousarray(image_rgb[:, :, ::-1]), exp_id,
                         float(match.dx), float(match.dy), lateral_m, score, conditions())
         if what == MATCHED:
             self._write(self.writer.note_match, view)
-            event = LearnEvent("matched", node, view, score, held=exp_id)
+            event = LearnEvent("matched", node, view, score, tentative=exp_id)
             self.matched.append(event)
             if exp_id is not None:
-                self.held.append(exp_id)
+                self.tentative.append(exp_id)
             return event
         event = LearnEvent("added", node, exp_id, score)
         self.added.append(event)
@@ -181,16 +187,17 @@ class Learner:
 
     def finish(self, keep: bool) -> int:
         """The flight is over: keep its experiences (it reached the end of the route while tracking) or drop them,
-        and its held frames only where the flight as a whole was new; returns how many were kept. Waits for the
+        and its tentative views only where the flight as a whole was new; returns how many were kept. Waits for the
         writes still queued and closes the writer."""
         self.verdict = flight_is_new(self.scores, self.cfg)
         new, median = self.verdict
         try:
-            if keep and self.held and new:
+            if keep and self.tentative and new:
                 log.info("repeat: this flight saw the route in a new light (median score %.1f, below %.1f): "
                          "keeping its %d frame(s) that matched well too", median, self.cfg.flight_novelty_score,
-                         len(self.held))
-            kept = self._pool.submit(self.writer.finish_flight, self.flight, keep, () if new else self.held).result()
+                         len(self.tentative))
+            drop = () if new else self.tentative
+            kept = self._pool.submit(self.writer.finish_flight, self.flight, keep, drop).result()
         finally:
             self._pool.submit(self.writer.close).result()
             self._pool.shutdown(wait=True)
@@ -199,11 +206,11 @@ class Learner:
         if not keep:
             self.dropped += len(self.added)
             self.added = []
-        self.held = []
+        self.tentative = []
         return kept
 
     def _drop(self, why: str) -> None:
         self._write(self.writer.finish_flight, self.flight, False)
         log.info("repeat: %s: dropped the %d experience(s) this flight had learned", why, len(self.added))
         self.dropped += len(self.added)
-        self.added, self.held, self.scores = [], [], []  # the flight is judged by what it learns from here on
+        self.added, self.tentative, self.scores = [], [], []  # the flight is judged by what it learns from here on
