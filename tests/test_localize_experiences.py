@@ -14,7 +14,7 @@ from tnr_air.eval.datasets import read_rgb
 from tnr_air.eval.shift_eval import _config_for
 from tnr_air.features import create_extractor
 from tnr_air.localize.experiences import (ADD, MATCHED, MIN_FLIGHT_NODES, SKIP, ExperienceBook, best_view_score,
-                                         decide, flight_is_new, tentative)
+                                         decide, flight_is_new, may_be_new, tentative)
 from tnr_air.localize.localizer import Localizer
 from tnr_air.localize.particle_filter import ParticleFilter
 from tnr_air.vpr.recognizer import FeatureList, PlaceMatch, PlaceRecognizer
@@ -208,6 +208,9 @@ def test_a_session_new_as_a_whole_is_learned_at_every_place_it_decided(setup):
     assert flight_is_new([], exp_cfg) == (False, None)
     assert flight_is_new([4.4, 4.4, 4.6], exp_cfg) == (True, pytest.approx(4.4))
     assert flight_is_new([4.5, 4.5, 4.5], exp_cfg)[0] is False
+    # a flight with more than half of the route's nodes at or above the threshold can no longer be new
+    assert may_be_new([9.0, 9.0, 2.0], 6, exp_cfg) and not may_be_new([9.0, 9.0, 9.0, 7.0], 6, exp_cfg)
+    assert not may_be_new([], 6, dataclasses.replace(exp_cfg, flight_novelty_score=0.0))
     assert tentative(MATCHED, exp_cfg) and not tentative(ADD, exp_cfg) and not tentative(SKIP, exp_cfg)
 
 

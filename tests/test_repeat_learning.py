@@ -99,7 +99,15 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert row2["learn_median_score"] >= cfg.experiences.flight_novelty_score
     tentative2 = [s["learned_tentative"] for s in steps2
                   if s["learned"] == "matched" and s["learned_tentative"] is not None]
-    assert len(tentative2) >= len(learned) - 1
+    # written until more than half of the route's nodes had scored at or above the threshold, then no more
+    with RouteMap.open(path) as r:
+        n_nodes = len(r.distances)
+    decisions = [s for s in steps2 if s["learned"]]
+    for i, s in enumerate(decisions):
+        high = sum(d["learned_score"] >= cfg.experiences.flight_novelty_score for d in decisions[:i + 1])
+        if s["learned"] == "matched":
+            assert (s["learned_tentative"] is not None) == (2 * high <= n_nodes), (i, high, n_nodes)
+    assert tentative2
     conn = sqlite3.connect(path)
     still = conn.execute(f"SELECT COUNT(*) FROM experiences WHERE id IN ({','.join(map(str, tentative2))})").fetchone()
     assert still[0] == 0

@@ -74,6 +74,13 @@ def flight_is_new(scores: Sequence[float], cfg: ExperiencesConfig) -> tuple[bool
             and median < cfg.flight_novelty_score), median
 
 
+def may_be_new(scores: Sequence[float], n_nodes: int, cfg: ExperiencesConfig) -> bool:
+    """Whether a flight that has decided `scores` so far, on a route of `n_nodes`, can still turn out new as a
+    whole: not once more than half of the route's nodes scored at or above `flight_novelty_score` (the median of
+    whatever it decides is then at or above it too), so its later tentative views need not be written."""
+    return cfg.flight_novelty_score > 0 and 2 * sum(s >= cfg.flight_novelty_score for s in scores) <= n_nodes
+
+
 class ExperienceBook:
     """An in-memory route's learned views (`views`, an ExperienceList) with the learning rule and match counts."""
 

@@ -13,7 +13,8 @@ by), the first frame within PASS_WINDOW_M of a node decides for that node, once 
 Where experiences.flight_novelty_score is on, a frame that matched well is also written (pending, *tentative*) and
 waits for the flight's verdict: the flight as a whole is new where its decided nodes' median score is below it
 (flight_is_new: a dusk, snow), and its tentative views are then kept too, as views of every node it passed; otherwise
-they are deleted at the flight's end and the flight has learned only its frames that were new by themselves.
+they are deleted at the flight's end and the flight has learned only its frames that were new by themselves
+(once more than half of the route's nodes scored at or above it, the flight cannot be new, and no more are written).
 While the fix is provisional (TRACKING, not yet confirmed), each frame is held for the node it matched best among
 those the localiser compared (next to the estimate's), the best-matching frame of each node, and
 decided as above, one per frame, once the fix confirms (the confirmation vouches for where the vehicle was), or
@@ -38,7 +39,8 @@ import numpy as np
 
 from tnr_air.config import ExperiencesConfig
 from tnr_air.features.base import Features
-from tnr_air.localize.experiences import MATCHED, SKIP, best_view_score, decide, flight_is_new, tentative
+from tnr_air.localize.experiences import (MATCHED, SKIP, best_view_score, decide, flight_is_new, may_be_new,
+                                         tentative)
 from tnr_air.localize.particle_filter import Estimate, LocalizationMode
 from tnr_air.route.errors import RouteError
 from tnr_air.route.experiences import ExperienceWriter
@@ -152,7 +154,7 @@ class Learner:
         self._decided.add(node)
         self.scores.append(score)
         exp_id = None
-        if what != MATCHED or tentative(what, self.cfg):
+        if what != MATCHED or (tentative(what, self.cfg) and may_be_new(self.scores, len(self._d), self.cfg)):
             exp_id = self.writer.reserve_id()
             # a copy of the frame: a vehicle may reuse its buffer before the worker has read it
             self._write(self._add, node, features, np.ascontiguousarray(image_rgb[:, :, ::-1]), exp_id,
