@@ -120,7 +120,8 @@ def test_a_night_repeat_learns_the_night_and_a_second_one_matches_it(route, tmp_
     assert main(["report", str(log2), "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "a learned view matched in" in out
-    assert f"of them a learned one" in out and f", {sum(m in learned_ids for m in matched)} of them a learned one" in out
+    learned_passes = sum(m in learned_ids for m in matched)
+    assert f"of them a learned one" in out and f", {learned_passes} of them a learned one" in out
 
 
 def test_the_start_seen_while_the_fix_was_provisional_is_learned_once_it_confirms(route, tmp_path):

@@ -757,7 +757,7 @@ class ExperiencesConfig:
     min_score: float = 1.6  # ... but not below this: a weaker match's shift to the taught view is not trusted
     # a flight whose nodes score a median below this against their views shows the whole route in a new light
     # (dusk, snow): every node it passed at a confirmed fix is learned, not only those below novelty_score; 0: off.
-    # Measured medians: winter dusk after a summer teach 4.0-5.3, autumn by day 9.1-10.8, day repeats 7.9-9.7
+    # Measured medians: winter dusk after a summer teach 3.7-5.3, autumn by day 7.6-10.8, day repeats 7.9-12.6
     flight_novelty_score: float = 7.0
 
     def validate(self, key: str) -> None:

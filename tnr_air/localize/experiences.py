@@ -13,8 +13,8 @@ The taught view always stays.
 A flight (for `tnr-air eval experiences`, a session) is also judged as a whole (`flight_is_new`): where the median
 of its nodes' best scores is below `flight_novelty_score`, the route is seen in a new light everywhere (dusk, snow),
 and every node it decided is learned, also those whose frame matched above the novelty score. A single frame's
-score cannot tell that: a winter dusk scores 3.5-3.8 against a summer teach node by node, an autumn day about 5,
-and a second flight in the light of the first one far above both (docs/measured.md).
+score cannot tell that: in the simulator a winter dusk scores a median of 3.7-5.3 against a summer teach, an
+autumn day 7.6-10.8, and a second flight in the light of the first one far above both (docs/measured.md).
 """
 
 from __future__ import annotations
