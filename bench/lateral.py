@@ -47,6 +47,14 @@ def teach_with_truth(scenario, cfg, route_path: Path) -> dict[int, Pose]:
     return truth
 
 
+def scenario_setup(name: str):
+    """The named scenario at the closed loop's 10 Hz, its configuration, extractor and histogram of shifts."""
+    scenario = dataclasses.replace(load_scenario(name), control_period_s=0.1)
+    cfg = sim_config(scenario)
+    hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor))
+    return scenario, cfg, create_extractor(cfg.features), hos
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--routes", nargs="+", default=["default", "curved"])
@@ -57,10 +65,7 @@ def main() -> None:
     _common.set_threads(2)
     rows = []
     for name in args.routes:
-        scenario = dataclasses.replace(load_scenario(name), control_period_s=0.1)
-        cfg = sim_config(scenario)
-        extractor = create_extractor(cfg.features)
-        hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor))
+        scenario, cfg, extractor, hos = scenario_setup(name)
         with tempfile.TemporaryDirectory() as tmp:
             route_path = Path(tmp) / "route.db"
             truth = teach_with_truth(scenario, cfg, route_path)

@@ -288,6 +288,85 @@ def test_the_lateral_offset_through_a_learned_view_against_the_simulators_truth(
                     assert day is None or abs(day - m.lateral_m) > 1e-6
 
 
+def test_a_night_frame_through_a_dusk_views_own_structure_against_the_simulators_truth(short_taught_route):
+    """Winter dusk views learned by one flight at three neighbouring nodes (off the taught path by known amounts): the
+    middle one gets 3-D points of its own (triangulated with its neighbours, placed by its pose against the taught
+    node), and night frames measured through it give their offset from the taught camera, from more
+    correspondences than the taught node's points found in the view give (those mostly give none). A view without
+    partners falls back to those."""
+    import math
+
+    from tnr_air.localize.lateral import LateralEstimator, measure_offset
+    from tnr_air.route import RouteMap
+    from tnr_air.values import Pose
+    from tnr_air.vehicles.sim import SimVehicle
+    from tnr_air.vpr.hos import HistogramOfShifts
+    from tnr_air.vpr.views import ViewCache
+
+    scenario, cfg, path, _, _ = short_taught_route
+    extractor = create_extractor(cfg.features)
+    hos = HistogramOfShifts(cfg.hos.for_extractor(cfg.features.extractor))
+
+    def lit(condition):  # taught in summer by day, flown in winter
+        return dataclasses.replace(scenario, lighting=dataclasses.replace(scenario.lighting, condition=condition),
+                                   scene=dataclasses.replace(scenario.scene, season="winter"))
+
+    with RouteMap.open(path) as route, SimVehicle(lit("dusk")) as dusk, SimVehicle(lit("night")) as night:
+        nodes = [i for i, d in enumerate(route.distances) if 2.0 < d < 13.0][1::3]  # apart: no view shared
+        assert len(nodes) >= 2
+
+        def at(k):
+            x, y, z, yaw = route.poses()[k]
+            return Pose(x, y, z - scenario.start.altitude_m, yaw)
+
+        views, alone = ExperienceList(), ExperienceList()
+        ids = {}
+        for k in nodes:
+            for j, right in ((k - 1, 0.12), (k, 0.15), (k + 1, 0.18)):  # the dusk flight drifting right
+                f = extractor.extract(dusk.render(at(j).moved(forward_m=0.1, right_m=right, yaw_rad=0.03)))
+                r = hos.compare(f, [route.features(j)])[0]
+                ids[j] = views.add(j, f, r.dx, r.dy, flight="dusk")
+                if j == k:
+                    alone.add(j, f, r.dx, r.dy)
+        cache, lone = ViewCache(views, len(route)), ViewCache(alone, len(route))
+        lateral = LateralEstimator(route, cfg.camera, hos, cfg.lateral)
+        own_points, chain_points = [], []
+        for k in nodes:
+            view = cache.view_of_node(ids[k])
+            assert [p[0] for p in view.partners][:2] == [k - 1, k + 1]  # nearest first, its flight's only
+            own = lateral.view_structure(k, view)
+            assert own is not None and len(own.structure) >= cfg.lateral.min_points, k
+            assert lateral.has_view_structure(ids[k])
+            pose = lateral.view_pose(k, ids[k], view.features, view.shift_px)  # the view's own, against the node
+            # in snow the view's pose against the summer node comes out short of its 15 cm (0.03 and 0.11 measured),
+            # within its own uncertainty, which every frame measured through it carries
+            assert pose is not None and abs(pose.lateral_m - 0.15) <= 2.5 * pose.std_m, (k, pose)
+            vdx, vdy = view.shift_px
+            for offset_m in (-0.2, 0.1):
+                q = extractor.extract(night.render(at(k).moved(forward_m=0.3, right_m=offset_m, yaw_rad=-0.03)))
+                r = hos.compare(q, [view.features])[0]
+                dx, dy = r.dx + vdx, r.dy + vdy
+                lat = LateralEstimator(route, cfg.camera, hos, cfg.lateral)
+                m = lat.step(0.0, q, k, dx, dy, (0.0, 0.0), view=view).measurement
+                assert m is not None, (k, offset_m)
+                # one frame from 16-30 points: within 15 cm and 2.5 of its own standard deviations
+                assert abs(m.lateral_m - offset_m) <= min(0.15, 2.5 * m.std_m), (k, offset_m, m)
+                # against the view itself (its own points' geometry) it is close: 0.4-3.8 cm measured
+                assert abs((m.lateral_m - pose.lateral_m) - (offset_m - 0.15)) <= 0.08, (k, offset_m, m, pose)
+                own_points.append(m.points)
+                chain = measure_offset(q, route.features(k), lateral.structure(k), lateral.K, hos, cfg.lateral,
+                                       -math.atan(dx / lateral.K[0, 0]), (dx, dy), view=(view.features, (vdx, vdy)))
+                chain_points.append(chain.points if chain is not None else 0)
+                # without partners: the taught node's points found in the view, exactly today's chain
+                fallback = LateralEstimator(route, cfg.camera, hos, cfg.lateral).step(
+                    0.0, q, k, dx, dy, (0.0, 0.0), view=lone.view_of_node(1 + nodes.index(k))).measurement
+                assert (fallback is None) == (chain is None)
+        print("points through the view's own structure", own_points, "through the taught node's", chain_points)
+        # at night in snow the summer node's points are rarely found in the dusk view (1 frame of 4 measured)
+        assert np.mean(own_points) > 1.5 * np.mean(chain_points), (own_points, chain_points)
+        assert sum(p > 0 for p in own_points) > sum(p > 0 for p in chain_points), (own_points, chain_points)
+
+
 def fitted_through(route, cfg, hos, node, q, view, to_taught, dx, dy):
     """The lateral offset measured by repeat's LateralFit for frame `q` at `node`, matched to `view` (a learned
     view with its shift to the taught view) or, with `view` None, to the taught view."""

@@ -262,11 +262,13 @@ class LateralFit:
                 self._frames = 0
         if feats is None:
             frame_stamp = self._result[1] if self._result is not None else None
-        window = {i: self.route.features(i) for i in self.estimator.nodes_needed(node)} \
+        through_view = node is not None and feats is not None and experience != TAUGHT and self.views is not None
+        # the view's partners are needed (and read) only until its structure is made
+        partners = through_view and not self.estimator.has_view_structure(experience)
+        window = {i: self.route.features(i) for i in self.estimator.nodes_needed(node, partners)} \
             if node is not None and feats is not None else None
         # read here, like the window: the worker never reads the route from its thread
-        view = (self.views.features(experience), self.views.shift_to_taught(experience)) \
-            if window is not None and experience != TAUGHT and self.views is not None else None
+        view = self.views.view_of_node(experience, partners) if through_view else None
         future = self._pool.submit(self._fit, now_s, feats, node, dx, dy, velocity, shifts, window, view)
         self._pending = (future, frame_stamp)
 

@@ -17,6 +17,11 @@ So the offset is measurable wherever the taught view holds features at known, di
    far or at one depth) or when too few points match: the covariance then grows, and a measurement less
    certain than `max_measurement_std_m` is not used. Between two nodes both are measured against. The offset is
    then taken from the taught path where the camera is (the neighbouring nodes give it in a turn).
+   Through a learned view (the frame matched one of the node's experiences better than its taught view): the view
+   has 3-D points of its own (`view_structure`), triangulated with a view the same flight learned at a neighbouring
+   node, and placed in the node's frame by the view's own pose against the taught node (measured once, like a
+   frame). The query is fitted to those, so a night frame needs correspondences with the dusk view only, not with
+   the day's taught image as well. A view without a partner falls back to the taught node's points found in it.
 3. Fusion (`LateralFilter`): a Kalman filter over (offset, drift): between frames the offset moves by the body's
    own lateral velocity plus its forward speed times the measured heading error plus a drift (wind, slowly
    varying, relaxing to 0 without measurements, at most `max_drift_m_s`); measurements further than `gate_sigma`
@@ -160,6 +165,27 @@ class OffsetMeasurement:
     node: int
 
 
+@dataclass(frozen=True)
+class ViewOfNode:
+    """A learned view of a node as the lateral fit uses it: its id, features and shift to the taught view, and
+    `partners`: (node, id, features, shift) of views the same flight learned at neighbouring nodes, nearest first
+    (read only while the view has no structure yet: `LateralEstimator.has_view_structure`)."""
+
+    exp_id: int
+    features: Features
+    shift_px: tuple[float, float]
+    partners: tuple = ()
+
+
+@dataclass(frozen=True)
+class ViewStructure:
+    """A learned view's 3-D points in its node's frame (`structure.keypoints` index the view's keypoints) and the
+    standard deviation of the view's own lateral position there, which every offset measured through it shares."""
+
+    structure: NodeStructure
+    pose_std_m: float
+
+
 def solve_pose(points: np.ndarray, pixels: np.ndarray, K: np.ndarray, heading0_rad: float, robust_px: float,
                iterations: int = 12) -> Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Camera centre C (3,), rotation R (node -> camera), covariance of C (3, 3) and the final weights, for 3-D
@@ -280,6 +306,11 @@ def measure_offset(query: Features, node_feats: Features, structure: NodeStructu
     return OffsetMeasurement(float(C[0]), std, float(C[2]), heading_of(R), inliers, structure.node)
 
 
+def _bound(cache: OrderedDict, size: int) -> None:
+    while len(cache) > size:
+        cache.popitem(last=False)
+
+
 # --- 3. fusion over time ----------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -397,14 +428,82 @@ class LateralEstimator:
         self._poses = np.asarray(route.poses(), float)
         self._cache: OrderedDict[int, Optional[NodeStructure]] = OrderedDict()
         self._cache_nodes = cache_nodes
+        # per learned view (by id): its pose against its node, and its own 3-D points
+        self._view_poses: OrderedDict[int, Optional[OffsetMeasurement]] = OrderedDict()
+        self._view_cache: OrderedDict[int, Optional[ViewStructure]] = OrderedDict()
         self._last_s: Optional[float] = None
         self._heading: float = 0.0  # the last measured heading error (rad, right positive)
         self._window: Optional[dict] = None  # this call's taught features, read beforehand (`nodes_needed`)
 
-    def nodes_needed(self, node: int) -> range:
+    def nodes_needed(self, node: int, through_view: bool = False) -> range:
         """The nodes whose features a step at `node` can read: the node, the neighbour measured beside it, and
-        the partners their depth comes from (two nodes either side of each)."""
-        return range(max(0, node - 3), min(len(self._poses), node + 4))
+        the partners their depth comes from (two nodes either side of each); `through_view`: a learned view's
+        structure is yet to be made, whose partner views up to two nodes away are placed against their nodes."""
+        reach = 4 if through_view else 3
+        return range(max(0, node - reach), min(len(self._poses), node + reach + 1))
+
+    def has_view_structure(self, exp_id: int) -> bool:
+        """Whether the learned view's structure was made (or found impossible) already."""
+        return exp_id in self._view_cache
+
+    def view_pose(self, node: int, exp_id: int, feats: Features,
+                  shift_px: tuple[float, float]) -> Optional[OffsetMeasurement]:
+        """A learned view's camera against its taught node's (measured like a frame, once per view), or None."""
+        if exp_id in self._view_poses:
+            return self._view_poses[exp_id]
+        structure = self.structure(node)
+        m = None
+        if structure is not None and all(v is not None and math.isfinite(v) for v in shift_px):
+            m = measure_offset(feats, self._features(node), structure, self.K, self.hos, self.cfg,
+                               -math.atan(shift_px[0] / self.K[0, 0]), shift_px)
+            if m is not None and m.std_m > self.cfg.max_measurement_std_m:
+                m = None
+        self._view_poses[exp_id] = m
+        _bound(self._view_poses, 4 * self._cache_nodes)
+        return m
+
+    def _view_world_pose(self, node: int, pose: OffsetMeasurement) -> np.ndarray:
+        """(x, y, z, yaw) of a learned view's camera, from its node's taught pose and its pose against it."""
+        x, y, z, yaw = self._poses[node]
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([x + c * pose.along_m - s * pose.lateral_m, y + s * pose.along_m + c * pose.lateral_m, z,
+                         yaw + pose.heading_rad])
+
+    def view_structure(self, node: int, view: ViewOfNode) -> Optional[ViewStructure]:
+        """The learned view's own 3-D points in the node's frame: triangulated with the nearest partner view
+        behind and the nearest ahead that give depth (as a taught node's), the pair's baseline and direction
+        checked against where the two views' poses put them, then moved into the node's frame by the view's pose.
+        None without a pose or a partner that gives depth."""
+        if view.exp_id in self._view_cache:
+            self._view_cache.move_to_end(view.exp_id)
+            return self._view_cache[view.exp_id]
+        result = None
+        pose = self.view_pose(node, view.exp_id, view.features, view.shift_px)
+        if pose is not None and not self._sharp_turn(node):
+            found = []
+            for side in (-1, 1):
+                for p_node, p_id, p_feats, p_shift in view.partners:
+                    if (p_node - node) * side not in (1, 2):
+                        continue
+                    p_pose = self.view_pose(p_node, p_id, p_feats, p_shift)
+                    if p_pose is None:
+                        continue
+                    centre, turn = expected_motion(self._view_world_pose(node, pose),
+                                                   self._view_world_pose(p_node, p_pose))
+                    pair = triangulate_pair(node, view.features, p_node, p_feats, centre, turn, self.K, self.hos,
+                                            self.cfg)
+                    if pair is not None:
+                        found.append(pair)
+                        break
+            if found:
+                own = merge_structures(found)
+                # view camera -> node camera: X_node = R^T X_view + C (row vectors: X_view R)
+                points = own.points @ yaw_rotation(pose.heading_rad) + np.array([pose.lateral_m, 0.0, pose.along_m])
+                result = ViewStructure(NodeStructure(node, own.partner, own.baseline_m, own.keypoints, points),
+                                       pose.std_m)
+        self._view_cache[view.exp_id] = result
+        _bound(self._view_cache, self._cache_nodes)
+        return result
 
     def _features(self, node: int) -> Features:
         if self._window is not None:
@@ -441,8 +540,7 @@ class LateralEstimator:
                     break
         merged = merge_structures(found) if found else None
         self._cache[node] = merged
-        while len(self._cache) > self._cache_nodes:
-            self._cache.popitem(last=False)
+        _bound(self._cache, self._cache_nodes)
         return merged
 
     def _from_path(self, m: OffsetMeasurement) -> OffsetMeasurement:
@@ -485,7 +583,7 @@ class LateralEstimator:
     def step(self, now_s: float, query: Optional[Features], node: Optional[int], dx_px: Optional[float],
              dy_px: Optional[float], velocity_m_s: tuple[float, float],
              shifts: Optional[dict] = None, node_features: Optional[dict] = None,
-             view: Optional[tuple[Features, tuple[float, float]]] = None) -> LateralEstimate:
+             view: Optional[ViewOfNode] = None) -> LateralEstimate:
         """One loop step. `node`: the taught node to compare with, None while not localised (the estimate is
         reset: the next node may be anywhere); `query`: the new frame's features, None without a new frame (the
         filter coasts); `dx_px`, `dy_px`: the image shift against the node (it guides the matching, and the fit
@@ -494,8 +592,8 @@ class LateralEstimator:
         nodes place recognition compared this frame (a neighbour found there is not compared again);
         `node_features`: {node: Features} for `nodes_needed(node)`, read by the caller (a step in another thread
         than the route's reads nothing from the route itself); `view`: when the node's match was one of its
-        learned views, (its features, its shift to the taught view): the node is measured through it
-        (`measure_offset`), `dx_px`, `dy_px` being the shift composed to the taught view."""
+        learned views: the node is measured through it (its own structure, else the node's points found in it),
+        `dx_px`, `dy_px` being the shift composed to the taught view."""
         self._window = node_features
         try:
             return self._step(now_s, query, node, dx_px, dy_px, velocity_m_s, shifts, view)
@@ -510,7 +608,7 @@ class LateralEstimator:
         if query is None:
             return self._estimate(None, "no new frame")
         has_shift = dx_px is not None and dy_px is not None and math.isfinite(dx_px) and math.isfinite(dy_px)
-        m, why = self._measure(query, node, (dx_px, dy_px) if has_shift else None, view)
+        m, why = self.measure(query, node, (dx_px, dy_px) if has_shift else None, view)
         found = [m] if m is not None else []
         if m is not None and abs(m.along_m) > self.cfg.second_node_along_m:
             # between two nodes (up to 2 m apart, and the filter's estimate lags or leads): the neighbour on that
@@ -521,7 +619,7 @@ class LateralEstimator:
                 if shift is None:
                     r = self.hos.compare(query, [self._features(other)])[0]
                     shift = (r.dx, r.dy)
-                m2, _ = self._measure(query, other, shift if shift[0] is not None else None)
+                m2, _ = self.measure(query, other, shift if shift[0] is not None else None)
                 if m2 is not None:
                     found.append(m2)
         if not found:
@@ -535,14 +633,24 @@ class LateralEstimator:
         self._heading = usable[0].heading_rad
         return self._estimate(usable[0], "measured" if accepted else "rejected (inconsistent with the estimate)")
 
-    def _measure(self, query: Features, node: int, shift_px, view=None) -> tuple[Optional[OffsetMeasurement], str]:
-        """One measurement against `node` (through its learned `view` when given), or None and why not."""
+    def measure(self, query: Features, node: int, shift_px,
+                view: Optional[ViewOfNode] = None) -> tuple[Optional[OffsetMeasurement], str]:
+        """One measurement against `node` (through its learned `view` when given), or None and why not; the
+        filter is not touched (`step` fuses it). `shift_px`: the image shift composed to the taught view, or None."""
         structure = self.structure(node)
         if structure is None:
             return None, "no depth at this node (a sharp turn or one on the spot, too few matches)"
         heading0 = -math.atan(shift_px[0] / self.K[0, 0]) if shift_px is not None else 0.0
+        if view is not None:
+            own = self.view_structure(node, view)
+            if own is not None:
+                vdx, vdy = view.shift_px
+                m = measure_offset(query, view.features, own.structure, self.K, self.hos, self.cfg, heading0,
+                                   (shift_px[0] - vdx, shift_px[1] - vdy) if shift_px is not None else None)
+                if m is not None:  # the view's own position error is in every frame measured through it
+                    return dataclasses.replace(m, std_m=math.hypot(m.std_m, own.pose_std_m)), ""
         m = measure_offset(query, self._features(node), structure, self.K, self.hos, self.cfg, heading0,
-                           shift_px, view)
+                           shift_px, (view.features, view.shift_px) if view is not None else None)
         return m, "" if m is not None else "too few correspondences"
 
     def _predict(self, now_s: float, forward_m_s: float, right_m_s: float) -> None:

@@ -19,6 +19,7 @@ from typing import Optional, Protocol, Sequence
 import numpy as np
 
 from tnr_air.features.base import Features
+from tnr_air.localize.lateral import ViewOfNode
 
 TAUGHT = 0  # the experience id of every node's taught view
 
@@ -52,6 +53,7 @@ class LearnedView:
     lateral_m: Optional[float]
     features: Features
     global_vector: Optional[np.ndarray] = None  # None: the recogniser describes the features itself
+    flight: Optional[str] = None  # the flight that learned it: its views at neighbouring nodes give it depth
 
 
 class ExperienceList:
@@ -70,10 +72,11 @@ class ExperienceList:
         self._next_id = max(self._next_id, view.id + 1)
 
     def add(self, node: int, features: Features, dx_px: float, dy_px: float, lateral_m: Optional[float] = None,
-            global_vector: Optional[np.ndarray] = None) -> int:
+            global_vector: Optional[np.ndarray] = None, flight: Optional[str] = None) -> int:
         """Learn a view of `node`; returns its id."""
         exp_id = self._next_id
-        self._append(LearnedView(exp_id, int(node), float(dx_px), float(dy_px), lateral_m, features, global_vector))
+        self._append(LearnedView(exp_id, int(node), float(dx_px), float(dy_px), lateral_m, features, global_vector,
+                                 flight))
         return exp_id
 
     def remove(self, exp_id: int) -> None:
@@ -126,6 +129,20 @@ class ViewCache:
             return 0.0, 0.0
         e = self.info[exp_id]
         return float(e.dx_px), float(e.dy_px)
+
+    def view_of_node(self, exp_id: int, with_partners: bool = True):
+        """The view as the lateral fit uses it; `with_partners`: with the
+        views its flight learned up to two nodes either side, nearest first, whose pairs with it give it depth."""
+        partners = []
+        if with_partners:
+            e = self.info[exp_id]
+            flight = getattr(e, "flight", None)
+            for step in (1, 2):
+                for node in (int(e.node) - step, int(e.node) + step):
+                    partners += [(node, i, self.features(i), self.shift_to_taught(i))
+                                 for i in self.of_node.get(node, [])
+                                 if flight and getattr(self.info[i], "flight", None) == flight]
+        return ViewOfNode(exp_id, self.features(exp_id), self.shift_to_taught(exp_id), tuple(partners))
 
     def features(self, exp_id: int) -> Features:
         if exp_id in self._features:
