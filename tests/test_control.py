@@ -368,6 +368,8 @@ def test_config_rejects_bad_values_naming_the_key():
 
     with pytest.raises(ConfigError, match="lateral.min_points"):
         from_dict(LateralConfig, {"min_points": 3}, "lateral")
+    with pytest.raises(ConfigError, match="lateral.view_min_points"):
+        from_dict(LateralConfig, {"min_points": 12, "view_min_points": 10}, "lateral")
     with pytest.raises(ConfigError, match="lateral.max_std_m"):
         from_dict(LateralConfig, {"max_std_m": 0.0}, "lateral")
     with pytest.raises(ConfigError, match="control.node_shift_weight"):

@@ -361,6 +361,11 @@ def test_a_night_frame_through_a_dusk_views_own_structure_against_the_simulators
                 fallback = LateralEstimator(route, cfg.camera, hos, cfg.lateral).step(
                     0.0, q, k, dx, dy, (0.0, 0.0), view=lone.view_of_node(1 + nodes.index(k))).measurement
                 assert (fallback is None) == (chain is None)
+                # a fit to the view's own points on fewer than view_min_points correspondences is not used: the chain is
+                strict = dataclasses.replace(cfg.lateral, view_min_points=m.points + 1)
+                short, _ = LateralEstimator(route, cfg.camera, hos, strict).measure(q, k, (dx, dy), view)
+                assert (short is None) == (chain is None), (k, offset_m, short, chain)
+                assert short is None or (short.points, short.lateral_m) == (chain.points, chain.lateral_m)
         print("points through the view's own structure", own_points, "through the taught node's", chain_points)
         # at night in snow the summer node's points are rarely found in the dusk view (1 frame of 4 measured)
         assert np.mean(own_points) > 1.5 * np.mean(chain_points), (own_points, chain_points)

@@ -599,6 +599,9 @@ class LateralConfig:
     (tnr_air/localize/lateral.py; docs/repeat.md)."""
 
     min_points: int = 9  # fewer 2-D/3-D correspondences (or triangulated points): no measurement
+    # through a learned view's own 3-D points at least this many: its pose error is in every such frame, and at
+    # night 10-15 correspondences gave offsets 30-40 cm off that the filter took as agreeing (bench/experiences.py)
+    view_min_points: int = 16
     min_baseline_m: float = 0.3  # a taught pair closer than this (a turn on the spot) gives no depth
     max_baseline_m: float = 4.0
     pair_threshold_px: float = 1.0  # essential-matrix inlier threshold between two taught images
@@ -630,6 +633,7 @@ class LateralConfig:
 
     def validate(self, key: str) -> None:
         _check(self.min_points >= 6, f"{key}.min_points", "must be at least 6 (a pose has 6 unknowns)")
+        _check(self.view_min_points >= self.min_points, f"{key}.view_min_points", "must be at least min_points")
         _check(0 < self.min_baseline_m < self.max_baseline_m, f"{key}.min_baseline_m",
                "must satisfy 0 < min_baseline_m < max_baseline_m")
         _check(0 < self.min_depth_m < self.max_depth_m, f"{key}.min_depth_m",

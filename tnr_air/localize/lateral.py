@@ -647,7 +647,9 @@ class LateralEstimator:
                 vdx, vdy = view.shift_px
                 m = measure_offset(query, view.features, own.structure, self.K, self.hos, self.cfg, heading0,
                                    (shift_px[0] - vdx, shift_px[1] - vdy) if shift_px is not None else None)
-                if m is not None:  # the view's own position error is in every frame measured through it
+                # the view's own position error is in every frame measured through it: fewer points than a
+                # taught node's fit needs can tip the fused offset (view_min_points)
+                if m is not None and m.points >= self.cfg.view_min_points:
                     return dataclasses.replace(m, std_m=math.hypot(m.std_m, own.pose_std_m)), ""
         m = measure_offset(query, self._features(node), structure, self.K, self.hos, self.cfg, heading0,
                            shift_px, (view.features, view.shift_px) if view is not None else None)
