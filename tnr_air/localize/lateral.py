@@ -480,23 +480,16 @@ class LateralEstimator:
         result = None
         pose = self.view_pose(node, view.exp_id, view.features, view.shift_px)
         if pose is not None and not self._sharp_turn(node):
-            found = []
-            for side in (-1, 1):
+            def placed(side):  # the partners on that side, nearest first, with a pose against their node
                 for p_node, p_id, p_feats, p_shift in view.partners:
-                    if (p_node - node) * side not in (1, 2):
-                        continue
-                    p_pose = self.view_pose(p_node, p_id, p_feats, p_shift)
-                    if p_pose is None:
-                        continue
-                    centre, turn = expected_motion(self._view_world_pose(node, pose),
-                                                   self._view_world_pose(p_node, p_pose))
-                    pair = triangulate_pair(node, view.features, p_node, p_feats, centre, turn, self.K, self.hos,
-                                            self.cfg)
-                    if pair is not None:
-                        found.append(pair)
-                        break
-            if found:
-                own = merge_structures(found)
+                    if (p_node - node) * side in (1, 2):
+                        p_pose = self.view_pose(p_node, p_id, p_feats, p_shift)
+                        if p_pose is not None:
+                            yield p_node, p_feats, self._view_world_pose(p_node, p_pose)
+
+            own = self._with_nearest(node, view.features, self._view_world_pose(node, pose),
+                                     (placed(-1), placed(1)))
+            if own is not None:
                 # view camera -> node camera: X_node = R^T X_view + C (row vectors: X_view R)
                 points = own.points @ yaw_rotation(pose.heading_rad) + np.array([pose.lateral_m, 0.0, pose.along_m])
                 result = ViewStructure(NodeStructure(node, own.partner, own.baseline_m, own.keypoints, points),
@@ -524,24 +517,34 @@ class LateralEstimator:
             self._cache.move_to_end(node)
             return self._cache[node]
         feats = self._features(node)
-        found = []
         if self._sharp_turn(node):
             self._cache[node] = None
             return None
-        for side in (-1, 1):  # behind, then ahead
+
+        def taught(side):  # the neighbours on that side, nearest first (their features read only when tried)
             for partner in (node + side, node + 2 * side):
-                if not 0 <= partner < len(self._poses):
-                    continue
-                centre, turn = expected_motion(self._poses[node], self._poses[partner])
-                pair = triangulate_pair(node, feats, partner, self._features(partner), centre, turn, self.K,
-                                        self.hos, self.cfg)
-                if pair is not None:
-                    found.append(pair)
-                    break
-        merged = merge_structures(found) if found else None
+                if 0 <= partner < len(self._poses):
+                    yield partner, self._features(partner), self._poses[partner]
+
+        merged = self._with_nearest(node, feats, self._poses[node], (taught(-1), taught(1)))
         self._cache[node] = merged
         _bound(self._cache, self._cache_nodes)
         return merged
+
+    def _with_nearest(self, node: int, feats: Features, pose: np.ndarray, sides) -> Optional[NodeStructure]:
+        """3-D points of the image `feats` taken at `pose` (x, y, z, yaw) for node `node`: triangulated with the
+        nearest candidate behind and the nearest ahead that give depth, merged. `sides`: for behind, then ahead,
+        candidates (node, features, pose) nearest first; a side's later ones are not read once one gave depth."""
+        found = []
+        for candidates in sides:
+            for partner, partner_feats, partner_pose in candidates:
+                centre, turn = expected_motion(pose, partner_pose)
+                pair = triangulate_pair(node, feats, partner, partner_feats, centre, turn, self.K, self.hos,
+                                        self.cfg)
+                if pair is not None:
+                    found.append(pair)
+                    break
+        return merge_structures(found) if found else None
 
     def _from_path(self, m: OffsetMeasurement) -> OffsetMeasurement:
         """The offset and heading from the taught path where the camera is, rather than from the node's camera

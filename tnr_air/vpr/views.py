@@ -134,14 +134,13 @@ class ViewCache:
         """The view as the lateral fit uses it; `with_partners`: with the
         views its flight learned up to two nodes either side, nearest first, whose pairs with it give it depth."""
         partners = []
-        if with_partners:
-            e = self.info[exp_id]
-            flight = getattr(e, "flight", None)
+        e = self.info[exp_id]
+        flight = getattr(e, "flight", None)  # None: not known which flight learned it, so no partners
+        if with_partners and flight:
             for step in (1, 2):
                 for node in (int(e.node) - step, int(e.node) + step):
                     partners += [(node, i, self.features(i), self.shift_to_taught(i))
-                                 for i in self.of_node.get(node, [])
-                                 if flight and getattr(self.info[i], "flight", None) == flight]
+                                 for i in self.of_node.get(node, []) if getattr(self.info[i], "flight", None) == flight]
         return ViewOfNode(exp_id, self.features(exp_id), self.shift_to_taught(exp_id), tuple(partners))
 
     def features(self, exp_id: int) -> Features:
