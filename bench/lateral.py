@@ -30,7 +30,7 @@ import numpy as np
 
 from tnr_air.demo import sim_config
 from tnr_air.features import create_extractor
-from tnr_air.localize.lateral import LateralEstimator, measure_offset
+from tnr_air.localize.lateral import LateralEstimator
 from tnr_air.route import RouteMap
 from tnr_air.sim.scenario import load_scenario
 from tnr_air.sim.seasons import SEASONS
@@ -130,21 +130,18 @@ def main() -> None:
                                                           down_m=rng.uniform(-0.1, 0.1),
                                                           yaw_rad=math.radians(rng.uniform(-6, 6)))
                                     views += 1
-                                    structure = lateral.structure(k)
-                                    if structure is None:
+                                    if lateral.structure(k) is None:
                                         continue
                                     query = extractor.extract(sim.render(pose))
                                     turn = abs(math.remainder(yaw[k + 1] - yaw[k], 2 * math.pi)) > TURN_RAD
                                     shift = hos.compare(query, [route.features(k)])[0]
                                     for matching in MATCHING:
-                                        guided = matching == "guided" and shift.dx is not None
-                                        if matching == "guided" and not guided:
+                                        if matching == "guided" and shift.dx is None:
                                             continue  # no shift: the loop has no place match either
                                         t1 = time.perf_counter()
-                                        m = measure_offset(
-                                            query, route.features(k), structure, lateral.K, hos, cfg.lateral,
-                                            -math.atan(shift.dx / lateral.K[0, 0]) if guided else 0.0,
-                                            (shift.dx, shift.dy) if guided else None)
+                                        # as a repeat step measures (the fit starts at the shift's heading)
+                                        m, _ = lateral.measure(query, k, (shift.dx, shift.dy)
+                                                               if matching == "guided" else None)
                                         ms = 1e3 * (time.perf_counter() - t1)
                                         if m is not None:
                                             found[matching].append((offset, m.lateral_m, m.std_m, turn, ms))
